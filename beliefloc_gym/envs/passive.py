@@ -1,0 +1,283 @@
+"""`GridLidarLoc-v0`: passive global localization of a kidnapped robot from 360° LiDAR.
+
+## Description
+A circular robot sits at a continuous pose somewhere in the free space of a known
+occupancy grid (default: the paper's ``paper-10x10`` map, 10 m cells). Each step the
+agent receives a LiDAR scan and must answer with a *belief*: a probability for every
+cell of the map that the robot is in it. The agent does not move the robot: the
+environment does, either by teleporting it to an independent random pose each step
+(``motion="teleport"``, the paper's one-shot setting) or along a collision-free random
+walk with noisy odometry (``motion="random_walk"``, tracking).
+
+## Observation space
+``Dict`` with
+
+| key        | shape    | dtype   | meaning                                                       |
+|------------|----------|---------|---------------------------------------------------------------|
+| `scan`     | (bins,)  | float32 | mean range (m) per angular bin, -1 = no return (DESIGN §3)    |
+| `map`      | (H, W)   | uint8   | the occupancy grid, 1 = occupied, row 0 = lowest y            |
+| `odometry` | (3,)     | float32 | (dx, dy, dθ) since the last step in the previous robot frame; zeros after reset, in teleport mode and after a kidnapping |
+
+## Action space
+``Box(0, 1, (H, W), float32)``: the belief for the *current* observation. Any finite,
+non-negative array with positive mass is accepted and normalized by its sum; mass put on
+occupied cells is kept (and so counts as mass away from the true cell). Wrong shapes,
+NaN/inf, negative entries or an all-zero array raise ``ValueError``.
+
+## Reward
+``log(max(Bel(true cell), reward_floor))`` with ``reward_floor = 1e-6`` by default, so a
+step's reward lies in ``[log(1e-6) ≈ -13.8, 0]``. A uniform belief over the free cells of
+``paper-10x10`` earns ``log(1/83) ≈ -4.42``.
+
+## Episode end
+Never terminates (localization has no terminal state); truncated after
+``max_episode_steps = 100`` steps by the registered ``TimeLimit``.
+
+## Info
+``pose`` (x, y, θ) and ``cell`` (row, col) of the robot for the returned observation; after
+a step also ``cell_error`` (paper eq. 5, in cells), ``top1`` (1 if the most probable cell is
+the true one, ties shared), ``log_likelihood`` of the true cell, ``scored_pose`` /
+``scored_cell`` (the pose that belief was scored against) and ``kidnapped``.
+
+## Arguments
+``gym.make("GridLidarLoc-v0", **kwargs)`` where ``kwargs`` are fields of
+:class:`GridLidarLocConfig`: ``map`` (OccupancyMap, built-in name or file path),
+``map_cell_size`` (resample the map on load), ``lidar`` (LidarSpec or dict), ``motion``,
+``raycaster`` (``"grid"``: fast exact grid traversal; ``"pymunk"``: segment queries in
+the physics space), ``robot_radius`` (default 0.2 cell), ``odometry_noise``,
+``step_length`` / ``turn_std`` (random walk), ``reward_floor``; and ``render_mode``
+(``None``, ``"rgb_array"``, ``"human"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal, Mapping
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
+from ..maps import OccupancyMap, load_map
+from ..metrics import as_belief, cell_error, log_likelihood, top_k
+from ..world import OdometryNoise, World, wrap_angle
+
+__all__ = ["GridLidarLocEnv", "GridLidarLocConfig"]
+
+
+@dataclass(frozen=True)
+class GridLidarLocConfig:
+    """Configuration of :class:`GridLidarLocEnv` (see the module docstring)."""
+
+    map: Any = "paper-10x10"
+    map_cell_size: float | None = None
+    lidar: Any = None
+    motion: Literal["teleport", "random_walk"] = "teleport"
+    raycaster: Literal["grid", "pymunk"] = "grid"
+    robot_radius: float | None = None
+    odometry_noise: Any = None
+    step_length: float | None = None
+    turn_std: float = 0.5
+    reward_floor: float = 1e-6
+
+    @classmethod
+    def build(cls, config: "GridLidarLocConfig | Mapping[str, Any] | None" = None,
+              **overrides: Any) -> "GridLidarLocConfig":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise TypeError(f"unknown GridLidarLoc argument(s) {unknown}; valid: {sorted(names)}")
+        if config is None:
+            base = cls()
+        elif isinstance(config, cls):
+            base = config
+        elif isinstance(config, Mapping):
+            return cls.build(None, **{**dict(config), **overrides})
+        else:
+            raise TypeError(f"config must be a GridLidarLocConfig or dict, got {type(config).__name__}")
+        return dataclasses.replace(base, **overrides)
+
+
+class GridLidarLocEnv(gym.Env):
+    __doc__ = __doc__
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 4}
+
+    def __init__(self, render_mode: str | None = None,
+                 config: GridLidarLocConfig | Mapping[str, Any] | None = None, **kwargs: Any) -> None:
+        cfg = GridLidarLocConfig.build(config, **kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
+                             f"got {render_mode!r}")
+        if cfg.motion not in ("teleport", "random_walk"):
+            raise ValueError(f"motion must be 'teleport' or 'random_walk', got {cfg.motion!r}")
+        if cfg.raycaster not in ("grid", "pymunk"):
+            raise ValueError(f"raycaster must be 'grid' or 'pymunk', got {cfg.raycaster!r}")
+        if not 0.0 < cfg.reward_floor < 1.0:
+            raise ValueError(f"reward_floor must be in (0, 1), got {cfg.reward_floor}")
+        self.config = cfg
+        self.render_mode = render_mode
+
+        self.occupancy_map: OccupancyMap = load_map(cfg.map, cfg.map_cell_size)
+        self.lidar: LidarSpec = LidarSpec.coerce(cfg.lidar)
+        s = self.occupancy_map.cell_size
+        noise = cfg.odometry_noise
+        if isinstance(noise, Mapping):
+            noise = OdometryNoise(**noise)
+        self.world = World(self.occupancy_map,
+                           0.2 * s if cfg.robot_radius is None else float(cfg.robot_radius), noise)
+        self.step_length = 0.5 * s if cfg.step_length is None else float(cfg.step_length)
+        self._grid_caster = GridRaycaster(self.occupancy_map)
+        caster = (self._grid_caster if cfg.raycaster == "grid"
+                  else PymunkRaycaster(self.world.space, self.world.lidar_filter))
+        self.sensor = LidarSensor(self.lidar, caster)
+        self._log_floor = math.log(cfg.reward_floor)
+
+        h, w = self.occupancy_map.shape
+        # No motion between steps can exceed the map's diagonal; twice that bounds the noise.
+        self._odom_bound = np.float32(2.0 * math.hypot(h * s, w * s))
+        self.observation_space = spaces.Dict({
+            "scan": spaces.Box(-1.0, self.lidar.max_range, (self.lidar.bins,), np.float32),
+            "map": spaces.Box(0, 1, (h, w), np.uint8),
+            "odometry": spaces.Box(
+                np.array([-self._odom_bound, -self._odom_bound, -math.pi], np.float32),
+                np.array([self._odom_bound, self._odom_bound, math.pi], np.float32),
+                (3,), np.float32),
+        })
+        self.action_space = spaces.Box(0.0, 1.0, (h, w), np.float32)
+
+        self._zero_odom = np.zeros(3, dtype=np.float32)
+        self._pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._cell: tuple[int, int] = (0, 0)
+        self._scan = np.full(self.lidar.bins, -1.0, np.float32)
+        self._belief: np.ndarray | None = None
+        self._pending_kidnap: tuple[bool, Any] = (False, None)
+        self._renderer = None
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"pose"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: ['pose']")
+        if options.get("pose") is not None:
+            self.world.set_pose(self._check_pose(options["pose"]))
+        else:
+            self.world.kidnap(self.np_random)
+        self._belief = None
+        self._pending_kidnap = (False, None)
+        obs = self._observe(self._zero_odom)
+        if self.render_mode == "human":
+            self.render()
+        return obs, {"pose": self._pose, "cell": self._cell}
+
+    def step(self, action: Any):
+        belief = as_belief(action, self.occupancy_map.shape, name="action (belief)")
+        scored_pose, scored_cell = self._pose, self._cell
+        ll = log_likelihood(belief, scored_cell)
+        info: dict[str, Any] = {
+            "cell_error": cell_error(belief, scored_cell),
+            "top1": top_k(belief, scored_cell, 1),
+            "log_likelihood": ll,
+            "scored_pose": scored_pose,
+            "scored_cell": scored_cell,
+        }
+        reward = max(ll, self._log_floor)
+        self._belief = belief
+
+        kidnap, pose = self._pending_kidnap
+        self._pending_kidnap = (False, None)
+        if kidnap:
+            self.world.set_pose(pose) if pose is not None else self.world.kidnap(self.np_random)
+            odom = self._zero_odom
+        elif self.config.motion == "teleport":
+            self.world.kidnap(self.np_random)
+            odom = self._zero_odom
+        else:
+            odom = self._random_walk_step()
+        info["kidnapped"] = kidnap
+        obs = self._observe(odom)
+        info["pose"], info["cell"] = self._pose, self._cell
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), False, False, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from ..render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.occupancy_map)
+        frame = self._renderer.frame(self._pose, self.world.robot_radius, self._returns(), self._belief)
+        if self.render_mode == "human":
+            self._renderer.show(frame, 1.0 / self.metadata["render_fps"])
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------ extras
+    def kidnap(self, pose: tuple[float, float, float] | None = None) -> None:
+        """Make the *next* step teleport the robot (to ``pose`` or a random free pose)
+        while odometry reports no motion: the localizer is not told (kidnapped robot)."""
+        self._pending_kidnap = (True, None if pose is None else self._check_pose(pose))
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """True robot pose (x, y, θ) of the last observation (world frame, metres, rad)."""
+        return self._pose
+
+    # ------------------------------------------------------------------ internals
+    def _check_pose(self, pose: Any) -> tuple[float, float, float]:
+        try:
+            x, y, th = (float(v) for v in pose)
+        except (TypeError, ValueError):
+            raise ValueError(f"pose must be (x, y, theta), got {pose!r}") from None
+        if not all(math.isfinite(v) for v in (x, y, th)):
+            raise ValueError(f"pose must be finite, got {pose!r}")
+        if self.world.collides(x, y):
+            raise ValueError(f"pose {pose!r} is inside or touching a wall of {self.occupancy_map.name!r} "
+                             f"(robot radius {self.world.robot_radius} m)")
+        return (x, y, wrap_angle(th))
+
+    def _observe(self, odometry: np.ndarray) -> dict[str, np.ndarray]:
+        self._pose = self.world.pose
+        self._cell = self.occupancy_map.cell_of(self._pose[0], self._pose[1])
+        self._scan = self.sensor.scan(self._pose, self.np_random)
+        odom = np.clip(odometry, self.observation_space["odometry"].low,
+                       self.observation_space["odometry"].high)
+        # Fresh arrays every call: callers keep observations (Gymnasium's rule).
+        return {"scan": self._scan, "map": self.occupancy_map.grid.copy(), "odometry": odom}
+
+    def _random_walk_step(self) -> np.ndarray:
+        """Turn by a random angle, then drive forward ``~step_length``; steer towards open
+        space when the way ahead is blocked. Collisions are resolved by pymunk."""
+        rng = self.np_random
+        x, y, th = self._pose
+        r = self.world.robot_radius
+        dist = self.step_length * (0.5 + rng.random())
+        heading = th + rng.normal(0.0, self.config.turn_std)
+        free = float(self._grid_caster.cast(x, y, np.array([heading]), math.inf)[0])
+        if free - r < dist:
+            cand = heading + np.linspace(-math.pi, math.pi, 16, endpoint=False)
+            ranges = self._grid_caster.cast(x, y, cand, math.inf) + 1e-6 * rng.random(16)
+            k = int(np.argmax(ranges))
+            heading, free = float(cand[k]), float(ranges[k])
+            dist = max(0.0, min(dist, free - 1.5 * r))
+        return self.world.move(wrap_angle(heading - th), dist, rng)
+
+    def _returns(self) -> np.ndarray:
+        """World (x, y) of this scan's returns (bin centres at their mean range)."""
+        valid = self._scan >= 0
+        ang = self._pose[2] + self.lidar.bin_centers()[valid]
+        rng = self._scan[valid].astype(np.float64)
+        return np.stack([self._pose[0] + rng * np.cos(ang), self._pose[1] + rng * np.sin(ang)], -1)

@@ -1,0 +1,134 @@
+"""Exact ray casting on an occupancy grid (compiled with numba).
+
+A ray walks the grid cell by cell, always crossing the nearer of the next vertical or
+horizontal cell boundary (Amanatides & Woo, 1987), so it never skips a cell and the hit
+distance is the exact distance to the face of the first occupied cell. Cells outside the
+grid count as occupied, so every ray that starts inside the map hits something.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..maps.occupancy import OccupancyMap
+
+__all__ = ["GridRaycaster", "cast_ray", "cast_rays", "cast_poses", "bin_ranges"]
+
+
+@nb.njit(cache=True, nogil=True)
+def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
+    """Distance (m) from (px, py) along unit direction (dx, dy) to the first occupied cell.
+
+    Returns 0 when the start cell is occupied or outside the grid, ``inf`` when nothing is
+    hit within ``max_range``.
+    """
+    h, w = grid.shape
+    c = int(math.floor((px - x0) / s))
+    r = int(math.floor((py - y0) / s))
+    if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
+        return 0.0
+    if dx > 0.0:
+        sc = 1
+        tx = (x0 + (c + 1) * s - px) / dx
+    elif dx < 0.0:
+        sc = -1
+        tx = (x0 + c * s - px) / dx
+    else:
+        sc = 0
+        tx = math.inf
+    if dy > 0.0:
+        sr = 1
+        ty = (y0 + (r + 1) * s - py) / dy
+    elif dy < 0.0:
+        sr = -1
+        ty = (y0 + r * s - py) / dy
+    else:
+        sr = 0
+        ty = math.inf
+    while True:
+        if tx <= ty:
+            t = tx
+            c += sc
+            # Boundaries are recomputed from the index so error does not accumulate.
+            tx = (x0 + (c + (1 if sc > 0 else 0)) * s - px) / dx
+        else:
+            t = ty
+            r += sr
+            ty = (y0 + (r + (1 if sr > 0 else 0)) * s - py) / dy
+        if t > max_range:
+            return math.inf
+        if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
+            return t
+
+
+@nb.njit(cache=True, nogil=True)
+def cast_rays(grid, x0, y0, s, px, py, angles, max_range, out):
+    """Cast one ray per world-frame angle (radians) from (px, py) into ``out``."""
+    for j in range(angles.shape[0]):
+        a = angles[j]
+        out[j] = cast_ray(grid, x0, y0, s, px, py, math.cos(a), math.sin(a), max_range)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def cast_poses(grid, x0, y0, s, xs, ys, thetas, rel_angles, max_range, out):
+    """Ranges for N poses x R robot-relative angles into ``out`` of shape (N, R)."""
+    for i in range(xs.shape[0]):
+        for j in range(rel_angles.shape[0]):
+            a = thetas[i] + rel_angles[j]
+            out[i, j] = cast_ray(grid, x0, y0, s, xs[i], ys[i], math.cos(a), math.sin(a), max_range)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def bin_ranges(ranges, bin_idx, n_bins, min_range, max_range, out):
+    """Mean range per bin of the returns in ``[min_range, max_range]``; -1 for empty bins.
+
+    ``ranges[j]`` falls into ``bin_idx[j]``; non-finite ranges are "no return".
+    """
+    sums = np.zeros(n_bins)
+    counts = np.zeros(n_bins, dtype=np.int64)
+    for j in range(ranges.shape[0]):
+        rj = ranges[j]
+        if rj >= min_range and rj <= max_range:  # False for NaN and inf
+            k = bin_idx[j]
+            sums[k] += rj
+            counts[k] += 1
+    for k in range(n_bins):
+        out[k] = sums[k] / counts[k] if counts[k] > 0 else -1.0
+    return out
+
+
+class GridRaycaster:
+    """Ray casting on the static occupancy grid of an :class:`OccupancyMap`.
+
+    The fast backend; it sees only the grid (no dynamic shapes).
+    """
+
+    name = "grid"
+
+    def __init__(self, occupancy_map: OccupancyMap) -> None:
+        self.map = occupancy_map
+        self._grid = np.ascontiguousarray(occupancy_map.grid)
+        self._x0, self._y0 = occupancy_map.origin
+        self._s = occupancy_map.cell_size
+
+    def cast(self, x: float, y: float, angles: np.ndarray, max_range: float) -> np.ndarray:
+        """Ranges (m) from (x, y) along world-frame ``angles``; ``inf`` = no hit within range."""
+        angles = np.ascontiguousarray(angles, dtype=np.float64)
+        out = np.empty(angles.shape[0])
+        return cast_rays(self._grid, self._x0, self._y0, self._s, float(x), float(y), angles,
+                         float(max_range), out)
+
+    def cast_poses(self, poses: np.ndarray, rel_angles: np.ndarray, max_range: float) -> np.ndarray:
+        """Ranges for ``(N, 3)`` poses (x, y, theta) x robot-relative angles -> ``(N, R)``."""
+        poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
+        if poses.ndim != 2 or poses.shape[1] != 3:
+            raise ValueError(f"poses must have shape (N, 3), got {poses.shape}")
+        rel = np.ascontiguousarray(rel_angles, dtype=np.float64)
+        out = np.empty((poses.shape[0], rel.shape[0]))
+        return cast_poses(self._grid, self._x0, self._y0, self._s, poses[:, 0].copy(),
+                          poses[:, 1].copy(), poses[:, 2].copy(), rel, float(max_range), out)

@@ -1,0 +1,131 @@
+"""`LidarSpec`: what the simulated 360° LiDAR measures and how its scan is binned.
+
+Scan convention (DESIGN §3): ``bins`` values; bin k covers the robot-relative angle
+``[-pi + k*D, -pi + (k+1)*D)``, ``D = 2*pi/bins``, counter-clockwise, so bin ``bins//2``
+starts straight ahead. A bin holds the mean range (metres) of the returns that fall in it
+and ``-1`` where there is none within ``[min_range, max_range]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["LidarSpec", "NO_RETURN"]
+
+NO_RETURN = -1.0
+"""Scan value for a bin without any return (the paper's choice)."""
+
+
+@dataclass(frozen=True)
+class LidarSpec:
+    """A 360° planar LiDAR.
+
+    Attributes
+    ----------
+    bins: number of scan bins (720 = 0.5° as in the paper).
+    rays: rays cast per scan; ``None`` = one ray through each bin centre (paper default).
+        With more or fewer rays than bins each return is binned by its angle.
+    max_range, min_range: returns outside ``[min_range, max_range]`` (metres) are dropped.
+    noise_std: standard deviation (metres) of additive Gaussian range noise per ray.
+    dropout: probability that a ray returns nothing.
+    angle_jitter: standard deviation (radians) of a per-ray random angle perturbation.
+    """
+
+    bins: int = 720
+    rays: int | None = None
+    max_range: float = 10.0
+    min_range: float = 0.0
+    noise_std: float = 0.0
+    dropout: float = 0.0
+    angle_jitter: float = 0.0
+
+    def __post_init__(self) -> None:
+        def _int(name: str, v: Any) -> None:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"LidarSpec.{name} must be a positive integer, got {v!r}")
+
+        def _float(name: str, v: Any, lo: float = 0.0, hi: float = math.inf) -> float:
+            try:
+                f = float(v)
+            except (TypeError, ValueError):
+                raise TypeError(f"LidarSpec.{name} must be a number, got {v!r}") from None
+            if not math.isfinite(f) or not lo <= f <= hi:
+                raise ValueError(f"LidarSpec.{name} must be finite and in [{lo}, {hi}], got {v!r}")
+            return f
+
+        _int("bins", self.bins)
+        if self.rays is not None:
+            _int("rays", self.rays)
+        object.__setattr__(self, "bins", int(self.bins))
+        object.__setattr__(self, "rays", None if self.rays is None else int(self.rays))
+        for name in ("max_range", "min_range", "noise_std", "angle_jitter"):
+            object.__setattr__(self, name, _float(name, getattr(self, name)))
+        object.__setattr__(self, "dropout", _float("dropout", self.dropout, 0.0, 1.0))
+        if self.max_range <= 0:
+            raise ValueError(f"LidarSpec.max_range must be > 0, got {self.max_range}")
+        if self.min_range >= self.max_range:
+            raise ValueError(
+                f"LidarSpec.min_range ({self.min_range}) must be below max_range ({self.max_range})"
+            )
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def n_rays(self) -> int:
+        return self.bins if self.rays is None else self.rays
+
+    @property
+    def bin_width(self) -> float:
+        """Angular width of one bin in radians."""
+        return 2.0 * math.pi / self.bins
+
+    @property
+    def is_exact(self) -> bool:
+        """True when the sensor is noiseless and casts one ray per bin centre."""
+        return (
+            self.rays is None
+            and self.noise_std == 0.0
+            and self.dropout == 0.0
+            and self.angle_jitter == 0.0
+        )
+
+    def bin_centers(self) -> np.ndarray:
+        """Robot-relative angle (radians) of each bin centre, ``(bins,)``."""
+        return -math.pi + (np.arange(self.bins) + 0.5) * self.bin_width
+
+    def ray_angles(self) -> np.ndarray:
+        """Nominal robot-relative ray angles (radians), ``(n_rays,)``, evenly spaced."""
+        n = self.n_rays
+        return -math.pi + (np.arange(n) + 0.5) * (2.0 * math.pi / n)
+
+    def bin_of(self, angles: np.ndarray) -> np.ndarray:
+        """Bin index of robot-relative angles (any real value, wrapped)."""
+        k = np.floor((np.asarray(angles, dtype=np.float64) + math.pi) / self.bin_width)
+        return np.mod(k, self.bins).astype(np.int64)
+
+    # ------------------------------------------------------------------ (de)serialization
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "LidarSpec":
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - fields
+        if unknown:
+            raise ValueError(f"unknown LidarSpec field(s) {sorted(unknown)}; valid: {sorted(fields)}")
+        return cls(**dict(d))
+
+    @classmethod
+    def coerce(cls, value: "LidarSpec | Mapping[str, Any] | None") -> "LidarSpec":
+        """Accept a spec, a dict of its fields, or None (defaults)."""
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, Mapping):
+            return cls.from_dict(value)
+        raise TypeError(f"lidar must be a LidarSpec or a dict of its fields, got {type(value).__name__}")

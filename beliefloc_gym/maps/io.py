@@ -1,0 +1,246 @@
+"""Loading maps: built-ins, ROS map_server YAML + image, plain images, ``.npy``, ASCII.
+
+Every loader returns an :class:`OccupancyMap` in the package convention (row 0 = lowest y),
+so image files, whose first row is the *top*, are flipped on load.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from .occupancy import OccupancyMap
+
+__all__ = ["builtin_map", "builtin_names", "load_map", "load_ros_map", "ros_occupancy", "parse_ascii"]
+
+_DATA = "beliefloc_gym.maps"
+
+# name -> (file, cell size in metres). The paper maps include their border walls.
+_BUILTINS: dict[str, tuple[str, float]] = {
+    "paper-10x10": ("paper_10x10.npy", 10.0),
+    "paper-50x50": ("paper_50x50.npy", 2.0),
+    "lse-arena": ("lse_arena.yaml", 0.0),  # ROS map; cell size from its YAML
+}
+
+UnknownAs = Literal["occupied", "free"]
+
+
+def builtin_names() -> list[str]:
+    """Names accepted by :func:`builtin_map`."""
+    return sorted(_BUILTINS)
+
+
+def builtin_map(name: str) -> OccupancyMap:
+    """One of the shipped maps: ``paper-10x10`` (12x12, 10 m cells), ``paper-50x50``
+    (56x56, 2 m cells) or ``lse-arena`` (a small real ROS map, 0.05 m cells)."""
+    if name not in _BUILTINS:
+        raise ValueError(f"unknown built-in map {name!r}; available: {', '.join(builtin_names())}")
+    fname, cell = _BUILTINS[name]
+    ref = resources.files(_DATA).joinpath("data", fname)
+    with resources.as_file(ref) as path:
+        if fname.endswith(".yaml"):
+            m = load_ros_map(path)
+            return OccupancyMap(m.grid, m.cell_size, m.origin, name=name)
+        grid = np.load(path, allow_pickle=False)
+    return OccupancyMap(grid, cell_size=cell, origin=(0.0, 0.0), name=name)
+
+
+def load_map(
+    source: "str | Path | OccupancyMap",
+    cell_size: float | None = None,
+    *,
+    threshold: float = 0.0,
+    unknown: UnknownAs = "occupied",
+    source_cell_size: float = 1.0,
+    origin: tuple[float, float] = (0.0, 0.0),
+) -> OccupancyMap:
+    """Load a map from a built-in name or a file, optionally resampled to ``cell_size``.
+
+    Sources: a built-in name (see :func:`builtin_names`), a ROS map_server ``.yaml``, an
+    image (``.pgm .png .bmp .jpg``: dark = occupied, read with ROS default thresholds),
+    a ``.npy`` 0/1 array, or an ASCII ``.txt`` (``#`` occupied, ``.`` free, top row = highest
+    y). Files without their own resolution use ``source_cell_size`` and ``origin``.
+    ``cell_size`` coarsens the map with :meth:`OccupancyMap.resample` and ``threshold``.
+    """
+    if isinstance(source, OccupancyMap):
+        m = source
+    elif isinstance(source, str) and source in _BUILTINS:
+        m = builtin_map(source)
+    elif isinstance(source, (str, Path)):
+        path = Path(source)
+        if not path.exists():
+            raise ValueError(
+                f"map {str(source)!r} is neither a built-in ({', '.join(builtin_names())}) "
+                "nor an existing file"
+            )
+        suffix = path.suffix.lower()
+        name = path.stem
+        if suffix in (".yaml", ".yml"):
+            m = load_ros_map(path, unknown=unknown)
+        elif suffix == ".npy":
+            try:
+                grid = np.load(path, allow_pickle=False)
+            except Exception as exc:  # numpy raises several types for corrupt files
+                raise ValueError(f"cannot read {path} as a .npy array: {exc}") from exc
+            m = OccupancyMap(grid, source_cell_size, origin, name=name)
+        elif suffix == ".txt":
+            m = OccupancyMap(parse_ascii(path.read_text()), source_cell_size, origin, name=name)
+        elif suffix in (".pgm", ".png", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff", ".gif"):
+            grid = ros_occupancy(_read_image(path), unknown=unknown)
+            m = OccupancyMap(grid, source_cell_size, origin, name=name)
+        else:
+            raise ValueError(
+                f"unsupported map file type {suffix!r} for {path}; expected .yaml, an image, "
+                ".npy or .txt"
+            )
+    else:
+        raise TypeError(f"map must be a name, a path or an OccupancyMap, got {type(source).__name__}")
+    if cell_size is not None and not math.isclose(cell_size, m.cell_size):
+        m = m.resample(cell_size, threshold=threshold)
+    return m
+
+
+def parse_ascii(text: str) -> np.ndarray:
+    """ASCII art -> grid: ``#`` occupied, ``.`` (or space) free; first line is the top."""
+    lines = [ln.rstrip("\n") for ln in text.strip("\n").splitlines()]
+    lines = [ln for ln in lines if ln.strip()]
+    if not lines:
+        raise ValueError("ASCII map is empty")
+    width = max(len(ln) for ln in lines)
+    chars = np.array([list(ln.ljust(width)) for ln in lines])
+    bad = ~np.isin(chars, ["#", ".", " "])
+    if np.any(bad):
+        raise ValueError(
+            f"ASCII map may contain only '#' (occupied) and '.' (free); found "
+            f"{sorted(set(chars[bad].tolist()))}"
+        )
+    return (chars == "#").astype(np.uint8)[::-1].copy()
+
+
+def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """Grey levels (0..255, top row first) and alpha (or None) of an image file."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as img:
+            img.load()
+            if img.mode in ("RGBA", "LA", "PA") or "transparency" in img.info:
+                rgba = np.asarray(img.convert("RGBA"), dtype=np.float64)
+                grey = rgba[..., :3].mean(axis=-1)
+                alpha = rgba[..., 3]
+            elif img.mode in ("I;16", "I;16B", "I", "F"):
+                raise ValueError(f"{path}: {img.mode} images are not supported; use 8-bit")
+            else:
+                grey = np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=-1)
+                alpha = None
+    except (UnidentifiedImageError, OSError) as exc:
+        raise ValueError(f"cannot read map image {path}: {exc}") from exc
+    return grey, alpha
+
+
+def ros_occupancy(
+    image: tuple[np.ndarray, np.ndarray | None],
+    *,
+    negate: bool = False,
+    occupied_thresh: float = 0.65,
+    free_thresh: float = 0.196,
+    mode: str = "trinary",
+    unknown: UnknownAs = "occupied",
+) -> np.ndarray:
+    """Classify image pixels the way ROS ``map_server`` does, then flip to row 0 = bottom.
+
+    ``p = (255 - v) / 255`` (``v`` the grey level, inverted first when ``negate``);
+    ``p > occupied_thresh`` is occupied, ``p < free_thresh`` free, the rest unknown.
+    Mode ``scale``: in-between pixels are kept as occupancy ``99 (p - free)/(occ - free)``
+    and count as occupied from 50 up; only (semi-)transparent ones are unknown.
+    Mode ``raw``: the grey level *is* the occupancy in percent (0..100, other values
+    unknown), compared to the same thresholds. Unknown becomes ``unknown``.
+    """
+    grey, alpha = image
+    if mode not in ("trinary", "scale", "raw"):
+        raise ValueError(f"mode must be 'trinary', 'scale' or 'raw', got {mode!r}")
+    if unknown not in ("occupied", "free"):
+        raise ValueError(f"unknown must be 'occupied' or 'free', got {unknown!r}")
+    if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
+        raise ValueError(
+            f"need 0 <= free_thresh <= occupied_thresh <= 1, got free_thresh={free_thresh}, "
+            f"occupied_thresh={occupied_thresh}"
+        )
+    v = grey.astype(np.float64)
+    if mode == "raw":
+        # ROS raw mode uses the grey level as-is; negate does not apply (as in map_server).
+        p = v / 100.0
+        known = v <= 100
+        occupied = known & (p > occupied_thresh)
+        free = known & (p < free_thresh)
+    else:
+        if negate:
+            v = 255.0 - v
+        p = (255.0 - v) / 255.0
+        occupied = p > occupied_thresh
+        free = p < free_thresh
+        if mode == "scale":
+            mid = ~occupied & ~free
+            opaque = np.ones_like(mid) if alpha is None else alpha >= 255
+            scaled = 99.0 * (p - free_thresh) / max(occupied_thresh - free_thresh, 1e-12)
+            occupied = occupied | (mid & opaque & (scaled >= 50))
+            free = free | (mid & opaque & (scaled < 50))
+    grid = np.where(occupied, 1, np.where(free, 0, 1 if unknown == "occupied" else 0))
+    return grid.astype(np.uint8)[::-1].copy()
+
+
+def load_ros_map(path: "str | Path", *, unknown: UnknownAs = "occupied") -> OccupancyMap:
+    """Load a ROS ``map_server`` map: a YAML file naming an image, its ``resolution``
+    (m/pixel), ``origin`` ``[x, y, yaw]`` of the lower-left pixel, ``negate``,
+    ``occupied_thresh``, ``free_thresh`` and optional ``mode``. Unknown pixels count as
+    occupied unless ``unknown="free"``."""
+    import yaml
+
+    path = Path(path)
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read map YAML {path}: {exc}") from exc
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path} is not valid YAML: {exc}") from exc
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: expected a ROS map YAML mapping, got {type(meta).__name__}")
+    missing = [k for k in ("image", "resolution", "origin") if k not in meta]
+    if missing:
+        raise ValueError(f"{path}: ROS map YAML lacks required key(s) {missing}")
+    try:
+        resolution = float(meta["resolution"])
+        origin = [float(v) for v in meta["origin"]]
+        negate = bool(int(meta.get("negate", 0)))
+        occ_th = float(meta.get("occupied_thresh", 0.65))
+        free_th = float(meta.get("free_thresh", 0.196))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: malformed ROS map field: {exc}") from exc
+    if not math.isfinite(resolution) or resolution <= 0:
+        raise ValueError(f"{path}: resolution must be positive metres/pixel, got {resolution}")
+    if len(origin) not in (2, 3) or not all(math.isfinite(v) for v in origin):
+        raise ValueError(f"{path}: origin must be [x, y, yaw], got {meta['origin']!r}")
+    if len(origin) == 3 and abs(origin[2]) > 1e-9:
+        raise ValueError(
+            f"{path}: origin yaw {origin[2]} is not supported (grids are axis-aligned); "
+            "rotate the image and set yaw to 0"
+        )
+    mode = str(meta.get("mode", "trinary")).lower()
+    image_path = Path(str(meta["image"]))
+    if not image_path.is_absolute():
+        image_path = path.parent / image_path
+    if not image_path.exists():
+        raise ValueError(f"{path}: image file {image_path} does not exist")
+    grid = ros_occupancy(
+        _read_image(image_path),
+        negate=negate,
+        occupied_thresh=occ_th,
+        free_thresh=free_th,
+        mode=mode,
+        unknown=unknown,
+    )
+    return OccupancyMap(grid, cell_size=resolution, origin=(origin[0], origin[1]), name=path.stem)

@@ -1,0 +1,222 @@
+"""`OccupancyMap`: a binary occupancy grid placed in the world frame.
+
+Conventions (DESIGN §3): ``grid[row, col]`` is ``uint8`` with 1 = occupied, 0 = free;
+row indexes y and row 0 is the *lowest* y (as ROS ``nav_msgs/OccupancyGrid``); cell
+(r, c) covers ``x in [x0 + c*s, x0 + (c+1)*s)``, ``y in [y0 + r*s, y0 + (r+1)*s)`` with
+``s = cell_size`` (metres) and ``(x0, y0) = origin``. Everything outside the grid counts
+as occupied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["OccupancyMap", "validate_grid"]
+
+
+def validate_grid(grid: object, *, name: str = "grid") -> np.ndarray:
+    """Return ``grid`` as a C-contiguous ``uint8`` 0/1 array, or raise a clear error.
+
+    Accepts bool, integer and float arrays whose values are exactly 0 or 1.
+    """
+    if isinstance(grid, (str, bytes)) or grid is None:
+        raise TypeError(f"{name} must be a 2-D array of 0/1 values, got {type(grid).__name__}")
+    arr = np.asarray(grid)
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
+    ):
+        raise TypeError(f"{name} must be a numeric or boolean array, got dtype {arr.dtype}")
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be 2-D (rows, cols), got shape {arr.shape}")
+    if arr.size == 0:
+        raise ValueError(f"{name} is empty (shape {arr.shape}); a map needs at least one cell")
+    if np.issubdtype(arr.dtype, np.floating) and not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or inf; expected only 0 (free) and 1 (occupied)")
+    bad = (arr != 0) & (arr != 1)
+    if np.any(bad):
+        vals = np.unique(arr[bad])[:5]
+        raise ValueError(
+            f"{name} must be binary (0 = free, 1 = occupied); found other values {vals.tolist()}"
+        )
+    return np.ascontiguousarray(arr, dtype=np.uint8)
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyMap:
+    """A binary occupancy grid with a cell size (metres) and an origin (metres).
+
+    Parameters
+    ----------
+    grid:
+        ``(H, W)`` array of 0 (free) / 1 (occupied); row 0 is the lowest y.
+    cell_size:
+        Edge length of one square cell in metres (> 0).
+    origin:
+        World coordinates ``(x0, y0)`` of the lower-left corner of cell (0, 0).
+    name:
+        Optional label used in plots and reports.
+    """
+
+    grid: np.ndarray
+    cell_size: float = 1.0
+    origin: tuple[float, float] = (0.0, 0.0)
+    name: str = field(default="map", compare=False)
+
+    def __post_init__(self) -> None:
+        grid = validate_grid(self.grid)
+        grid.setflags(write=False)
+        cs = self.cell_size
+        if isinstance(cs, bool) or not isinstance(cs, (int, float, np.integer, np.floating)):
+            raise TypeError(f"cell_size must be a number of metres, got {cs!r}")
+        if not math.isfinite(float(cs)) or float(cs) <= 0:
+            raise ValueError(f"cell_size must be a finite positive number of metres, got {cs!r}")
+        try:
+            ox, oy = (float(v) for v in self.origin)
+        except (TypeError, ValueError):
+            raise ValueError(f"origin must be (x0, y0) in metres, got {self.origin!r}") from None
+        if not (math.isfinite(ox) and math.isfinite(oy)):
+            raise ValueError(f"origin must be finite, got {self.origin!r}")
+        if not np.any(grid == 0):
+            raise ValueError(
+                f"map {self.name!r} has no free cell (all {grid.size} cells occupied); "
+                "a robot needs somewhere to be"
+            )
+        object.__setattr__(self, "grid", grid)
+        object.__setattr__(self, "cell_size", float(cs))
+        object.__setattr__(self, "origin", (ox, oy))
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``: rows (y) and columns (x)."""
+        return self.grid.shape  # type: ignore[return-value]
+
+    @property
+    def free_mask(self) -> np.ndarray:
+        """Boolean ``(H, W)`` array, True on free cells."""
+        return self.grid == 0
+
+    @property
+    def n_free(self) -> int:
+        return int(np.count_nonzero(self.grid == 0))
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """World bounds ``(xmin, xmax, ymin, ymax)`` in metres."""
+        h, w = self.shape
+        x0, y0 = self.origin
+        return (x0, x0 + w * self.cell_size, y0, y0 + h * self.cell_size)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """``(row, col)`` of the cell containing world point ``(x, y)`` (may lie outside the grid)."""
+        x0, y0 = self.origin
+        return (
+            int(math.floor((y - y0) / self.cell_size)),
+            int(math.floor((x - x0) / self.cell_size)),
+        )
+
+    def cells_of(self, xy: np.ndarray) -> np.ndarray:
+        """Vectorized `cell_of`: ``(..., 2)`` points (x, y) -> ``(..., 2)`` int (row, col)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        x0, y0 = self.origin
+        col = np.floor((xy[..., 0] - x0) / self.cell_size)
+        row = np.floor((xy[..., 1] - y0) / self.cell_size)
+        return np.stack([row, col], axis=-1).astype(np.int64)
+
+    def center_of(self, row: int, col: int) -> tuple[float, float]:
+        """World ``(x, y)`` of the centre of cell ``(row, col)``."""
+        x0, y0 = self.origin
+        return (x0 + (col + 0.5) * self.cell_size, y0 + (row + 0.5) * self.cell_size)
+
+    def cell_centers(self) -> np.ndarray:
+        """``(H, W, 2)`` array of cell-centre world coordinates (x, y)."""
+        h, w = self.shape
+        x0, y0 = self.origin
+        xs = x0 + (np.arange(w) + 0.5) * self.cell_size
+        ys = y0 + (np.arange(h) + 0.5) * self.cell_size
+        gx, gy = np.meshgrid(xs, ys)
+        return np.stack([gx, gy], axis=-1)
+
+    def in_bounds(self, row: int, col: int) -> bool:
+        h, w = self.shape
+        return 0 <= row < h and 0 <= col < w
+
+    def is_free(self, row: int, col: int) -> bool:
+        """True when (row, col) is inside the grid and free (outside counts as occupied)."""
+        return self.in_bounds(row, col) and self.grid[row, col] == 0
+
+    def is_free_point(self, x: float, y: float) -> bool:
+        return self.is_free(*self.cell_of(x, y))
+
+    # ------------------------------------------------------------------ transforms
+    def resample(self, cell_size: float, threshold: float = 0.0) -> "OccupancyMap":
+        """Coarsen to ``cell_size`` metres.
+
+        A coarse cell is occupied when the fraction of occupied source cells it covers
+        exceeds ``threshold`` (0 = any occupied source cell, 0.5 = majority). Source cells
+        are assigned to the coarse cell that contains their centre; area beyond the source
+        grid counts as occupied (DESIGN §3), so a partial edge cell is padded with walls.
+        """
+        cell_size = float(cell_size)
+        if not math.isfinite(cell_size) or cell_size <= 0:
+            raise ValueError(f"cell_size must be positive, got {cell_size}")
+        if not 0.0 <= threshold < 1.0:
+            raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+        ratio = cell_size / self.cell_size
+        if ratio < 1.0 - 1e-9:
+            raise ValueError(
+                f"resample only coarsens: new cell_size {cell_size} m is finer than "
+                f"the map's {self.cell_size} m"
+            )
+        h, w = self.shape
+        nh, nw = math.ceil(h / ratio - 1e-9), math.ceil(w / ratio - 1e-9)
+        # Index of the coarse cell that holds each source-cell centre, padded with walls.
+        ph, pw = math.ceil(nh * ratio - 1e-9), math.ceil(nw * ratio - 1e-9)
+        src = np.ones((ph, pw), dtype=np.float64)
+        src[:h, :w] = self.grid
+        ri = np.minimum(((np.arange(ph) + 0.5) / ratio).astype(np.int64), nh - 1)
+        ci = np.minimum(((np.arange(pw) + 0.5) / ratio).astype(np.int64), nw - 1)
+        flat = (ri[:, None] * nw + ci[None, :]).ravel()
+        occ = np.bincount(flat, weights=src.ravel(), minlength=nh * nw)
+        cnt = np.bincount(flat, minlength=nh * nw)
+        frac = (occ / np.maximum(cnt, 1)).reshape(nh, nw)
+        grid = (frac > threshold).astype(np.uint8)
+        if not np.any(grid == 0):
+            raise ValueError(
+                f"resampling {self.name!r} to {cell_size} m cells (threshold {threshold}) "
+                "leaves no free cell; use a smaller cell size or a higher threshold "
+                "(e.g. 0.5 for a majority rule)"
+            )
+        return OccupancyMap(grid, cell_size=cell_size, origin=self.origin, name=self.name)
+
+    def with_border(self, width: int = 1) -> "OccupancyMap":
+        """Add ``width`` cells of wall around the map, keeping world coordinates fixed."""
+        grid = np.pad(self.grid, width, constant_values=1)
+        x0, y0 = self.origin
+        s = self.cell_size
+        return OccupancyMap(grid, s, (x0 - width * s, y0 - width * s), name=self.name)
+
+    def __repr__(self) -> str:
+        h, w = self.shape
+        return (
+            f"OccupancyMap(name={self.name!r}, shape=({h}, {w}), cell_size={self.cell_size}, "
+            f"origin={self.origin}, free={self.n_free})"
+        )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, OccupancyMap):
+            return NotImplemented
+        return (
+            self.cell_size == other.cell_size
+            and self.origin == other.origin
+            and np.array_equal(self.grid, other.grid)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def to_ascii(self) -> str:
+        """Rows from the top (highest y) down, ``#`` occupied and ``.`` free."""
+        return "\n".join("".join("#" if v else "." for v in row) for row in self.grid[::-1])

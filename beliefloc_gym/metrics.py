@@ -1,0 +1,104 @@
+"""Scoring a belief against the true cell (DESIGN §3, paper eq. 5).
+
+* **cell error**: the expected position ``sum(center(cell) * Bel(cell))`` falls in some cell;
+  the error is the L2 distance between that cell's (row, col) and the true cell's, in cells.
+* **top-k**: the true cell is among the k most probable cells.
+* **log-likelihood**: ``log Bel(true cell)``.
+
+All functions take a single belief ``(H, W)`` or a batch ``(N, H, W)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["as_belief", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy"]
+
+
+def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -> np.ndarray:
+    """Validate and normalize a belief: a finite, non-negative ``shape`` array with positive
+    mass. Returns a float64 copy that sums to 1. Raises TypeError/ValueError otherwise."""
+    try:
+        arr = np.asarray(belief, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(
+            f"{name} must be a numeric array of shape {tuple(shape)}, got {type(belief).__name__}"
+        ) from None
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
+    total = float(arr.sum())
+    if not math.isfinite(total):
+        raise ValueError(f"{name} contains NaN or inf; expected finite probabilities")
+    if arr.min() < 0.0:
+        raise ValueError(f"{name} has negative entries (min {arr.min():.3g}); probabilities must be >= 0")
+    if total <= 0.0:
+        raise ValueError(f"{name} has no mass (all zero); expected a distribution over cells")
+    return arr / total
+
+
+def _normalized(belief: np.ndarray) -> np.ndarray:
+    b = np.asarray(belief, dtype=np.float64)
+    return b / b.sum(axis=(-2, -1), keepdims=True)
+
+
+def expected_cell(belief: np.ndarray) -> np.ndarray:
+    """(row, col) of the cell containing the belief's expected position; ``(..., 2)`` int."""
+    b = _normalized(belief)
+    h, w = b.shape[-2:]
+    er = np.einsum("...ij,i->...", b, np.arange(h) + 0.5)
+    ec = np.einsum("...ij,j->...", b, np.arange(w) + 0.5)
+    return np.stack([np.floor(er), np.floor(ec)], axis=-1).astype(np.int64)
+
+
+def cell_error(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray | float:
+    """Paper eq. 5: L2 distance in cells between the expected-position cell and the truth."""
+    d = expected_cell(belief) - np.asarray(true_cell, dtype=np.int64)
+    err = np.sqrt((d.astype(np.float64) ** 2).sum(axis=-1))
+    return float(err) if np.ndim(err) == 0 else err
+
+
+def _flat_index(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray:
+    w = np.shape(belief)[-1]
+    tc = np.asarray(true_cell, dtype=np.int64)
+    return tc[..., 0] * w + tc[..., 1]
+
+
+def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray | float:
+    """Top-k accuracy: 1 where the true cell is among the ``k`` most probable cells.
+
+    Ties are broken uniformly at random *in expectation*: with ``g`` cells strictly more
+    probable than the true one and ``e`` cells (itself included) as probable, the score is
+    ``clip((k - g) / e, 0, 1)``. So a uniform belief over n cells scores 1/n, not 1.
+    """
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    b = np.asarray(belief, dtype=np.float64)
+    flat = b.reshape(b.shape[:-2] + (-1,))
+    idx = _flat_index(b, true_cell)
+    p_true = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)
+    greater = (flat > p_true).sum(axis=-1)
+    equal = (flat == p_true).sum(axis=-1)
+    score = np.clip((k - greater) / equal, 0.0, 1.0)
+    return float(score) if np.ndim(score) == 0 else score
+
+
+def log_likelihood(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0) -> np.ndarray | float:
+    """``log Bel(true cell)`` of the normalized belief, with the probability clipped at
+    ``floor`` (0 gives ``-inf`` for zero mass)."""
+    flat = _normalized(belief).reshape(np.shape(belief)[:-2] + (-1,))
+    idx = _flat_index(belief, true_cell)
+    p = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)[..., 0]
+    with np.errstate(divide="ignore"):
+        ll = np.log(np.maximum(p, floor))
+    return float(ll) if np.ndim(ll) == 0 else ll
+
+
+def entropy(belief: np.ndarray) -> np.ndarray | float:
+    """Shannon entropy (nats) of the normalized belief."""
+    b = _normalized(belief)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(b > 0, -b * np.log(b), 0.0)
+    h = terms.sum(axis=(-2, -1))
+    return float(h) if np.ndim(h) == 0 else h

@@ -1,0 +1,272 @@
+"""The 2-D world: static walls from the grid in a pymunk space, and a circular robot.
+
+* Static geometry: occupied cells merged into maximal row-runs stacked into rectangles
+  (one pymunk box per rectangle, not per cell), plus four walls around the grid because
+  outside the grid counts as occupied.
+* Robot: a dynamic circle driven by velocity commands; pymunk resolves collisions, so the
+  robot slides along walls instead of passing through them.
+* Odometry: the true displacement in the previous robot frame plus Gaussian noise whose
+  standard deviation grows with the distance travelled and the angle turned.
+* Kidnapping: a continuous collision-free pose in a uniformly chosen free cell, heading
+  uniform in (-pi, pi].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+import pymunk
+
+from .maps.occupancy import OccupancyMap
+
+__all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "relative_motion"]
+
+Pose = tuple[float, float, float]
+
+_ROBOT_GROUP = 1  # shapes in this group are invisible to the robot's own LiDAR
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle (rad) into (-pi, pi]."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def relative_motion(p0: Pose, p1: Pose) -> tuple[float, float, float]:
+    """Displacement from pose p0 to p1 expressed in p0's robot frame: (dx, dy, dtheta)."""
+    c, s = math.cos(p0[2]), math.sin(p0[2])
+    wx, wy = p1[0] - p0[0], p1[1] - p0[1]
+    return (c * wx + s * wy, -s * wx + c * wy, wrap_angle(p1[2] - p0[2]))
+
+
+def merge_rectangles(grid: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Cover the occupied cells with disjoint rectangles ``(row0, row1, col0, col1)``
+    (half-open): runs of each row, merged with identical runs in the rows above."""
+    grid = np.asarray(grid, dtype=np.int8)
+    h, _ = grid.shape
+    rects: list[tuple[int, int, int, int]] = []
+    open_runs: dict[tuple[int, int], int] = {}  # (col0, col1) -> first row
+    for r in range(h + 1):
+        runs: set[tuple[int, int]] = set()
+        if r < h:
+            d = np.diff(np.concatenate(([0], grid[r], [0])))
+            runs = set(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+        for run in list(open_runs):
+            if run not in runs:
+                rects.append((open_runs.pop(run), r, run[0], run[1]))
+        for run in runs:
+            open_runs.setdefault(run, r)
+    return rects
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Odometry noise: Gaussian, standard deviations per unit of motion.
+
+    ``trans_per_m``: std (m) of each of dx, dy per metre travelled;
+    ``rot_per_rad``: std (rad) of dtheta per radian turned;
+    ``rot_per_m``: std (rad) of dtheta per metre travelled.
+    """
+
+    trans_per_m: float = 0.05
+    rot_per_rad: float = 0.05
+    rot_per_m: float = 0.01
+
+    def __post_init__(self) -> None:
+        for k in ("trans_per_m", "rot_per_rad", "rot_per_m"):
+            v = float(getattr(self, k))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"OdometryNoise.{k} must be finite and >= 0, got {v}")
+
+
+@nb.njit(cache=True)
+def _collides(grid, x0, y0, s, px, py, radius):
+    """True when the disc (px, py, radius) overlaps an occupied or outside cell."""
+    h, w = grid.shape
+    c = int(math.floor((px - x0) / s))
+    r = int(math.floor((py - y0) / s))
+    k = int(math.ceil(radius / s))
+    r2 = radius * radius
+    for rr in range(r - k, r + k + 1):
+        for cc in range(c - k, c + k + 1):
+            if 0 <= rr < h and 0 <= cc < w and grid[rr, cc] == 0:
+                continue
+            xa = x0 + cc * s
+            ya = y0 + rr * s
+            dx = max(xa - px, 0.0, px - (xa + s))
+            dy = max(ya - py, 0.0, py - (ya + s))
+            if dx * dx + dy * dy < r2:
+                return True
+    return False
+
+
+@nb.njit(cache=True)
+def _feasible_cells(grid, x0, y0, s, radius, n):
+    """Mask of free cells holding at least one collision-free point of an n x n lattice."""
+    h, w = grid.shape
+    out = np.zeros((h, w), dtype=np.bool_)
+    for r in range(h):
+        for c in range(w):
+            if grid[r, c] != 0:
+                continue
+            found = False
+            for i in range(n):
+                for j in range(n):
+                    px = x0 + (c + (j + 0.5) / n) * s
+                    py = y0 + (r + (i + 0.5) / n) * s
+                    if not _collides(grid, x0, y0, s, px, py, radius):
+                        found = True
+                        break
+                if found:
+                    break
+            out[r, c] = found
+    return out
+
+
+class World:
+    """A pymunk space holding the map's walls and one circular robot.
+
+    Parameters
+    ----------
+    occupancy_map: the static world.
+    robot_radius: robot radius in metres (must leave room in at least one free cell).
+    odometry_noise: noise of the odometry reported by :meth:`drive`.
+    """
+
+    def __init__(self, occupancy_map: OccupancyMap, robot_radius: float,
+                 odometry_noise: OdometryNoise | None = None) -> None:
+        if not math.isfinite(robot_radius) or robot_radius <= 0:
+            raise ValueError(f"robot_radius must be a positive number of metres, got {robot_radius}")
+        self.map = occupancy_map
+        self.robot_radius = float(robot_radius)
+        self.odometry_noise = odometry_noise or OdometryNoise()
+        self._grid = np.ascontiguousarray(occupancy_map.grid)
+        self._x0, self._y0 = occupancy_map.origin
+        self._s = occupancy_map.cell_size
+
+        # Without a single feasible cell there is nowhere to put the robot.
+        n = 1 if robot_radius < 0.5 * self._s else 7
+        self.feasible = _feasible_cells(self._grid, self._x0, self._y0, self._s, self.robot_radius, n)
+        if not self.feasible.any():
+            raise ValueError(
+                f"robot of radius {robot_radius} m fits in no free cell of {occupancy_map.name!r} "
+                f"(cell size {self._s} m); use a smaller robot"
+            )
+        self._feasible_flat = np.flatnonzero(self.feasible.ravel())
+
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.space.collision_slop = 1e-3 * self.robot_radius
+        self._add_walls()
+        self.body = pymunk.Body(1.0, math.inf)
+        self.robot_shape = pymunk.Circle(self.body, self.robot_radius)
+        self.robot_shape.filter = pymunk.ShapeFilter(group=_ROBOT_GROUP)
+        self.robot_shape.friction = 0.0
+        self.space.add(self.body, self.robot_shape)
+        self.lidar_filter = pymunk.ShapeFilter(group=_ROBOT_GROUP)
+        self.n_wall_shapes = len(self.space.shapes) - 1
+
+    # ------------------------------------------------------------------ geometry
+    def _add_walls(self) -> None:
+        s, x0, y0 = self._s, self._x0, self._y0
+        h, w = self._grid.shape
+        boxes = [(x0 + c0 * s, y0 + r0 * s, x0 + c1 * s, y0 + r1 * s)
+                 for r0, r1, c0, c1 in merge_rectangles(self._grid)]
+        t = max(w, h) * s  # thick outer walls: outside the grid is occupied
+        xa, xb, ya, yb = x0, x0 + w * s, y0, y0 + h * s
+        boxes += [(xa - t, ya - t, xb + t, ya), (xa - t, yb, xb + t, yb + t),
+                  (xa - t, ya, xa, yb), (xb, ya, xb + t, yb)]
+        body = self.space.static_body
+        for bx0, by0, bx1, by1 in boxes:
+            shape = pymunk.Poly(body, [(bx0, by0), (bx1, by0), (bx1, by1), (bx0, by1)], radius=0.0)
+            shape.friction = 0.0
+            self.space.add(shape)
+
+    def collides(self, x: float, y: float) -> bool:
+        """True when the robot disc centred at (x, y) would overlap a wall."""
+        return bool(_collides(self._grid, self._x0, self._y0, self._s, float(x), float(y),
+                              self.robot_radius))
+
+    # ------------------------------------------------------------------ pose
+    @property
+    def pose(self) -> Pose:
+        p = self.body.position
+        return (float(p.x), float(p.y), wrap_angle(float(self.body.angle)))
+
+    def set_pose(self, pose: Pose) -> None:
+        """Place the robot (teleport); raises ValueError if the pose is not collision-free."""
+        x, y, th = (float(v) for v in pose)
+        if not all(math.isfinite(v) for v in (x, y, th)):
+            raise ValueError(f"pose must be finite (x, y, theta), got {pose!r}")
+        if self.collides(x, y):
+            raise ValueError(
+                f"pose ({x:.3f}, {y:.3f}) is not collision-free for a robot of radius "
+                f"{self.robot_radius} m in map {self.map.name!r}"
+            )
+        self.body.position = (x, y)
+        self.body.angle = wrap_angle(th)
+        self.body.velocity = (0.0, 0.0)
+        self.body.angular_velocity = 0.0
+        self.space.reindex_shapes_for_body(self.body)
+
+    def sample_pose(self, rng: np.random.Generator) -> Pose:
+        """A collision-free pose in a uniformly drawn feasible free cell (not applied)."""
+        s, x0, y0 = self._s, self._x0, self._y0
+        w = self._grid.shape[1]
+        while True:
+            flat = int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])])
+            r, c = divmod(flat, w)
+            for _ in range(64):
+                x = x0 + (c + rng.random()) * s
+                y = y0 + (r + rng.random()) * s
+                if not self.collides(x, y):
+                    theta = math.pi - 2.0 * math.pi * rng.random()  # (-pi, pi]
+                    return (x, y, theta)
+
+    def kidnap(self, rng: np.random.Generator) -> Pose:
+        """Teleport the robot to a random collision-free pose and return it."""
+        pose = self.sample_pose(rng)
+        self.set_pose(pose)
+        return pose
+
+    # ------------------------------------------------------------------ motion
+    def drive(self, v: float, omega: float, duration: float, rng: np.random.Generator,
+              substeps: int = 10) -> tuple[Pose, np.ndarray]:
+        """Drive with forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s) for
+        ``duration`` seconds, colliding with walls. Returns the new pose and the noisy
+        odometry ``(dx, dy, dtheta)`` in the previous robot frame."""
+        start = self.pose
+        dt = duration / substeps
+        body = self.body
+        for _ in range(substeps):
+            a = body.angle
+            body.velocity = (v * math.cos(a), v * math.sin(a))
+            body.angular_velocity = omega
+            self.space.step(dt)
+        body.velocity = (0.0, 0.0)
+        body.angular_velocity = 0.0
+        end = self.pose
+        return end, self.noisy_odometry(start, end, rng)
+
+    def move(self, turn: float, distance: float, rng: np.random.Generator,
+             substeps: int = 10) -> np.ndarray:
+        """Turn in place by ``turn`` (rad), then drive ``distance`` (m) forward through the
+        physics (stopping at or sliding along walls). Returns the noisy odometry."""
+        start = self.pose
+        self.body.angle = wrap_angle(start[2] + turn)  # a disc turning in place cannot collide
+        _, _ = self.drive(distance, 0.0, 1.0, rng, substeps)
+        return self.noisy_odometry(start, self.pose, rng)
+
+    def noisy_odometry(self, p0: Pose, p1: Pose, rng: np.random.Generator) -> np.ndarray:
+        dx, dy, dth = relative_motion(p0, p1)
+        n = self.odometry_noise
+        dist = math.hypot(dx, dy)
+        st = n.trans_per_m * dist
+        sr = n.rot_per_rad * abs(dth) + n.rot_per_m * dist
+        e = rng.normal(size=3)
+        return np.array([dx + st * e[0], dy + st * e[1], wrap_angle(dth + sr * e[2])], dtype=np.float32)
