@@ -1,0 +1,141 @@
+"""The `Localizer` plugin interface.
+
+A localizer turns LiDAR scans (and optionally odometry) into a *belief*: an ``(H, W)``
+float64 array over the map's cells, non-negative, summing to 1, zero on occupied cells
+(DESIGN §3). Subclasses implement :meth:`_reset` and :meth:`_update`; the public
+:meth:`reset` / :meth:`update` validate inputs and outputs so every plugin gets the same
+clear errors for free.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from beliefloc_gym.lidar import LidarSpec
+from beliefloc_gym.maps import OccupancyMap
+
+__all__ = ["Localizer", "check_scan", "check_odometry", "normalize_belief"]
+
+
+def check_scan(scan: Any, spec: LidarSpec) -> np.ndarray:
+    """A scan as a float64 ``(bins,)`` array, or a clear error (wrong length, NaN/inf,
+    values that are neither -1 nor a range in [0, max_range] m)."""
+    try:
+        arr = np.asarray(scan, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"scan must be a numeric array of shape ({spec.bins},), got {type(scan).__name__}") from None
+    if arr.shape != (spec.bins,):
+        raise ValueError(f"scan must have shape ({spec.bins},) (LidarSpec.bins), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("scan contains NaN or inf; use -1 for bins without a return")
+    bad = (arr != -1.0) & ((arr < 0.0) | (arr > spec.max_range * (1 + 1e-6)))
+    if np.any(bad):
+        raise ValueError(
+            f"scan values must be -1 (no return) or ranges in [0, {spec.max_range}] m; "
+            f"found {arr[bad][:3].tolist()}"
+        )
+    return arr
+
+
+def check_odometry(odometry: Any) -> np.ndarray | None:
+    """Odometry as float64 ``(3,)`` (dx, dy, dθ in the previous robot frame), or None."""
+    if odometry is None:
+        return None
+    try:
+        arr = np.asarray(odometry, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"odometry must be (dx, dy, dtheta), got {type(odometry).__name__}") from None
+    if arr.shape != (3,):
+        raise ValueError(f"odometry must have shape (3,) = (dx, dy, dtheta), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("odometry contains NaN or inf")
+    return arr
+
+
+def normalize_belief(belief: np.ndarray, free_mask: np.ndarray) -> np.ndarray:
+    """Zero the occupied cells and normalize; an all-zero result becomes uniform over free
+    cells (a localizer that rules out everything has no information left)."""
+    b = np.where(free_mask, np.asarray(belief, dtype=np.float64), 0.0)
+    total = b.sum()
+    if not math.isfinite(total) or total <= 0.0:
+        b = free_mask.astype(np.float64)
+        total = b.sum()
+    return b / total
+
+
+class Localizer(ABC):
+    """Base class of every localizer.
+
+    ``reset(occupancy_map, lidar_spec) -> prior`` binds the localizer to a map and sensor
+    and returns the prior belief; ``update(scan, odometry=None) -> belief`` incorporates
+    one scan. With ``odometry=None`` the update is *one-shot*: the belief is computed from
+    the prior and this scan alone. With odometry ``(dx, dy, dθ)`` the localizer *tracks*:
+    it moves its previous belief by the odometry, then applies the scan.
+    """
+
+    name: str = "localizer"
+
+    def __init__(self) -> None:
+        self.map: OccupancyMap | None = None
+        self.spec: LidarSpec | None = None
+        self.belief: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ public API
+    def reset(self, occupancy_map: OccupancyMap, lidar_spec: LidarSpec | dict | None = None) -> np.ndarray:
+        """Bind to ``occupancy_map`` and ``lidar_spec``; returns the ``(H, W)`` prior."""
+        if not isinstance(occupancy_map, OccupancyMap):
+            raise TypeError(f"reset needs an OccupancyMap, got {type(occupancy_map).__name__}")
+        self.map = occupancy_map
+        self.spec = LidarSpec.coerce(lidar_spec)
+        prior = self._reset(occupancy_map, self.spec)
+        self.belief = self._check_output(prior, "prior")
+        return self.belief
+
+    def update(self, scan: Any, odometry: Any = None) -> np.ndarray:
+        """Incorporate one scan (``(bins,)``, -1 = no return) and optional odometry."""
+        if self.map is None or self.spec is None:
+            raise RuntimeError(f"{type(self).__name__}.update called before reset(occupancy_map, lidar_spec)")
+        s = check_scan(scan, self.spec)
+        o = check_odometry(odometry)
+        self.belief = self._check_output(self._update(s, o), "belief")
+        return self.belief
+
+    def update_batch(self, scans: np.ndarray) -> np.ndarray:
+        """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)``. Subclasses with a
+        batched model override this; the default loops over :meth:`update`."""
+        scans = np.asarray(scans, dtype=np.float64)
+        if scans.ndim != 2:
+            raise ValueError(f"scans must have shape (N, bins), got {scans.shape}")
+        return np.stack([self.update(s) for s in scans])
+
+    @property
+    def belief_full(self) -> np.ndarray | None:
+        """Richer internal state (e.g. ``(K, H, W)`` over headings) when the localizer has one."""
+        return None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+    # ------------------------------------------------------------------ to implement
+    @abstractmethod
+    def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
+        """Return the prior ``(H, W)`` (unnormalized is fine)."""
+
+    @abstractmethod
+    def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
+        """Return the new ``(H, W)`` belief (unnormalized is fine)."""
+
+    # ------------------------------------------------------------------ helpers
+    def _check_output(self, belief: Any, what: str) -> np.ndarray:
+        assert self.map is not None
+        b = np.asarray(belief, dtype=np.float64)
+        if b.shape != self.map.shape:
+            raise ValueError(f"{type(self).__name__} returned a {what} of shape {b.shape}; "
+                             f"the map is {self.map.shape}")
+        if np.any(np.isnan(b)) or np.any(b < 0):
+            raise ValueError(f"{type(self).__name__} returned a {what} with NaN or negative values")
+        return normalize_belief(b, self.map.free_mask)

@@ -1,0 +1,30 @@
+"""The reference localizer: a uniform belief over the free cells, whatever it sees."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from beliefloc_gym.lidar import LidarSpec
+from beliefloc_gym.maps import OccupancyMap
+
+from .base import Localizer
+
+__all__ = ["UniformLocalizer"]
+
+
+class UniformLocalizer(Localizer):
+    """Ignores scans and odometry; any localizer worth using must beat it."""
+
+    name = "uniform"
+
+    def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
+        return occupancy_map.free_mask.astype(np.float64)
+
+    def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
+        assert self.map is not None
+        return self.map.free_mask.astype(np.float64)
+
+    def update_batch(self, scans: np.ndarray) -> np.ndarray:
+        assert self.map is not None
+        n = np.asarray(scans).shape[0]
+        return np.broadcast_to(self.belief, (n,) + self.map.shape).copy()
