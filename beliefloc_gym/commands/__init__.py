@@ -1,0 +1,1 @@
+"""Sub-commands of the ``beliefloc`` CLI (see :mod:`beliefloc_gym.cli`)."""

@@ -1,0 +1,65 @@
+"""``beliefloc demo``: a short GridLidarLoc-v0 episode rendered to PNG frames.
+
+The robot is kidnapped to a new pose each step (the paper's setting) unless
+``--motion random_walk``; the frames show the map, the robot with its heading, the
+LiDAR returns and, from the second frame on, the belief the chosen localizer answered
+for the previous scan.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--map", default="paper-10x10", help="built-in name or map file (default: paper-10x10)")
+    p.add_argument("--steps", type=int, default=8, help="number of env steps (default: 8)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
+    p.add_argument("--motion", default="teleport", choices=["teleport", "random_walk"])
+    p.add_argument("--localizer", default="uniform", help="registry name of the localizer (default: uniform)")
+    p.add_argument("--out", default="beliefloc_demo", help="output folder (default: ./beliefloc_demo)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+    from PIL import Image
+    from tqdm import tqdm
+
+    import beliefloc_gym  # noqa: F401  (registers the env ids)
+    import localizers
+
+    if args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = gym.make("GridLidarLoc-v0", map=args.map, motion=args.motion, render_mode="rgb_array")
+    loc = localizers.make(args.localizer)
+    obs, info = env.reset(seed=args.seed)
+    base = env.unwrapped
+    loc.reset(base.occupancy_map, base.lidar)
+    odom = None
+    errors = []
+    for t in tqdm(range(args.steps), desc="demo", unit="step"):
+        _save(Image.fromarray(env.render()), out / f"frame_{t:03d}.png")
+        belief = loc.update(obs["scan"], odom)
+        obs, reward, terminated, truncated, info = env.step(belief)
+        errors.append(info["cell_error"])
+        odom = obs["odometry"] if args.motion == "random_walk" else None
+        if terminated or truncated:
+            break
+    _save(Image.fromarray(env.render()), out / f"frame_{len(errors):03d}.png")
+    env.close()
+    print(f"{len(errors) + 1} frames written to {out.resolve()}")
+    print(f"localizer {loc.name!r}: mean cell error {sum(errors) / len(errors):.2f} cells over {len(errors)} steps")
+    return 0
+
+
+def _save(img, path: Path) -> None:
+    """Write atomically: a reader never sees half a PNG."""
+    tmp = path.with_name(path.name + ".tmp")
+    img.save(tmp, format="PNG")
+    os.replace(tmp, path)
