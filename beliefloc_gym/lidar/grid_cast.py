@@ -15,7 +15,7 @@ import numpy as np
 
 from ..maps.occupancy import OccupancyMap
 
-__all__ = ["GridRaycaster", "cast_ray", "cast_rays", "cast_poses", "bin_ranges"]
+__all__ = ["GridRaycaster", "cast_ray", "cast_rays", "cast_fan", "cast_poses", "bin_ranges"]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -30,34 +30,28 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
     r = int(math.floor((py - y0) / s))
     if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
         return 0.0
+    # t* = distance to the next vertical / horizontal boundary; d* = distance between them.
     if dx > 0.0:
-        sc = 1
-        tx = (x0 + (c + 1) * s - px) / dx
+        sc, tx, ddx = 1, (x0 + (c + 1) * s - px) / dx, s / dx
     elif dx < 0.0:
-        sc = -1
-        tx = (x0 + c * s - px) / dx
+        sc, tx, ddx = -1, (x0 + c * s - px) / dx, -s / dx
     else:
-        sc = 0
-        tx = math.inf
+        sc, tx, ddx = 0, math.inf, math.inf
     if dy > 0.0:
-        sr = 1
-        ty = (y0 + (r + 1) * s - py) / dy
+        sr, ty, ddy = 1, (y0 + (r + 1) * s - py) / dy, s / dy
     elif dy < 0.0:
-        sr = -1
-        ty = (y0 + r * s - py) / dy
+        sr, ty, ddy = -1, (y0 + r * s - py) / dy, -s / dy
     else:
-        sr = 0
-        ty = math.inf
+        sr, ty, ddy = 0, math.inf, math.inf
     while True:
         if tx <= ty:
             t = tx
             c += sc
-            # Boundaries are recomputed from the index so error does not accumulate.
-            tx = (x0 + (c + (1 if sc > 0 else 0)) * s - px) / dx
+            tx += ddx
         else:
             t = ty
             r += sr
-            ty = (y0 + (r + (1 if sr > 0 else 0)) * s - py) / dy
+            ty += ddy
         if t > max_range:
             return math.inf
         if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
@@ -74,12 +68,24 @@ def cast_rays(grid, x0, y0, s, px, py, angles, max_range, out):
 
 
 @nb.njit(cache=True, nogil=True)
+def cast_fan(grid, x0, y0, s, px, py, ct, st, ca, sa, max_range, out):
+    """Cast a fan of rays with robot-relative directions (ca, sa) = (cos, sin) from a robot
+    at (px, py) with heading (ct, st) = (cos θ, sin θ)."""
+    for j in range(ca.shape[0]):
+        out[j] = cast_ray(grid, x0, y0, s, px, py, ct * ca[j] - st * sa[j], st * ca[j] + ct * sa[j],
+                          max_range)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
 def cast_poses(grid, x0, y0, s, xs, ys, thetas, rel_angles, max_range, out):
     """Ranges for N poses x R robot-relative angles into ``out`` of shape (N, R)."""
+    ca = np.cos(rel_angles)
+    sa = np.sin(rel_angles)
     for i in range(xs.shape[0]):
-        for j in range(rel_angles.shape[0]):
-            a = thetas[i] + rel_angles[j]
-            out[i, j] = cast_ray(grid, x0, y0, s, xs[i], ys[i], math.cos(a), math.sin(a), max_range)
+        # Rotate the fixed ray fan instead of calling cos/sin per ray.
+        cast_fan(grid, x0, y0, s, xs[i], ys[i], math.cos(thetas[i]), math.sin(thetas[i]),
+                 ca, sa, max_range, out[i])
     return out
 
 
@@ -122,6 +128,14 @@ class GridRaycaster:
         out = np.empty(angles.shape[0])
         return cast_rays(self._grid, self._x0, self._y0, self._s, float(x), float(y), angles,
                          float(max_range), out)
+
+    def cast_fan(self, x: float, y: float, theta: float, cos_rel: np.ndarray, sin_rel: np.ndarray,
+                 max_range: float) -> np.ndarray:
+        """Ranges for a robot at (x, y, theta) and rays with robot-relative direction
+        cosines/sines ``cos_rel``/``sin_rel`` (contiguous float64); the sensor's fast path."""
+        out = np.empty(cos_rel.shape[0])
+        return cast_fan(self._grid, self._x0, self._y0, self._s, float(x), float(y),
+                        math.cos(theta), math.sin(theta), cos_rel, sin_rel, float(max_range), out)
 
     def cast_poses(self, poses: np.ndarray, rel_angles: np.ndarray, max_range: float) -> np.ndarray:
         """Ranges for ``(N, 3)`` poses (x, y, theta) x robot-relative angles -> ``(N, R)``."""

@@ -26,12 +26,22 @@ class PymunkRaycaster:
     def cast(self, x: float, y: float, angles: np.ndarray, max_range: float) -> np.ndarray:
         """Ranges (m) from (x, y) along world-frame ``angles``; ``inf`` = no hit within range."""
         angles = np.asarray(angles, dtype=np.float64)
-        out = np.full(angles.shape[0], math.inf)
-        start = (float(x), float(y))
+        return self._cast_dirs(x, y, np.cos(angles), np.sin(angles), max_range)
+
+    def cast_fan(self, x: float, y: float, theta: float, cos_rel: np.ndarray, sin_rel: np.ndarray,
+                 max_range: float) -> np.ndarray:
+        """Ranges for a robot at (x, y, theta) and rays with robot-relative direction
+        cosines/sines (same directions, to the last bit, as the grid backend's)."""
+        ct, st = math.cos(theta), math.sin(theta)
+        return self._cast_dirs(x, y, ct * cos_rel - st * sin_rel, st * cos_rel + ct * sin_rel, max_range)
+
+    def _cast_dirs(self, x: float, y: float, dx: np.ndarray, dy: np.ndarray, max_range: float) -> np.ndarray:
+        x, y = float(x), float(y)
+        out = np.full(dx.shape[0], math.inf)
         query = self.space.segment_query_first
         flt = self.shape_filter
-        for j, (c, s) in enumerate(zip(np.cos(angles).tolist(), np.sin(angles).tolist())):
-            hit = query(start, (x + max_range * c, y + max_range * s), 0.0, flt)
+        for j, (c, s) in enumerate(zip(dx.tolist(), dy.tolist())):
+            hit = query((x, y), (x + max_range * c, y + max_range * s), 0.0, flt)
             if hit is not None:
                 out[j] = hit.alpha * max_range
         return out

@@ -24,6 +24,9 @@ class Raycaster(Protocol):
 
     def cast(self, x: float, y: float, angles: np.ndarray, max_range: float) -> np.ndarray: ...
 
+    def cast_fan(self, x: float, y: float, theta: float, cos_rel: np.ndarray, sin_rel: np.ndarray,
+                 max_range: float) -> np.ndarray: ...
+
     def cast_poses(self, poses: np.ndarray, rel_angles: np.ndarray, max_range: float) -> np.ndarray: ...
 
 
@@ -61,6 +64,7 @@ class LidarSensor:
         self.spec = spec
         self.raycaster = raycaster
         self._rel = spec.ray_angles()
+        self._cos, self._sin = np.cos(self._rel), np.sin(self._rel)
         self._bin_idx = np.ascontiguousarray(spec.bin_of(self._rel))
 
     def ranges(self, pose: tuple[float, float, float], rng: np.random.Generator | None = None
@@ -68,10 +72,11 @@ class LidarSensor:
         """Per-ray measured ranges (m, ``inf`` = none) and their robot-relative angles."""
         spec = self.spec
         x, y, theta = pose
-        rel = self._rel
+        rel, cos, sin = self._rel, self._cos, self._sin
         if spec.angle_jitter > 0.0:
             rel = rel + _rng(rng).normal(0.0, spec.angle_jitter, rel.shape[0])
-        r = self.raycaster.cast(x, y, theta + rel, spec.max_range)
+            cos, sin = np.cos(rel), np.sin(rel)
+        r = self.raycaster.cast_fan(x, y, theta, cos, sin, spec.max_range)
         if spec.noise_std > 0.0:
             r = r + _rng(rng).normal(0.0, spec.noise_std, r.shape[0])
         if spec.dropout > 0.0:
