@@ -19,8 +19,9 @@ _WALL = np.array([45, 45, 55], np.uint8)
 
 
 def _heat(v: np.ndarray) -> np.ndarray:
-    """Map [0, 1] to a white -> orange -> dark red ramp (reads well on a white map)."""
-    stops = np.array([[245, 245, 245], [253, 174, 97], [215, 48, 39], [103, 0, 13]], np.float64)
+    """Map [0, 1] to a white -> yellow -> orange -> red ramp (reads well on a white map and
+    keeps the dark-grey walls distinct even where the belief peaks)."""
+    stops = np.array([[245, 245, 245], [254, 224, 139], [253, 141, 60], [215, 48, 39]], np.float64)
     x = np.clip(v, 0.0, 1.0) * (len(stops) - 1)
     i = np.minimum(x.astype(int), len(stops) - 2)
     f = (x - i)[..., None]

@@ -1,0 +1,191 @@
+"""The Localizer plugin API: base-class validation, registry, entry points, module:Class."""
+
+import sys
+import textwrap
+from importlib.metadata import EntryPoint
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import localizers
+from beliefloc_gym import LidarSpec, OccupancyMap, builtin_map
+from localizers import registry
+
+
+class Peaked(localizers.Localizer):
+    """Puts all mass on one fixed cell (to test normalization and scoring)."""
+
+    name = "peaked"
+
+    def __init__(self, cell=(1, 1)):
+        super().__init__()
+        self.cell = cell
+
+    def _reset(self, occupancy_map, spec):
+        return np.ones(occupancy_map.shape)
+
+    def _update(self, scan, odometry):
+        b = np.zeros(self.map.shape)
+        b[self.cell] = 5.0
+        return b
+
+
+@pytest.fixture
+def m():
+    return builtin_map("paper-10x10")
+
+
+def test_uniform_prior_and_update_are_normalized_and_zero_on_walls(m):
+    loc = localizers.make("uniform")
+    prior = loc.reset(m, LidarSpec())
+    assert prior.shape == m.shape
+    assert prior.sum() == pytest.approx(1.0)
+    assert np.all(prior[m.grid == 1] == 0)
+    np.testing.assert_allclose(prior[m.free_mask], 1.0 / m.n_free)
+    b = loc.update(np.full(720, -1.0, np.float32))
+    np.testing.assert_array_equal(b, prior)
+    batch = loc.update_batch(np.full((3, 720), -1.0))
+    assert batch.shape == (3,) + m.shape
+    np.testing.assert_allclose(batch.sum(axis=(1, 2)), 1.0)
+
+
+def test_base_normalizes_and_masks_the_subclass_output(m):
+    loc = Peaked(cell=(1, 1))
+    loc.reset(m, None)
+    b = loc.update(np.full(720, -1.0))
+    assert b[1, 1] == pytest.approx(1.0) and b.sum() == pytest.approx(1.0)
+    wall = Peaked(cell=(0, 0))  # all mass on a wall: nothing left -> uniform over free cells
+    wall.reset(m, None)
+    np.testing.assert_allclose(wall.update(np.full(720, -1.0))[m.free_mask], 1.0 / m.n_free)
+
+
+@pytest.mark.parametrize(
+    "scan, match",
+    [
+        (np.zeros(719), r"shape \(720,\)"),
+        (np.full(720, np.nan), "NaN or inf"),
+        (np.full(720, np.inf), "NaN or inf"),
+        (np.full(720, -3.0), "-1 \\(no return\\)"),
+        (np.full(720, 11.0), "ranges in"),
+        ("not a scan", "numeric array"),
+    ],
+)
+def test_bad_scans_raise(m, scan, match):
+    loc = localizers.make("uniform")
+    loc.reset(m, LidarSpec())
+    with pytest.raises((ValueError, TypeError), match=match):
+        loc.update(scan)
+
+
+@pytest.mark.parametrize("odom", [np.zeros(2), np.zeros((3, 1)), [0.0, np.nan, 0.0]])
+def test_bad_odometry_raises(m, odom):
+    loc = localizers.make("uniform")
+    loc.reset(m, LidarSpec())
+    with pytest.raises(ValueError, match="odometry"):
+        loc.update(np.full(720, -1.0), odometry=odom)
+
+
+def test_update_before_reset_and_bad_reset():
+    loc = localizers.make("uniform")
+    with pytest.raises(RuntimeError, match="before reset"):
+        loc.update(np.full(720, -1.0))
+    with pytest.raises(TypeError, match="OccupancyMap"):
+        loc.reset(np.zeros((3, 3)), LidarSpec())
+
+
+def test_wrong_output_shape_is_caught(m):
+    class Broken(Peaked):
+        def _update(self, scan, odometry):
+            return np.ones((2, 2))
+
+    loc = Broken()
+    loc.reset(m, None)
+    with pytest.raises(ValueError, match="shape"):
+        loc.update(np.full(720, -1.0))
+
+
+def test_register_make_available_and_duplicates():
+    localizers.register("test-peaked", Peaked, overwrite=True)
+    assert "test-peaked" in localizers.available()
+    loc = localizers.make("test-peaked", cell=(2, 3))
+    assert isinstance(loc, Peaked) and loc.cell == (2, 3)
+    with pytest.raises(ValueError, match="already registered"):
+        localizers.register("test-peaked", Peaked)
+    with pytest.raises(TypeError):
+        localizers.register("bad", 42)
+
+
+def test_unknown_name_lists_the_available_ones():
+    with pytest.raises(ValueError, match="unknown localizer 'no-such'.*uniform"):
+        localizers.make("no-such")
+
+
+def test_factory_must_build_a_localizer():
+    localizers.register("test-not-a-loc", lambda: object(), overwrite=True)
+    with pytest.raises(TypeError, match="not a localizers.Localizer"):
+        localizers.make("test-not-a-loc")
+
+
+def test_module_colon_class_path(tmp_path, monkeypatch, m):
+    (tmp_path / "my_plugin_mod.py").write_text(textwrap.dedent("""
+        import numpy as np
+        import localizers
+
+        class Mine(localizers.Localizer):
+            name = "mine"
+            def _reset(self, occupancy_map, spec):
+                return occupancy_map.free_mask.astype(float)
+            def _update(self, scan, odometry):
+                return self.map.free_mask.astype(float)
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    loc = localizers.make("my_plugin_mod:Mine")
+    assert loc.name == "mine"
+    assert loc.reset(m, None).sum() == pytest.approx(1.0)
+    with pytest.raises(ImportError, match="my_plugin_mod:Nope"):
+        localizers.make("my_plugin_mod:Nope")
+    sys.modules.pop("my_plugin_mod", None)
+
+
+def test_entry_point_plugins_load_lazily_and_failures_name_the_plugin(monkeypatch, tmp_path, m):
+    (tmp_path / "good_ep_plugin.py").write_text(textwrap.dedent("""
+        import localizers
+        LOADED = True
+        class Good(localizers.Localizer):
+            name = "good"
+            def _reset(self, occupancy_map, spec):
+                return occupancy_map.free_mask.astype(float)
+            def _update(self, scan, odometry):
+                return self.map.free_mask.astype(float)
+    """))
+    (tmp_path / "broken_ep_plugin.py").write_text("raise RuntimeError('boom at import')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    eps = {
+        "good-ep": EntryPoint("good-ep", "good_ep_plugin:Good", registry.ENTRY_POINT_GROUP),
+        "broken-ep": EntryPoint("broken-ep", "broken_ep_plugin:X", registry.ENTRY_POINT_GROUP),
+    }
+    monkeypatch.setattr(registry, "_entry_points", lambda: eps)
+    assert {"good-ep", "broken-ep"} <= set(localizers.available())
+    assert "good_ep_plugin" not in sys.modules  # listing does not import
+    assert localizers.make("good-ep").name == "good"
+    with pytest.raises(ImportError, match="plugin 'broken-ep'.*boom at import"):
+        localizers.make("broken-ep")
+    for mod in ("good_ep_plugin", "broken_ep_plugin"):
+        sys.modules.pop(mod, None)
+    registry._REGISTERED.pop("good-ep", None)
+
+
+def test_scoring_a_localizer_on_the_env():
+    env = gym.make("GridLidarLoc-v0")
+    obs, info = env.reset(seed=1)
+    loc = localizers.make("uniform")
+    loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
+    obs, reward, *_ , info = env.step(loc.update(obs["scan"]))
+    assert reward == pytest.approx(np.log(1.0 / env.unwrapped.occupancy_map.n_free))
+
+
+def test_tiny_map_roundtrip():
+    m = OccupancyMap(np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]]), cell_size=1.0)
+    loc = localizers.make("uniform")
+    assert loc.reset(m, LidarSpec(bins=8, max_range=2.0))[1, 1] == 1.0
