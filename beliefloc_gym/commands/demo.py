@@ -9,8 +9,9 @@ for the previous scan.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
+
+from ..atomic import atomic_write
 
 __all__ = ["add_arguments", "run"]
 
@@ -59,7 +60,4 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _save(img, path: Path) -> None:
-    """Write atomically: a reader never sees half a PNG."""
-    tmp = path.with_name(path.name + ".tmp")
-    img.save(tmp, format="PNG")
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: img.save(f, format="PNG"))

@@ -1,0 +1,170 @@
+"""Run localizers over an :class:`Episode` and score every belief.
+
+Each localizer is reset on the episode's map and LiDAR spec, then fed the scans in
+order: **one-shot** (``tracking=False``) calls ``update(scan)`` so each belief comes from
+its scan alone; **tracking** passes the episode's odometry from the second scan on. Only
+the ``update`` call is timed, so "updates per second" is the localizer's own speed and
+the harness' overhead can be measured separately (``overhead_fraction``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping
+
+import numpy as np
+
+from ..metrics import cell_error, entropy, log_likelihood, top_k
+from .episodes import Episode
+
+__all__ = ["LocalizerRun", "run_localizer", "parse_localizer_spec", "build_localizer", "LL_FLOOR"]
+
+LL_FLOOR = 1e-12
+"""Probability floor for the mean log-likelihood, so one zero-mass answer cannot make the
+mean -inf (it contributes log(1e-12) ≈ -27.6 instead)."""
+
+
+@dataclass
+class LocalizerRun:
+    """Per-step scores of one localizer on one episode."""
+
+    label: str
+    cell_error: np.ndarray
+    top1: np.ndarray
+    top5: np.ndarray
+    log_likelihood: np.ndarray
+    entropy: np.ndarray
+    update_seconds: np.ndarray
+    wall_seconds: float
+    tracking: bool
+    beliefs: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, float]:
+        """Aggregates: mean/median cell error, top-1/top-5, mean log-likelihood, entropy,
+        updates per second and the harness overhead fraction."""
+        upd = float(self.update_seconds.sum())
+        return {
+            "n": int(self.cell_error.size),
+            "mean_cell_error": float(self.cell_error.mean()),
+            "median_cell_error": float(np.median(self.cell_error)),
+            "top1": float(self.top1.mean()),
+            "top5": float(self.top5.mean()),
+            "mean_log_likelihood": float(self.log_likelihood.mean()),
+            "mean_entropy": float(self.entropy.mean()),
+            "updates_per_second": float(self.cell_error.size / upd) if upd > 0 else float("inf"),
+            "ms_per_update": 1e3 * upd / max(1, self.cell_error.size),
+            "overhead_fraction": max(0.0, (self.wall_seconds - upd) / upd) if upd > 0 else 0.0,
+        }
+
+    PER_STEP = ("cell_error", "top1", "top5", "log_likelihood", "entropy", "update_seconds")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"label": self.label, "tracking": self.tracking, "wall_seconds": self.wall_seconds,
+                "summary": self.summary(),
+                "per_step": {k: getattr(self, k).tolist() for k in self.PER_STEP}}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "LocalizerRun":
+        """Inverse of :meth:`to_json` (kept beliefs are not stored)."""
+        try:
+            per = d["per_step"]
+            return cls(label=str(d["label"]), tracking=bool(d["tracking"]),
+                       wall_seconds=float(d["wall_seconds"]),
+                       **{k: np.asarray(per[k], dtype=np.float64) for k in cls.PER_STEP})
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"not a saved LocalizerRun (missing {exc})") from None
+
+
+def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None, tracking: bool = False,
+                  keep: Iterable[int] = (), progress: bool = True) -> LocalizerRun:
+    """Feed ``episode`` to ``localizer`` and score each belief against the true cell.
+    ``keep`` lists step indices whose beliefs are kept (for figures)."""
+    from tqdm import tqdm
+
+    label = label or getattr(localizer, "name", type(localizer).__name__)
+    keep = set(int(k) for k in keep)
+    n = len(episode)
+    out = {k: np.empty(n) for k in ("cell_error", "top1", "top5", "log_likelihood", "entropy",
+                                    "update_seconds")}
+    beliefs: dict[int, np.ndarray] = {}
+    t_start = time.perf_counter()
+    localizer.reset(episode.map, episode.spec)
+    clock = time.perf_counter
+    for i in tqdm(range(n), desc=label, unit="scan", disable=not progress, leave=False):
+        odom = episode.odometry[i] if (tracking and i > 0) else None
+        t0 = clock()
+        belief = localizer.update(episode.scans[i], odom)
+        out["update_seconds"][i] = clock() - t0
+        cell = episode.cells[i]
+        out["cell_error"][i] = cell_error(belief, cell)
+        out["top1"][i] = top_k(belief, cell, 1)
+        out["top5"][i] = top_k(belief, cell, 5)
+        out["log_likelihood"][i] = log_likelihood(belief, cell, floor=LL_FLOOR)
+        out["entropy"][i] = entropy(belief)
+        if i in keep:
+            beliefs[i] = np.array(belief, dtype=np.float64)
+    wall = time.perf_counter() - t_start
+    return LocalizerRun(label=label, wall_seconds=wall, tracking=tracking, beliefs=beliefs, **out)
+
+
+def _parse_value(text: str) -> Any:
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def parse_localizer_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"markov[mode=beam,headings=16]"`` -> ``("markov", {"mode": "beam", "headings": 16})``.
+
+    The name may be a registry name or a ``module:Class`` path; values are parsed as YAML
+    scalars (numbers, booleans, strings)."""
+    spec = spec.strip()
+    if not spec:
+        raise ValueError("empty localizer spec")
+    name, kwargs = spec, {}
+    if spec.endswith("]"):
+        if "[" not in spec:
+            raise ValueError(f"localizer spec {spec!r}: ']' without '['")
+        name, _, args = spec[:-1].partition("[")
+        for item in filter(None, (a.strip() for a in args.split(","))):
+            key, eq, value = item.partition("=")
+            if not eq or not key.strip():
+                raise ValueError(f"localizer spec {spec!r}: expected key=value, got {item!r}")
+            kwargs[key.strip()] = _parse_value(value.strip())
+    elif "[" in spec:
+        raise ValueError(f"localizer spec {spec!r}: '[' without a closing ']'")
+    return name.strip(), kwargs
+
+
+def build_localizer(spec: "str | Any", make: Callable[..., Any] | None = None) -> tuple[str, Any]:
+    """A ``(label, localizer)`` pair from a spec string (see :func:`parse_localizer_spec`)
+    or an already-built localizer."""
+    if not isinstance(spec, str):
+        return getattr(spec, "name", type(spec).__name__), spec
+    if make is None:
+        import localizers
+
+        make = localizers.make
+    name, kwargs = parse_localizer_spec(spec)
+    return spec, make(name, **kwargs)
+
+
+def run_all(localizers: "Mapping[str, Any] | Iterable[Any]", episode: Episode, *, tracking: bool = False,
+            keep: Iterable[int] = (), progress: bool = True,
+            on_done: Callable[[LocalizerRun], None] | None = None) -> dict[str, LocalizerRun]:
+    """:func:`run_localizer` for several localizers (a label -> localizer mapping, or specs);
+    ``on_done`` is called after each one (e.g. to save partial results)."""
+    items = (list(localizers.items()) if isinstance(localizers, Mapping)
+             else [build_localizer(s) for s in localizers])
+    runs: dict[str, LocalizerRun] = {}
+    keep = list(keep)
+    for label, loc in items:
+        run = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep, progress=progress)
+        runs[label] = run
+        if on_done is not None:
+            on_done(run)
+    return runs
