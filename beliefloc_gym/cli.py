@@ -12,6 +12,7 @@ import sys
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("beliefloc_gym.commands.demo", "run a short GridLidarLoc-v0 episode and write PNG frames"),
+    "evaluate": ("beliefloc_gym.commands.evaluate", "score localizers on a map (oneshot / trajectory / dataset)"),
 }
 
 
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv[1:])
         try:
             return int(module.run(args) or 0)
-        except (ValueError, TypeError, FileNotFoundError) as exc:
+        except (ValueError, TypeError, ImportError, FileNotFoundError) as exc:
             print(f"beliefloc {name}: error: {exc}", file=sys.stderr)
             return 2
     parser = build_parser()

@@ -1,0 +1,164 @@
+"""External data: episodes from files, including raw point clouds from other simulators
+or real robots.
+
+**Point-cloud file** (``.npz``, no pickles), one entry per scan i = 0..N-1:
+
+| key      | shape / dtype    | meaning                                                          |
+|----------|------------------|------------------------------------------------------------------|
+| `points` | (P, 2) float64   | all returns, concatenated, in the **robot frame** (x forward, y left, m) |
+| `counts` | (N,) int64       | number of returns of each scan (0 = the scan saw nothing)        |
+| `poses`  | (N, 3) float64   | true pose (x, y, θ) in the map's world frame (m, rad, CCW from +x) |
+| `odometry` | (N, 3), optional | motion since the previous scan in its robot frame            |
+
+Scans are binned with :func:`beliefloc_gym.scan_from_points`, exactly like the simulator's.
+:func:`convert_airsim` writes this format from the paper's original AirSim layout.
+Datasets written by ``beliefloc collect`` are read too (their map must be the one given).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..atomic import atomic_write
+from ..lidar import LidarSpec, scan_from_points
+from ..maps import OccupancyMap
+from .episodes import Episode
+
+__all__ = ["save_point_clouds", "load_point_clouds", "convert_airsim", "load_episode"]
+
+
+def save_point_clouds(path: "str | Path", clouds: Sequence[np.ndarray], poses: np.ndarray,
+                      odometry: np.ndarray | None = None) -> Path:
+    """Write ``clouds`` (a list of ``(n_i, 2)`` robot-frame arrays) and ``poses`` ``(N, 3)``."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] != len(clouds):
+        raise ValueError(f"poses must have shape ({len(clouds)}, 3), got {poses.shape}")
+    arrays = []
+    for i, c in enumerate(clouds):
+        c = np.asarray(c, dtype=np.float64).reshape(-1, 2) if np.size(c) else np.zeros((0, 2))
+        if c.ndim != 2 or c.shape[1] != 2:
+            raise ValueError(f"cloud {i} must have shape (n, 2), got {np.shape(c)}")
+        arrays.append(c)
+    data = {"points": np.concatenate(arrays) if arrays else np.zeros((0, 2)),
+            "counts": np.array([len(a) for a in arrays], np.int64), "poses": poses}
+    if odometry is not None:
+        data["odometry"] = np.asarray(odometry, dtype=np.float64)
+
+    def write(f) -> None:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **data)
+        f.write(buf.getvalue())
+
+    return atomic_write(path, write)
+
+
+def load_point_clouds(path: "str | Path") -> tuple[list[np.ndarray], np.ndarray, np.ndarray | None]:
+    """Read a point-cloud file: (clouds, poses, odometry or None), validated."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            files = set(z.files)
+            missing = {"points", "counts", "poses"} - files
+            if missing:
+                raise ValueError(f"{path}: not a point-cloud file, missing {sorted(missing)} "
+                                 "(expected points (P, 2), counts (N,), poses (N, 3))")
+            points, counts, poses = z["points"], z["counts"], z["poses"]
+            odom = z["odometry"] if "odometry" in files else None
+    except (OSError, EOFError) as exc:
+        raise ValueError(f"cannot read {path} as .npz: {exc}") from exc
+    n = counts.shape[0] if counts.ndim == 1 else -1
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"{path}: points must have shape (P, 2), got {points.shape}")
+    if n < 0 or counts.sum() != points.shape[0] or np.any(counts < 0):
+        raise ValueError(f"{path}: counts must be (N,) non-negative and sum to {points.shape[0]} points")
+    if poses.shape != (n, 3):
+        raise ValueError(f"{path}: poses must have shape ({n}, 3), got {poses.shape}")
+    if odom is not None and odom.shape != (n, 3):
+        raise ValueError(f"{path}: odometry must have shape ({n}, 3), got {odom.shape}")
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(poses))):
+        raise ValueError(f"{path}: points/poses contain NaN or inf")
+    clouds = np.split(points, np.cumsum(counts)[:-1]) if n else []
+    return clouds, poses, odom
+
+
+def convert_airsim(clouds: Sequence[np.ndarray], poses_ned: np.ndarray, path: "str | Path",
+                   origin: tuple[float, float] = (0.0, 0.0)) -> Path:
+    """Convert the paper's AirSim recordings to a point-cloud file.
+
+    AirSim gives each scan as an ``(n_i, 2)`` array in the vehicle frame with x forward and
+    **y right**, and poses ``(x, y, yaw)`` in an NED world frame (x north, y east, yaw
+    clockwise from north). This package uses x forward / y left in the robot frame and an
+    ENU-like world frame (x east, y north, θ counter-clockwise from +x), so
+    ``y_left = -y_right``, ``x_world = y_ned - origin_x``, ``y_world = x_ned - origin_y`` and
+    ``θ = π/2 - yaw``. ``origin`` is the NED->map offset in metres (the map's lower-left
+    corner, expressed as (east, north)).
+    """
+    poses_ned = np.asarray(poses_ned, dtype=np.float64)
+    if poses_ned.ndim != 2 or poses_ned.shape[1] != 3:
+        raise ValueError(f"poses_ned must have shape (N, 3) = (x, y, yaw), got {poses_ned.shape}")
+    if len(clouds) != poses_ned.shape[0]:
+        raise ValueError(f"{len(clouds)} clouds but {poses_ned.shape[0]} poses")
+    ours = [np.column_stack([c[:, 0], -c[:, 1]]) if np.size(c) else np.zeros((0, 2))
+            for c in (np.asarray(c, dtype=np.float64).reshape(-1, 2) for c in clouds)]
+    theta = np.angle(np.exp(1j * (math.pi / 2 - poses_ned[:, 2])))  # wrap to (-pi, pi]
+    poses = np.column_stack([poses_ned[:, 1] - origin[0], poses_ned[:, 0] - origin[1], theta])
+    return save_point_clouds(path, ours, poses)
+
+
+def load_episode(path: "str | Path", occupancy_map: OccupancyMap, spec: LidarSpec | None = None) -> Episode:
+    """An :class:`Episode` from a point-cloud file or a ``beliefloc collect`` dataset, on
+    ``occupancy_map``; poses that fall outside the map or in walls are a clear error."""
+    spec = LidarSpec.coerce(spec)
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"dataset {path} does not exist")
+    if path.suffix == ".npz" and _is_point_cloud_file(path):
+        clouds, poses, odom = load_point_clouds(path)
+        scans = (np.stack([scan_from_points(c, spec) for c in clouds]) if clouds
+                 else np.zeros((0, spec.bins), np.float32))
+        protocol = "dataset:pointclouds"
+    else:
+        scans, poses, spec, odom = _load_collected(path, occupancy_map, spec)
+        protocol = "dataset"
+    if len(poses) == 0:
+        raise ValueError(f"{path} holds no samples")
+    cells = occupancy_map.cells_of(poses[:, :2])
+    h, w = occupancy_map.shape
+    inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
+    if not inside.all():
+        raise ValueError(f"{path}: {int((~inside).sum())} of {len(poses)} poses lie outside map "
+                         f"{occupancy_map.name!r} {occupancy_map.shape}: the data does not match the map")
+    in_wall = occupancy_map.grid[cells[:, 0], cells[:, 1]] == 1
+    if in_wall.mean() > 0.05:
+        raise ValueError(f"{path}: {in_wall.mean():.0%} of poses are inside walls of {occupancy_map.name!r}; "
+                         "the data does not match the map (wrong map, origin or frame?)")
+    return Episode(occupancy_map, spec, scans.astype(np.float32), poses, cells,
+                   np.zeros_like(poses) if odom is None else odom, protocol=protocol,
+                   meta={"source": str(path)})
+
+
+def _is_point_cloud_file(path: Path) -> bool:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "points" in z.files and "counts" in z.files
+    except Exception:
+        return False
+
+
+def _load_collected(path: Path, occupancy_map: OccupancyMap, spec: LidarSpec):
+    """Scans and poses of a ``beliefloc collect`` dataset taken on ``occupancy_map``."""
+    from ..data.format import load_dataset
+
+    ds = load_dataset(path)
+    if ds.n_maps != 1 or not np.array_equal(ds.grids[0], occupancy_map.grid):
+        shapes = sorted({tuple(g.shape) for g in ds.grids})
+        raise ValueError(f"{path} was collected on {ds.n_maps} map(s) of shape {shapes}, not on "
+                         f"{occupancy_map.name!r} {occupancy_map.shape}: map/dataset mismatch")
+    if ds.spec.bins != spec.bins:
+        raise ValueError(f"{path} has {ds.spec.bins}-bin scans; the evaluation expects {spec.bins}")
+    return np.asarray(ds.scans), np.asarray(ds.poses, dtype=np.float64), ds.spec, None
