@@ -47,8 +47,7 @@ def _draw_belief(ax, episode: Episode, belief: np.ndarray, i: int) -> None:
     m = episode.map
     x0, x1, y0, y1 = m.extent
     b = np.ma.masked_where(m.grid == 1, belief / max(belief.max(), 1e-300))
-    cmap = _plt().get_cmap("magma").copy()
-    cmap.set_bad("#2d2d37")
+    cmap = _plt().get_cmap("magma").with_extremes(bad="#2d2d37")
     ax.imshow(b, origin="lower", extent=(x0, x1, y0, y1), cmap=cmap, vmin=0, vmax=1,
               interpolation="nearest")
     x, y, th = episode.poses[i]

@@ -1,0 +1,215 @@
+"""The evaluation harness: episodes, runner, reports, external data and `beliefloc evaluate`."""
+
+import json
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import localizers
+from beliefloc_gym import LidarSpec, builtin_map, scan_from_points
+from beliefloc_gym.cli import main
+from beliefloc_gym.evaluation import (LocalizerRun, oneshot_episode, parse_localizer_spec,
+                                      run_localizer, trajectory_episode)
+from beliefloc_gym.evaluation.external import (convert_airsim, load_episode, load_point_clouds,
+                                               save_point_clouds)
+from beliefloc_gym.lidar import GridRaycaster
+from beliefloc_gym.world import relative_motion
+
+
+class Oracle(localizers.Localizer):
+    """Cheats: knows the episode's true cells (to check the scoring end to end)."""
+
+    name = "oracle"
+
+    def __init__(self, cells):
+        super().__init__()
+        self.cells = list(map(tuple, cells))
+        self.i = 0
+
+    def _reset(self, occupancy_map, spec):
+        self.i = 0
+        return occupancy_map.free_mask.astype(float)
+
+    def _update(self, scan, odometry):
+        b = np.zeros(self.map.shape)
+        b[self.cells[self.i]] = 1.0
+        self.i += 1
+        return b
+
+
+def test_oneshot_episode_is_seeded_and_consistent():
+    a = oneshot_episode(n=30, seed=7)
+    b = oneshot_episode(n=30, seed=7)
+    c = oneshot_episode(n=30, seed=8)
+    np.testing.assert_array_equal(a.scans, b.scans)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert not np.array_equal(a.poses, c.poses)
+    m = a.map
+    for (x, y, _), cell in zip(a.poses, a.cells):
+        assert tuple(cell) == m.cell_of(x, y) and m.is_free(*cell)
+    assert np.all(a.odometry == 0)
+
+
+def test_trajectory_episode_odometry_matches_motion_without_noise():
+    ep = trajectory_episode(n=25, seed=3, odometry_noise={"trans_per_m": 0, "rot_per_rad": 0, "rot_per_m": 0})
+    for i in range(1, len(ep)):
+        np.testing.assert_allclose(ep.odometry[i], relative_motion(ep.poses[i - 1], ep.poses[i]), atol=1e-4)
+    steps = np.hypot(*np.diff(ep.poses[:, :2], axis=0).T)
+    assert steps.max() < 0.5 * 1.5 * ep.map.cell_size + 1e-6  # no teleports along a walk
+
+
+def test_runner_scores_an_oracle_perfectly_and_uniform_as_expected():
+    ep = oneshot_episode(n=40, seed=1)
+    run = run_localizer(Oracle(ep.cells), ep, progress=False, keep=[0, 5])
+    s = run.summary()
+    assert s["mean_cell_error"] == 0 and s["top1"] == 1 and s["mean_log_likelihood"] == 0
+    assert set(run.beliefs) == {0, 5}
+    u = run_localizer(localizers.make("uniform"), ep, progress=False).summary()
+    n_free = ep.map.n_free
+    assert u["top1"] == pytest.approx(1 / n_free)
+    assert u["top5"] == pytest.approx(5 / n_free)
+    assert u["mean_log_likelihood"] == pytest.approx(-np.log(n_free))
+    assert u["mean_entropy"] == pytest.approx(np.log(n_free))
+    assert u["updates_per_second"] > 0
+
+
+def test_run_json_round_trip():
+    ep = oneshot_episode(n=10, seed=2)
+    run = run_localizer(localizers.make("uniform"), ep, progress=False)
+    back = LocalizerRun.from_json(json.loads(json.dumps(run.to_json())))
+    assert back.summary() == pytest.approx(run.summary())
+    with pytest.raises(ValueError, match="not a saved LocalizerRun"):
+        LocalizerRun.from_json({"label": "x"})
+
+
+@pytest.mark.parametrize("spec, expected", [
+    ("uniform", ("uniform", {})),
+    ("markov[mode=beam,headings=16]", ("markov", {"mode": "beam", "headings": 16})),
+    ("pkg.mod:Cls[alpha=0.5, flag=true]", ("pkg.mod:Cls", {"alpha": 0.5, "flag": True})),
+])
+def test_parse_localizer_spec(spec, expected):
+    assert parse_localizer_spec(spec) == expected
+
+
+@pytest.mark.parametrize("bad", ["", "markov[mode=beam", "markov]", "markov[beam]"])
+def test_parse_localizer_spec_errors(bad):
+    with pytest.raises(ValueError):
+        parse_localizer_spec(bad)
+
+
+def test_point_cloud_round_trip_and_binning(tmp_path):
+    m = builtin_map("paper-10x10")
+    ep = oneshot_episode(n=12, seed=4)
+    caster = GridRaycaster(m)
+    spec = LidarSpec()
+    clouds = []
+    for x, y, th in ep.poses:  # returns as a foreign simulator would give them
+        r = caster.cast(x, y, th + spec.bin_centers(), spec.max_range)
+        ok = np.isfinite(r)
+        a = spec.bin_centers()[ok]
+        clouds.append(np.column_stack([r[ok] * np.cos(a), r[ok] * np.sin(a)]))
+    path = save_point_clouds(tmp_path / "pc.npz", clouds, ep.poses)
+    back, poses, odom = load_point_clouds(path)
+    assert len(back) == len(clouds) and odom is None
+    loaded = load_episode(path, m, spec)
+    np.testing.assert_allclose(loaded.scans, ep.scans, atol=1e-4)
+    np.testing.assert_array_equal(loaded.cells, ep.cells)
+
+
+def test_airsim_conversion_flips_y_and_converts_ned(tmp_path):
+    cloud = np.array([[3.0, 1.0]])  # forward 3, right 1
+    path = convert_airsim([cloud, np.zeros((0, 2))], np.array([[10.0, 20.0, 0.0], [5.0, 5.0, np.pi / 2]]),
+                          tmp_path / "air.npz")
+    clouds, poses, _ = load_point_clouds(path)
+    np.testing.assert_allclose(clouds[0], [[3.0, -1.0]])
+    assert clouds[1].shape == (0, 2)
+    np.testing.assert_allclose(poses[0], [20.0, 10.0, np.pi / 2])  # north-facing -> +y
+    np.testing.assert_allclose(poses[1], [5.0, 5.0, 0.0], atol=1e-12)  # east-facing -> +x
+    assert np.all(scan_from_points(clouds[1]) == -1)
+
+
+def test_bad_external_files(tmp_path):
+    m = builtin_map("paper-10x10")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError):
+        load_episode(tmp_path / "junk.npz", m)
+    np.savez(tmp_path / "wrong.npz", points=np.zeros((3, 2)), counts=np.array([1, 1]), poses=np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="sum to 3"):
+        load_point_clouds(tmp_path / "wrong.npz")
+    with pytest.raises(ValueError, match="does not exist"):
+        load_episode(tmp_path / "missing.npz", m)
+    # poses from a bigger map: a map/dataset mismatch
+    far = save_point_clouds(tmp_path / "far.npz", [np.zeros((0, 2))] * 2, np.array([[500.0, 5, 0], [15, 15, 0]]))
+    with pytest.raises(ValueError, match="outside map"):
+        load_episode(far, m)
+    walls = save_point_clouds(tmp_path / "walls.npz", [np.zeros((0, 2))] * 2, np.array([[5.0, 5, 0], [5, 15, 0]]))
+    with pytest.raises(ValueError, match="inside walls"):
+        load_episode(walls, m)
+
+
+def _write_plugin(tmp_path, monkeypatch):
+    (tmp_path / "eval_test_plugin.py").write_text(textwrap.dedent("""
+        import numpy as np
+        import localizers
+
+        class Corners(localizers.Localizer):
+            name = "corners"
+            def _reset(self, occupancy_map, spec):
+                return occupancy_map.free_mask.astype(float)
+            def _update(self, scan, odometry):
+                # more mass where many bins see something: a crude but real localizer
+                return self.map.free_mask * (1.0 + (scan > 0).mean())
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+
+def test_cli_evaluates_a_user_plugin_and_is_reproducible(tmp_path, monkeypatch, capsys):
+    _write_plugin(tmp_path, monkeypatch)
+    args = ["evaluate", "-l", "uniform", "-l", "eval_test_plugin:Corners", "--n", "20", "--quiet",
+            "--figures", "2"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b")]) == 0
+    a = json.loads((tmp_path / "a" / "results.json").read_text())
+    b = json.loads((tmp_path / "b" / "results.json").read_text())
+    assert set(a["results"]) == {"uniform", "eval_test_plugin:Corners"}
+    for k in a["results"]:
+        assert a["results"][k]["per_step"]["cell_error"] == b["results"][k]["per_step"]["cell_error"]
+    assert (tmp_path / "a" / "beliefs.png").stat().st_size > 0
+    assert "eval_test_plugin:Corners" in (tmp_path / "a" / "results.md").read_text()
+    assert "mean cell error" in capsys.readouterr().out
+    sys.modules.pop("eval_test_plugin", None)
+
+
+def test_cli_resume_keeps_finished_localizers(tmp_path, capsys):
+    out = str(tmp_path / "r")
+    assert main(["evaluate", "-l", "uniform", "--n", "15", "--quiet", "--out", out, "--figures", "0"]) == 0
+    assert main(["evaluate", "-l", "uniform", "-l", "uniform[]", "--n", "15", "--quiet", "--out", out,
+                 "--resume", "--figures", "0"]) == 0
+    assert "kept from the previous run" in capsys.readouterr().out
+    res = json.loads((tmp_path / "r" / "results.json").read_text())["results"]
+    assert set(res) == {"uniform", "uniform[]"}
+    # another map with --resume must not mix results
+    assert main(["evaluate", "-l", "uniform", "--n", "15", "--quiet", "--out", out, "--resume",
+                 "--map", "paper-50x50"]) == 2
+
+
+def test_cli_trajectory_and_bad_input(tmp_path, capsys):
+    out = str(tmp_path / "t")
+    assert main(["evaluate", "-l", "uniform", "--protocol", "trajectory", "--tracking", "--n", "12",
+                 "--quiet", "--out", out]) == 0
+    assert (tmp_path / "t" / "error_over_time.png").exists()
+    assert main(["evaluate", "-l", "no-such-localizer", "--out", out]) == 2
+    assert "unknown localizer" in capsys.readouterr().err
+    assert main(["evaluate", "-l", "uniform", "--protocol", "dataset", "--out", out]) == 2
+    (tmp_path / "bad.npz").write_bytes(b"garbage")
+    assert main(["evaluate", "-l", "uniform", "--protocol", "dataset", "--dataset",
+                 str(tmp_path / "bad.npz"), "--out", out]) == 2
+
+
+def test_real_map_evaluation_resampled(tmp_path):
+    assert main(["evaluate", "-l", "uniform", "--map", "lse-arena", "--cell-size", "0.25", "--max-range",
+                 "4", "--n", "10", "--quiet", "--out", str(tmp_path / "lse")]) == 0
+    meta = json.loads((tmp_path / "lse" / "results.json").read_text())["meta"]
+    assert meta["cell_size"] == 0.25 and meta["map_shape"] == [12, 16]
