@@ -1,0 +1,366 @@
+"""Dataset collection: random poses in a map (or a family of generated maps) and their scans.
+
+Poses are drawn as the paper's data generation did (DESIGN §6) and exactly as
+``GridLidarLoc-v0`` kidnaps its robot: a uniformly drawn free cell, a uniform
+collision-free point in it for a robot of ``robot_radius`` (default 0.2 cell, the env's
+default; 2 m on ``paper-10x10`` keeps the paper's 2 m from obstacle faces), heading
+uniform in (-π, π]. Scans come from the exact grid ray-marcher, batched per chunk.
+
+Work is cut into *chunks* (one shard file each, written atomically). Chunk ``k`` draws
+from its own random stream ``SeedSequence(seed, spawn_key=(k,))``, so the result depends
+only on the seed and chunk size — not on the number of worker processes nor on how often
+the collection was interrupted and resumed.
+
+Output: ``*.npz`` gives one file (chunks are collected under ``<out>.parts/`` and merged
+at the end); any other path is a folder of shards with a ``manifest.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import shutil
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ..lidar import GridRaycaster, LidarSensor, LidarSpec
+from ..lidar.grid_cast import bin_ranges
+from ..maps import OccupancyMap, generate_map, load_map
+from ..world import World
+from .format import (MANIFEST, FORMAT, FORMAT_VERSION, atomic_write_text, load_dataset, read_shard,
+                     save_shard, write_manifest, Dataset)
+
+__all__ = ["MapFamily", "simulate_scans", "sample_poses", "collect_samples", "collect",
+           "CollectConfig", "default_robot_radius"]
+
+CONFIG_FILE = "collect.json"
+
+
+# ---------------------------------------------------------------------------- map families
+@dataclass(frozen=True)
+class MapFamily:
+    """A distribution over generated maps at one cell size.
+
+    ``kinds``: generators to mix (``rooms``, ``clutter``, ``maze``), drawn uniformly;
+    ``size``: inclusive range of the map side in cells (each map is h x w with h, w drawn
+    independently); generator parameters (room size, door width, clutter density and box
+    size, maze corridor width and loops) are drawn per map as well.
+    """
+
+    kinds: tuple[str, ...] = ("rooms", "clutter", "maze")
+    size: tuple[int, int] = (16, 40)
+    cell_size: float = 2.0
+
+    def __post_init__(self) -> None:
+        kinds = tuple(self.kinds)
+        bad = [k for k in kinds if k not in ("rooms", "clutter", "maze")]
+        if not kinds or bad:
+            raise ValueError(f"map family kinds must be among rooms, clutter, maze; got {list(kinds)}")
+        lo, hi = (int(v) for v in self.size)
+        if lo < 12 or hi < lo:
+            raise ValueError(f"map family size must be (lo, hi) with 12 <= lo <= hi, got {self.size}")
+        cs = float(self.cell_size)
+        if not (math.isfinite(cs) and cs > 0):
+            raise ValueError(f"map family cell_size must be positive, got {self.cell_size}")
+        object.__setattr__(self, "kinds", kinds)
+        object.__setattr__(self, "size", (lo, hi))
+        object.__setattr__(self, "cell_size", cs)
+
+    def sample(self, rng: np.random.Generator, shape: tuple[int, int] | None = None) -> OccupancyMap:
+        """One map; ``shape`` fixes its (h, w) (a maze is cropped/padded to it)."""
+        lo, hi = self.size
+        h, w = shape if shape is not None else (int(rng.integers(lo, hi + 1)), int(rng.integers(lo, hi + 1)))
+        kind = self.kinds[int(rng.integers(len(self.kinds)))]
+        cs = self.cell_size
+        if kind == "rooms":
+            min_room = int(rng.integers(3, 1 + max(3, min(8, (min(h, w) - 3) // 2))))
+            m = generate_map("rooms", seed=rng, shape=(h, w), min_room=min_room,
+                             door=int(rng.integers(1, 4)), cell_size=cs)
+        elif kind == "clutter":
+            m = generate_map("clutter", seed=rng, shape=(h, w), density=float(rng.uniform(0.03, 0.3)),
+                             max_box=int(rng.integers(1, 9)), cell_size=cs)
+        else:
+            corridor = int(rng.integers(1, 4))
+            ch, cw = max(1, (h // corridor - 1) // 2), max(1, (w // corridor - 1) // 2)
+            m = generate_map("maze", seed=rng, cells=(ch, cw), corridor=corridor,
+                             loops=float(rng.uniform(0.0, 0.6)), cell_size=cs)
+            g = np.ones((h, w), dtype=np.uint8)
+            mh, mw = min(h, m.shape[0]), min(w, m.shape[1])
+            g[:mh, :mw] = m.grid[:mh, :mw]
+            g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+            m = OccupancyMap(g, cell_size=cs, name="maze")
+        return OccupancyMap(m.grid, cell_size=cs, origin=(0.0, 0.0), name=f"{kind}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kinds": list(self.kinds), "size": list(self.size), "cell_size": self.cell_size}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "MapFamily":
+        return cls(kinds=tuple(d["kinds"]), size=tuple(d["size"]), cell_size=float(d["cell_size"]))
+
+
+def default_robot_radius(cell_size: float) -> float:
+    """The env's default robot radius: 0.2 cell (2 m on paper-10x10, DESIGN §6)."""
+    return 0.2 * float(cell_size)
+
+
+# ---------------------------------------------------------------------------- sampling
+def sample_poses(world: World, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``(n, 3)`` poses drawn like the env's kidnapping (:meth:`World.sample_pose`)."""
+    return np.array([world.sample_pose(rng) for _ in range(n)], dtype=np.float64).reshape(n, 3)
+
+
+def simulate_scans(caster: GridRaycaster, poses: np.ndarray, spec: LidarSpec,
+                   rng: np.random.Generator | None = None) -> np.ndarray:
+    """``(N, bins)`` float32 scans at ``poses``; identical to ``LidarSensor.scan`` pose by
+    pose (noise-free specs are batched through one compiled call)."""
+    poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
+    n = poses.shape[0]
+    out = np.empty((n, spec.bins), dtype=np.float32)
+    if spec.noise_std == 0.0 and spec.dropout == 0.0 and spec.angle_jitter == 0.0:
+        rel = spec.ray_angles()
+        idx = np.ascontiguousarray(spec.bin_of(rel))
+        ranges = caster.cast_poses(poses, rel, spec.max_range)
+        for i in range(n):
+            bin_ranges(ranges[i], idx, spec.bins, spec.min_range, spec.max_range, out[i])
+        return out
+    sensor = LidarSensor(spec, caster)
+    for i in range(n):
+        out[i] = sensor.scan(tuple(poses[i]), rng)
+    return out
+
+
+def collect_samples(occupancy_map: OccupancyMap, n: int, spec: LidarSpec | None = None,
+                    seed: int | np.random.Generator | None = 0, robot_radius: float | None = None
+                    ) -> Dataset:
+    """Collect ``n`` samples in memory (no files); handy for tests and quick experiments."""
+    spec = LidarSpec.coerce(spec)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rr = default_robot_radius(occupancy_map.cell_size) if robot_radius is None else float(robot_radius)
+    world = World(occupancy_map, rr)
+    poses = sample_poses(world, n, rng)
+    scans = simulate_scans(GridRaycaster(occupancy_map), poses, spec, rng)
+    cells = occupancy_map.cells_of(poses[:, :2]) if n else np.zeros((0, 2), np.int64)
+    return Dataset(scans=scans, poses=poses, cells=cells.astype(np.int64),
+                   map_index=np.zeros(n, np.int64), grids=[occupancy_map.grid.copy()],
+                   origins=np.asarray([occupancy_map.origin], dtype=np.float64),
+                   cell_size=occupancy_map.cell_size, spec=spec,
+                   meta={"map_name": occupancy_map.name, "robot_radius": rr}, map_names=[occupancy_map.name])
+
+
+# ---------------------------------------------------------------------------- config
+@dataclass
+class CollectConfig:
+    """Everything that determines a collection's content (saved as ``collect.json``)."""
+
+    n: int
+    lidar: dict[str, Any]
+    seed: int = 0
+    chunk_size: int = 1024
+    map: dict[str, Any] | None = None           # {"name", "grid" (list), "cell_size", "origin"}
+    family: dict[str, Any] | None = None        # MapFamily.to_dict()
+    samples_per_map: int = 64                   # family only
+    robot_radius: float | None = None           # None: 0.2 cell
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        if (self.map is None) == (self.family is None):
+            raise ValueError("give exactly one of a map or a map family")
+        if not isinstance(self.n, int) or self.n < 1:
+            raise ValueError(f"number of samples must be a positive integer, got {self.n!r}")
+        if self.chunk_size < 1:
+            raise ValueError(f"chunk size must be >= 1, got {self.chunk_size}")
+        if self.family is not None:
+            if self.samples_per_map < 1:
+                raise ValueError(f"samples per map must be >= 1, got {self.samples_per_map}")
+            if self.chunk_size % self.samples_per_map:
+                raise ValueError(f"chunk size ({self.chunk_size}) must be a multiple of samples "
+                                 f"per map ({self.samples_per_map}): each shard holds whole maps")
+        if self.robot_radius is not None and not (self.robot_radius > 0):
+            raise ValueError(f"robot radius must be > 0, got {self.robot_radius}")
+        LidarSpec.from_dict(self.lidar)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.n // self.chunk_size)
+
+    def chunk_len(self, k: int) -> int:
+        return min(self.chunk_size, self.n - k * self.chunk_size)
+
+
+def _map_from_cfg(d: Mapping[str, Any]) -> OccupancyMap:
+    return OccupancyMap(np.asarray(d["grid"], dtype=np.uint8), float(d["cell_size"]),
+                        tuple(d["origin"]), name=str(d.get("name", "map")))
+
+
+# ---------------------------------------------------------------------------- one chunk
+_WORLD_CACHE: dict[str, tuple[OccupancyMap, World, GridRaycaster]] = {}
+
+
+def _chunk_rngs(seed: int, k: int) -> tuple[np.random.Generator, np.random.Generator]:
+    ss = np.random.SeedSequence(seed, spawn_key=(k,))
+    maps_ss, poses_ss = ss.spawn(2)
+    return np.random.default_rng(maps_ss), np.random.default_rng(poses_ss)
+
+
+def _run_chunk(cfg_json: str, k: int, path: str, compress: bool) -> int:
+    """Collect chunk ``k`` of the collection and write it to ``path``; returns its size."""
+    cfg = CollectConfig(**json.loads(cfg_json))
+    spec = LidarSpec.from_dict(cfg.lidar)
+    n = cfg.chunk_len(k)
+    map_rng, pose_rng = _chunk_rngs(cfg.seed, k)
+    meta: dict[str, Any] = {"seed": cfg.seed, "chunk": k}
+    if cfg.map is not None:
+        key = cfg_json
+        if key not in _WORLD_CACHE:
+            m = _map_from_cfg(cfg.map)
+            rr = default_robot_radius(m.cell_size) if cfg.robot_radius is None else cfg.robot_radius
+            _WORLD_CACHE.clear()
+            _WORLD_CACHE[key] = (m, World(m, rr), GridRaycaster(m))
+        m, world, caster = _WORLD_CACHE[key]
+        poses = sample_poses(world, n, pose_rng)
+        scans = simulate_scans(caster, poses, spec, pose_rng)
+        grids, origins, mi, names = m.grid[None], np.asarray([m.origin]), np.zeros(n, np.int32), [m.name]
+        cs = m.cell_size
+        meta["robot_radius"] = world.robot_radius
+    else:
+        fam = MapFamily.from_dict(cfg.family)
+        s = cfg.samples_per_map
+        n_maps = -(-n // s)
+        lo, hi = fam.size
+        shape = (int(map_rng.integers(lo, hi + 1)), int(map_rng.integers(lo, hi + 1)))
+        maps = [fam.sample(map_rng, shape) for _ in range(n_maps)]
+        poses_l, scans_l = [], []
+        for j, m in enumerate(maps):
+            cnt = min(s, n - j * s)
+            rr = default_robot_radius(m.cell_size) if cfg.robot_radius is None else cfg.robot_radius
+            p = sample_poses(World(m, rr), cnt, pose_rng)
+            poses_l.append(p)
+            scans_l.append(simulate_scans(GridRaycaster(m), p, spec, pose_rng))
+        poses, scans = np.concatenate(poses_l), np.concatenate(scans_l)
+        mi = np.repeat(np.arange(n_maps, dtype=np.int32), s)[:n]
+        grids = np.stack([m.grid for m in maps])
+        origins = np.zeros((n_maps, 2))
+        names = [m.name for m in maps]
+        cs = fam.cell_size
+        meta["family"] = cfg.family
+    o = origins[mi]
+    cells = np.stack([np.floor((poses[:, 1] - o[:, 1]) / cs), np.floor((poses[:, 0] - o[:, 0]) / cs)], -1)
+    meta["map_names"] = names
+    save_shard(path, scans=scans, poses=poses, cells=cells.astype(np.int32), grids=grids,
+               map_index=mi, origins=origins, cell_size=cs, spec=spec, meta=meta, compress=compress)
+    return n
+
+
+# ---------------------------------------------------------------------------- driver
+def _shard_ok(path: Path, n: int, spec: LidarSpec) -> bool:
+    if not path.is_file():
+        return False
+    try:
+        a = read_shard(path, spec)
+    except (ValueError, OSError):
+        return False
+    return int(a["scans"].shape[0]) == n
+
+
+def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
+            resume: bool = False, overwrite: bool = False, compress: bool = False,
+            progress: bool = True, log: Callable[[str], None] | None = None) -> Path:
+    """Run (or resume) a collection; returns the dataset path (``.npz`` file or folder)."""
+    cfg.validate()
+    spec = LidarSpec.from_dict(cfg.lidar)
+    out = Path(out)
+    single = out.suffix == ".npz"
+    work = out.with_name(out.name + ".parts") if single else out
+    say = log or (lambda s: None)
+
+    if single and out.exists():
+        if not overwrite:
+            raise ValueError(f"{out} already exists; pass --overwrite to replace it")
+        out.unlink()
+    if work.exists():
+        cfg_path = work / CONFIG_FILE
+        if overwrite:
+            shutil.rmtree(work) if work.is_dir() else work.unlink()
+        elif not work.is_dir():
+            raise ValueError(f"{work} exists and is not a folder")
+        elif any(work.iterdir()):
+            if not resume:
+                raise ValueError(f"{work} already holds a (partial) collection; pass --resume to "
+                                 "continue it or --overwrite to start again")
+            if not cfg_path.is_file():
+                raise ValueError(f"{work} is not a collection folder (no {CONFIG_FILE}); refusing to resume")
+            old = json.loads(cfg_path.read_text(encoding="utf-8"))
+            if old != json.loads(cfg.to_json()):
+                diff = sorted(k for k in set(old) | set(asdict(cfg)) if old.get(k) != asdict(cfg).get(k))
+                raise ValueError(f"--resume with different settings than the interrupted collection "
+                                 f"in {work} (differs in: {', '.join(diff)})")
+    work.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(work / CONFIG_FILE, cfg.to_json())
+
+    prefix = "part" if single else "shard"
+    names = [f"{prefix}_{k:06d}.npz" for k in range(cfg.n_chunks)]
+    todo = [k for k in range(cfg.n_chunks) if not (resume and _shard_ok(work / names[k], cfg.chunk_len(k), spec))]
+    done_n = cfg.n - sum(cfg.chunk_len(k) for k in todo)
+    if done_n:
+        say(f"resuming: {cfg.n_chunks - len(todo)} of {cfg.n_chunks} chunks ({done_n} samples) already done")
+    workers = max(1, min(int(workers or os.cpu_count() or 1), max(1, len(todo))))
+    cfg_json = cfg.to_json()
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.n, initial=done_n, unit="sample", desc="collect", smoothing=0.1)
+    try:
+        if workers == 1:
+            for k in todo:
+                n = _run_chunk(cfg_json, k, str(work / names[k]), compress)
+                if bar is not None:
+                    bar.update(n)
+        elif todo:
+            ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+                pending = {pool.submit(_run_chunk, cfg_json, k, str(work / names[k]), compress)
+                           for k in todo[: 2 * workers]}
+                nxt = 2 * workers
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        n = f.result()
+                        if bar is not None:
+                            bar.update(n)
+                        if nxt < len(todo):
+                            k = todo[nxt]
+                            nxt += 1
+                            pending.add(pool.submit(_run_chunk, cfg_json, k, str(work / names[k]), compress))
+    finally:
+        if bar is not None:
+            bar.close()
+
+    meta = {"seed": cfg.seed, "config": json.loads(cfg_json)}
+    if single:
+        ds = load_dataset_parts(work, names)
+        ds.meta = {**ds.meta, **meta}
+        ds.meta.pop("chunk", None)
+        ds.save(out, compress=compress)
+        shutil.rmtree(work)
+        return out
+    write_manifest(work, names, [cfg.chunk_len(k) for k in range(cfg.n_chunks)], meta)
+    return work
+
+
+def load_dataset_parts(folder: Path, names: Sequence[str]) -> Dataset:
+    """Concatenate the part files of a single-file collection (validating each)."""
+    write_manifest(folder, names, [0] * len(names), {})  # temporary, lets load_dataset read them
+    ds = load_dataset(folder)
+    (folder / MANIFEST).unlink()
+    return ds

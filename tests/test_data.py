@@ -1,0 +1,200 @@
+"""Datasets: collection (single map, map family), the on-disk format and its validator."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from beliefloc_gym import LidarSpec, builtin_map
+from beliefloc_gym.data import (CollectConfig, MapFamily, collect, collect_samples, load_dataset,
+                                save_shard, simulate_scans)
+from beliefloc_gym.data.format import MANIFEST
+from beliefloc_gym.lidar import GridRaycaster, LidarSensor
+
+SPEC = LidarSpec()
+
+
+def _map_cfg(m, n=300, chunk=128, seed=3, **kw):
+    return CollectConfig(n=n, lidar=SPEC.to_dict(), seed=seed, chunk_size=chunk,
+                         map={"name": m.name, "grid": m.grid.tolist(), "cell_size": m.cell_size,
+                              "origin": list(m.origin)}, **kw)
+
+
+def test_batched_scans_equal_the_sensor():
+    m = builtin_map("paper-50x50")
+    ds = collect_samples(m, 64, seed=1)
+    sensor = LidarSensor(SPEC, GridRaycaster(m))
+    for pose, scan in zip(ds.poses, ds.scans):
+        np.testing.assert_array_equal(sensor.scan(tuple(pose)), scan)
+    # noisy specs go pose by pose through the sensor with the given rng
+    noisy = LidarSpec(noise_std=0.05, dropout=0.1)
+    a = simulate_scans(GridRaycaster(m), ds.poses[:8], noisy, np.random.default_rng(0))
+    b = simulate_scans(GridRaycaster(m), ds.poses[:8], noisy, np.random.default_rng(0))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, ds.scans[:8])
+
+
+def test_poses_follow_the_paper_rule_on_paper_10x10():
+    m = builtin_map("paper-10x10")
+    ds = collect_samples(m, 400, seed=0)
+    assert ds.meta["robot_radius"] == pytest.approx(2.0)   # 2 m from obstacle faces
+    occ = m.grid
+    for x, y, th in ds.poses:
+        assert -np.pi < th <= np.pi
+        r, c = m.cell_of(x, y)
+        assert occ[r, c] == 0
+        # 2 m clearance from every occupied cell face
+        for rr in range(r - 1, r + 2):
+            for cc in range(c - 1, c + 2):
+                if occ[rr, cc]:
+                    dx = max(cc * 10 - x, 0, x - (cc + 1) * 10)
+                    dy = max(rr * 10 - y, 0, y - (rr + 1) * 10)
+                    assert np.hypot(dx, dy) >= 2.0 - 1e-9
+    np.testing.assert_array_equal(ds.cells, m.cells_of(ds.poses[:, :2]))
+    # empty scans are stored as all -1 (about a third on this map)
+    empty = (ds.scans == -1).all(axis=1).mean()
+    assert 0.15 < empty < 0.5
+
+
+def test_round_trip_single_file_and_determinism(tmp_path):
+    m = builtin_map("paper-10x10")
+    cfg = _map_cfg(m)
+    p1 = collect(tmp_path / "a.npz", cfg, workers=1, progress=False)
+    p2 = collect(tmp_path / "b.npz", cfg, workers=2, progress=False)
+    a, b = load_dataset(p1), load_dataset(p2)
+    assert len(a) == 300 and a.n_maps == 1 and a.map == m
+    assert a.scans.dtype == np.float32 and a.scans.shape == (300, 720) and a.poses.shape == (300, 3)
+    assert a.spec == SPEC and a.cell_size == 10.0
+    np.testing.assert_array_equal(a.scans, b.scans)          # workers do not change the data
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert not (tmp_path / "a.npz.parts").exists()
+    # the scans are the simulator's for the stored poses
+    sensor = LidarSensor(SPEC, GridRaycaster(m))
+    np.testing.assert_array_equal(sensor.scan(tuple(a.poses[17])), a.scans[17])
+    # save / load of an in-memory dataset
+    ds = collect_samples(m, 50, seed=5)
+    ds.save(tmp_path / "mem.npz")
+    back = load_dataset(tmp_path / "mem.npz")
+    np.testing.assert_array_equal(back.scans, ds.scans)
+    np.testing.assert_array_equal(back.cells, ds.cells)
+    assert back.map == m
+
+
+def test_existing_output_needs_overwrite(tmp_path):
+    m = builtin_map("paper-10x10")
+    collect(tmp_path / "a.npz", _map_cfg(m, n=50), workers=1, progress=False)
+    with pytest.raises(ValueError, match="overwrite"):
+        collect(tmp_path / "a.npz", _map_cfg(m, n=50), workers=1, progress=False)
+
+
+def test_resume_after_interruption(tmp_path):
+    m = builtin_map("paper-50x50")
+    cfg = _map_cfg(m, n=500, chunk=100)
+    full = load_dataset(collect(tmp_path / "full", cfg, workers=1, progress=False))
+    out = tmp_path / "part"
+    collect(out, cfg, workers=1, progress=False)
+    # simulate an interruption: no manifest, one shard missing, one truncated
+    (out / MANIFEST).unlink()
+    (out / "shard_000002.npz").unlink()
+    (out / "shard_000004.npz").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="resume"):
+        load_dataset(out)
+    with pytest.raises(ValueError, match="--resume"):
+        collect(out, cfg, workers=1, progress=False)
+    with pytest.raises(ValueError, match="different settings"):
+        collect(out, _map_cfg(m, n=500, chunk=100, seed=4), workers=1, resume=True, progress=False)
+    collect(out, cfg, workers=2, resume=True, progress=False)
+    res = load_dataset(out)
+    np.testing.assert_array_equal(res.scans, full.scans)
+    np.testing.assert_array_equal(res.poses, full.poses)
+
+
+def test_family_collection(tmp_path):
+    fam = MapFamily(size=(16, 24), cell_size=2.0)
+    cfg = CollectConfig(n=256, lidar=SPEC.to_dict(), seed=9, chunk_size=128, family=fam.to_dict(),
+                        samples_per_map=32)
+    ds = load_dataset(collect(tmp_path / "fam", cfg, workers=2, progress=False))
+    assert len(ds) == 256 and ds.n_maps == 8
+    assert all(16 <= s <= 24 for g in ds.grids for s in g.shape)
+    np.testing.assert_array_equal(np.bincount(ds.map_index), [32] * 8)
+    for k in (0, 5):
+        mk = ds.occupancy_map(k)
+        assert mk.cell_size == 2.0
+        i = int(np.flatnonzero(ds.map_index == k)[0])
+        sensor = LidarSensor(SPEC, GridRaycaster(mk))
+        np.testing.assert_array_equal(sensor.scan(tuple(ds.poses[i])), ds.scans[i])
+    with pytest.raises(ValueError, match="map family"):
+        ds.map
+    with pytest.raises(ValueError, match="multiple"):
+        CollectConfig(n=100, lidar=SPEC.to_dict(), chunk_size=100, family=fam.to_dict(),
+                      samples_per_map=32).validate()
+
+
+def _shard(tmp_path, **over):
+    m = builtin_map("paper-10x10")
+    ds = collect_samples(m, 20, seed=0)
+    a = dict(scans=ds.scans, poses=ds.poses, cells=ds.cells, grids=m.grid, cell_size=10.0, spec=SPEC)
+    a.update(over)
+    return save_shard(tmp_path / "x.npz", **a)
+
+
+def test_bad_datasets_give_clear_errors(tmp_path):
+    m = builtin_map("paper-10x10")
+    ds = collect_samples(m, 20, seed=0)
+    with pytest.raises(ValueError, match=r"scans must have shape \(N, 720\)"):
+        _shard(tmp_path, scans=ds.scans[:, :700])
+    nan = ds.scans.copy()
+    nan[3, 5] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        _shard(tmp_path, scans=nan)
+    with pytest.raises(ValueError, match=r"poses must have shape \(20, 3\)"):
+        _shard(tmp_path, poses=ds.poses[:, :2])
+    wrong = ds.cells.copy()
+    wrong[0, 0] += 1
+    with pytest.raises(ValueError, match="cells do not match poses"):
+        _shard(tmp_path, cells=wrong)
+    with pytest.raises(ValueError, match="ranges in"):
+        _shard(tmp_path, scans=np.where(ds.scans > 0, ds.scans * 3, ds.scans).astype(np.float32))
+    # files tampered with after writing are caught by the loader
+    p = _shard(tmp_path)
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["scans"] = arrays["scans"].copy()
+    arrays["scans"][0, 0] = np.nan
+    np.savez(tmp_path / "nan.npz", **arrays)
+    with pytest.raises(ValueError, match="nan.npz.*NaN"):
+        load_dataset(tmp_path / "nan.npz")
+    arrays["scans"] = arrays["scans"][:, :10]
+    np.savez(tmp_path / "shape.npz", **arrays)
+    with pytest.raises(ValueError, match="shape"):
+        load_dataset(tmp_path / "shape.npz")
+    del arrays["meta"]
+    np.savez(tmp_path / "nometa.npz", **arrays)
+    with pytest.raises(ValueError, match="missing"):
+        load_dataset(tmp_path / "nometa.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_dataset(tmp_path / "junk.npz")
+    with pytest.raises(FileNotFoundError):
+        load_dataset(tmp_path / "missing.npz")
+
+
+def test_cli_collect(tmp_path, capsys):
+    from beliefloc_gym.cli import main
+
+    out = tmp_path / "c.npz"
+    rc = main(["collect", "--map", "paper-10x10", "-n", "200", "--chunk-size", "64", "--out", str(out),
+               "--no-progress", "--workers", "1"])
+    assert rc == 0
+    ds = load_dataset(out)
+    assert len(ds) == 200 and ds.map == builtin_map("paper-10x10")
+    rc = main(["collect", "--family", "rooms,maze", "--family-size", "14:18", "-n", "64",
+               "--samples-per-map", "16", "--out", str(tmp_path / "f"), "--no-progress", "--workers", "1"])
+    assert rc == 0
+    f = load_dataset(tmp_path / "f")
+    assert f.n_maps == 4 and set(f.map_names) <= {"rooms", "maze"}
+    assert main(["collect", "--family", "castles", "-n", "10", "--out", str(tmp_path / "g")]) == 2
+    meta = json.loads((tmp_path / "f" / MANIFEST).read_text())
+    assert meta["n"] == 64
