@@ -47,8 +47,8 @@ def expected_cell(belief: np.ndarray) -> np.ndarray:
     """(row, col) of the cell containing the belief's expected position; ``(..., 2)`` int."""
     b = _normalized(belief)
     h, w = b.shape[-2:]
-    er = np.einsum("...ij,i->...", b, np.arange(h) + 0.5)
-    ec = np.einsum("...ij,j->...", b, np.arange(w) + 0.5)
+    er = b.sum(axis=-1) @ (np.arange(h) + 0.5)  # marginal over rows, then its mean
+    ec = b.sum(axis=-2) @ (np.arange(w) + 0.5)
     return np.stack([np.floor(er), np.floor(ec)], axis=-1).astype(np.int64)
 
 
@@ -98,7 +98,6 @@ def log_likelihood(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0
 def entropy(belief: np.ndarray) -> np.ndarray | float:
     """Shannon entropy (nats) of the normalized belief."""
     b = _normalized(belief)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        terms = np.where(b > 0, -b * np.log(b), 0.0)
-    h = terms.sum(axis=(-2, -1))
+    # log(1) = 0 stands in for 0 * log 0 = 0, without a NaN on the way.
+    h = -(b * np.log(np.where(b > 0, b, 1.0))).sum(axis=(-2, -1))
     return float(h) if np.ndim(h) == 0 else h

@@ -76,34 +76,44 @@ class LocalizerRun:
             raise ValueError(f"not a saved LocalizerRun (missing {exc})") from None
 
 
+def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], sl: slice) -> None:
+    """Vectorized scores of a chunk of beliefs ``(n, H, W)`` against true ``cells`` ``(n, 2)``."""
+    out["cell_error"][sl] = cell_error(beliefs, cells)
+    out["top1"][sl] = top_k(beliefs, cells, 1)
+    out["top5"][sl] = top_k(beliefs, cells, 5)
+    out["log_likelihood"][sl] = log_likelihood(beliefs, cells, floor=LL_FLOOR)
+    out["entropy"][sl] = entropy(beliefs)
+
+
 def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None, tracking: bool = False,
-                  keep: Iterable[int] = (), progress: bool = True) -> LocalizerRun:
+                  keep: Iterable[int] = (), progress: bool = True, chunk: int = 256) -> LocalizerRun:
     """Feed ``episode`` to ``localizer`` and score each belief against the true cell.
-    ``keep`` lists step indices whose beliefs are kept (for figures)."""
+    ``keep`` lists step indices whose beliefs are kept (for figures). Beliefs are scored in
+    vectorized chunks of ``chunk`` so the harness stays out of the localizer's way."""
     from tqdm import tqdm
 
     label = label or getattr(localizer, "name", type(localizer).__name__)
     keep = set(int(k) for k in keep)
     n = len(episode)
-    out = {k: np.empty(n) for k in ("cell_error", "top1", "top5", "log_likelihood", "entropy",
-                                    "update_seconds")}
+    out = {k: np.empty(n) for k in LocalizerRun.PER_STEP}
     beliefs: dict[int, np.ndarray] = {}
+    buf = np.empty((min(chunk, n),) + episode.map.shape)
     t_start = time.perf_counter()
     localizer.reset(episode.map, episode.spec)
     clock = time.perf_counter
+    update, scans, odometry, seconds = localizer.update, episode.scans, episode.odometry, out["update_seconds"]
+    start = 0
     for i in tqdm(range(n), desc=label, unit="scan", disable=not progress, leave=False):
-        odom = episode.odometry[i] if (tracking and i > 0) else None
+        odom = odometry[i] if (tracking and i > 0) else None
         t0 = clock()
-        belief = localizer.update(episode.scans[i], odom)
-        out["update_seconds"][i] = clock() - t0
-        cell = episode.cells[i]
-        out["cell_error"][i] = cell_error(belief, cell)
-        out["top1"][i] = top_k(belief, cell, 1)
-        out["top5"][i] = top_k(belief, cell, 5)
-        out["log_likelihood"][i] = log_likelihood(belief, cell, floor=LL_FLOOR)
-        out["entropy"][i] = entropy(belief)
+        belief = update(scans[i], odom)
+        seconds[i] = clock() - t0
+        buf[i - start] = belief
         if i in keep:
             beliefs[i] = np.array(belief, dtype=np.float64)
+        if i - start + 1 == buf.shape[0] or i + 1 == n:
+            _score(buf[: i - start + 1], episode.cells[start:i + 1], out, slice(start, i + 1))
+            start = i + 1
     wall = time.perf_counter() - t_start
     return LocalizerRun(label=label, wall_seconds=wall, tracking=tracking, beliefs=beliefs, **out)
 
