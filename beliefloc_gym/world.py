@@ -241,13 +241,40 @@ class World:
         ``duration`` seconds, colliding with walls. Returns the new pose and the noisy
         odometry ``(dx, dy, dtheta)`` in the previous robot frame."""
         start = self.pose
+        # A substep moves at most a tenth of the radius: no tunnelling, shallow impacts.
+        substeps = max(int(substeps), math.ceil(abs(v) * duration / (0.1 * self.robot_radius)))
         dt = duration / substeps
         body = self.body
-        for _ in range(substeps):
-            a = body.angle
-            body.velocity = (v * math.cos(a), v * math.sin(a))
-            body.angular_velocity = omega
+        # Chipmunk integrates positions at the *start* of a step with the velocity solved
+        # in the previous one. Setting body.velocity between steps would bypass the
+        # contact solver (the robot then sinks deep into walls), so the command is
+        # applied inside the step through velocity_func, before the solver runs, and a
+        # final step with a zero command integrates the last solved velocity.
+        cmd = [v, omega]
+
+        def _velocity(b: pymunk.Body, gravity, damping, step_dt) -> None:
+            a = b.angle
+            b.velocity = (cmd[0] * math.cos(a), cmd[0] * math.sin(a))
+            b.angular_velocity = cmd[1]
+
+        body.velocity_func = _velocity
+        try:
+            for _ in range(substeps):
+                self.space.step(dt)
+            cmd[0] = cmd[1] = 0.0
             self.space.step(dt)
+            # An impact in the last substeps leaves an overlap that the solver's bias
+            # removes only gradually: let it settle to the contact slop (same dt: Chipmunk
+            # scales its cached impulses by dt / previous dt, a larger dt would fling the
+            # robot through the wall).
+            inner = self.robot_radius - 2.0 * self.space.collision_slop
+            for _ in range(substeps):
+                x, y = body.position
+                if not _collides(self._grid, self._x0, self._y0, self._s, x, y, inner):
+                    break
+                self.space.step(dt)
+        finally:
+            body.velocity_func = pymunk.Body.update_velocity
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
         end = self.pose

@@ -48,7 +48,7 @@ def scan_from_points(points_xy: np.ndarray, spec: LidarSpec | None = None) -> np
     """
     spec = LidarSpec.coerce(spec)
     pts = np.asarray(points_xy, dtype=np.float64)
-    if pts.size == 0:
+    if pts.size == 0 and (pts.ndim == 1 or (pts.ndim == 2 and pts.shape[1] == 2)):
         return np.full(spec.bins, -1.0, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"points_xy must have shape (n, 2) (x forward, y left), got {pts.shape}")

@@ -67,6 +67,8 @@ class OccupancyMap:
 
     def __post_init__(self) -> None:
         grid = validate_grid(self.grid)
+        if grid is self.grid or np.shares_memory(grid, np.asarray(self.grid)):
+            grid = grid.copy()  # the map is immutable: never freeze or alias the caller's array
         grid.setflags(write=False)
         cs = self.cell_size
         if isinstance(cs, bool) or not isinstance(cs, (int, float, np.integer, np.floating)):

@@ -1,0 +1,518 @@
+"""`GridLidarLoc-v0`: API checkers, determinism, vector envs, reset/kidnap, reward, info,
+bad actions and arguments, rendering, map and lidar options."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import beliefloc_gym
+from beliefloc_gym import ENV_IDS, LidarSpec, OccupancyMap, builtin_map
+from beliefloc_gym.envs import GridLidarLocEnv
+
+PASSIVE = "GridLidarLoc-v0"
+PASSIVE_VARIANTS = [dict(raycaster=r, motion=m) for r in ("grid", "pymunk")
+                    for m in ("teleport", "random_walk")]
+
+
+def _variants(env_id: str) -> list[dict]:
+    # The passive env takes raycaster/motion; other ids are checked with their defaults
+    # (their own test files cover their specific arguments).
+    return PASSIVE_VARIANTS if env_id == PASSIVE else [{}]
+
+
+CHECK_CASES = [pytest.param(env_id, kw, id=f"{env_id}-{'-'.join(kw.values()) or 'default'}")
+               for env_id in ENV_IDS for kw in _variants(env_id)]
+
+
+def _uniform(shape) -> np.ndarray:
+    return np.full(shape, 1.0 / (shape[0] * shape[1]), dtype=np.float32)
+
+
+def _one_hot(shape, cell) -> np.ndarray:
+    b = np.zeros(shape, dtype=np.float32)
+    b[cell] = 1.0
+    return b
+
+
+# ---------------------------------------------------------------------- registration / checkers
+def test_registered_ids():
+    assert PASSIVE in ENV_IDS
+    for env_id in ENV_IDS:
+        assert env_id in gym.registry
+
+
+@pytest.mark.parametrize("env_id, kwargs", CHECK_CASES)
+def test_gymnasium_check_env(env_id, kwargs):
+    env = gym.make(env_id, **kwargs)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped)
+    # Gymnasium's checker reports API problems (spaces, dtypes, seeding) as warnings
+    assert not [str(w.message) for w in caught], [str(w.message) for w in caught]
+    env.close()
+
+
+@pytest.mark.parametrize("env_id, kwargs", CHECK_CASES)
+def test_sb3_check_env(env_id, kwargs):
+    env = gym.make(env_id, **kwargs)
+    sb3_check_env(env, warn=False)
+    env.close()
+
+
+def test_gymnasium_check_env_with_rendering():
+    env = gym.make(PASSIVE, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped)
+    assert not [str(w.message) for w in caught]
+    env.close()
+
+
+def test_defaults_match_design():
+    env = gym.make(PASSIVE)
+    base = env.unwrapped
+    assert base.occupancy_map == builtin_map("paper-10x10")
+    assert base.lidar == LidarSpec()  # 720 bins, 10 m, exact
+    assert base.lidar.bins == 720 and base.lidar.max_range == 10.0
+    assert env.spec.max_episode_steps == 100
+    obs, info = env.reset(seed=0)
+    assert set(obs) == {"scan", "map", "odometry"}
+    assert obs["scan"].shape == (720,) and obs["scan"].dtype == np.float32
+    assert obs["map"].shape == (12, 12) and obs["map"].dtype == np.uint8
+    np.testing.assert_array_equal(obs["map"], base.occupancy_map.grid)
+    assert obs["odometry"].shape == (3,) and obs["odometry"].dtype == np.float32
+    assert (obs["odometry"] == 0).all()
+    assert env.action_space.shape == (12, 12)
+    assert env.observation_space.contains(obs)
+    assert len(info["pose"]) == 3 and info["cell"] == base.occupancy_map.cell_of(*info["pose"][:2])
+    env.close()
+
+
+def test_truncation_after_max_episode_steps():
+    env = gym.make(PASSIVE)
+    env.reset(seed=0)
+    u = _uniform((12, 12))
+    for t in range(100):
+        _, _, terminated, truncated, _ = env.step(u)
+        assert not terminated
+        assert truncated == (t == 99)
+    env.close()
+
+
+# ---------------------------------------------------------------------- determinism
+def _rollout(seed: int, steps: int = 20, **kwargs):
+    env = gym.make(PASSIVE, lidar=dict(noise_std=0.02, dropout=0.05, angle_jitter=0.002), **kwargs)
+    shape = env.action_space.shape
+    actions = np.random.default_rng(1000)  # same beliefs for every rollout
+    obs, info = env.reset(seed=seed)
+    scans, odoms, poses, rewards = [obs["scan"].copy()], [obs["odometry"].copy()], [info["pose"]], []
+    for _ in range(steps):
+        obs, r, _, _, info = env.step(actions.random(shape).astype(np.float32))
+        scans.append(obs["scan"].copy())
+        odoms.append(obs["odometry"].copy())
+        poses.append(info["pose"])
+        rewards.append(r)
+    env.close()
+    return np.array(scans), np.array(odoms), np.array(poses), np.array(rewards)
+
+
+@pytest.mark.parametrize("kwargs", PASSIVE_VARIANTS, ids=lambda k: "-".join(k.values()))
+def test_same_seed_same_trajectory(kwargs):
+    a = _rollout(7, **kwargs)
+    b = _rollout(7, **kwargs)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    c = _rollout(8, **kwargs)
+    assert not np.array_equal(a[2], c[2]), "different seeds should give different poses"
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_reseeding_an_env_replays_it():
+    env = gym.make(PASSIVE, motion="random_walk")
+    u = _uniform((12, 12))
+    runs = []
+    for _ in range(2):
+        _, info = env.reset(seed=3)
+        runs.append([info["pose"]] + [env.step(u)[4]["pose"] for _ in range(10)])
+    assert runs[0] == runs[1]
+    env.close()
+
+
+def test_make_vec_async():
+    envs = gym.make_vec(PASSIVE, num_envs=2, vectorization_mode="async")
+    try:
+        obs, info = envs.reset(seed=0)
+        assert obs["scan"].shape == (2, 720) and obs["map"].shape == (2, 12, 12)
+        assert not np.array_equal(info["pose"][0], info["pose"][1])
+        beliefs = np.stack([_uniform((12, 12))] * 2)
+        for _ in range(3):
+            obs, rewards, terminated, truncated, info = envs.step(beliefs)
+        assert rewards.shape == (2,) and np.all(np.isfinite(rewards))
+        assert rewards == pytest.approx(np.log(1 / 144) * np.ones(2))  # uniform over all cells
+        assert not terminated.any() and not truncated.any()
+        assert obs["scan"].dtype == np.float32 and np.all((obs["scan"] == -1) | (obs["scan"] >= 0))
+    finally:
+        envs.close()
+    # the subprocesses compute exactly what in-process envs compute
+    sync = gym.make_vec(PASSIVE, num_envs=2, vectorization_mode="sync")
+    s_obs, _ = sync.reset(seed=0)
+    for _ in range(3):
+        s_obs, *_ = sync.step(beliefs)
+    sync.close()
+    np.testing.assert_array_equal(s_obs["scan"], obs["scan"])
+
+
+# ---------------------------------------------------------------------- reset / kidnap
+class TestResetAndKidnap:
+    def test_pose_option(self):
+        env = gym.make(PASSIVE)
+        m = env.unwrapped.occupancy_map
+        pose = (34.5, 56.25, 0.75)
+        obs, info = env.reset(seed=0, options={"pose": pose})
+        assert info["pose"] == pytest.approx(pose, abs=1e-12)
+        assert info["cell"] == m.cell_of(34.5, 56.25) == (5, 3)
+        assert env.unwrapped.pose == pytest.approx(pose, abs=1e-12)
+        # heading is wrapped into (-pi, pi]
+        _, info = env.reset(options={"pose": (34.5, 56.25, 3 * math.pi)})
+        assert info["pose"][2] == pytest.approx(math.pi)
+        _, info = env.reset(options={"pose": np.array([34.5, 56.25, -math.pi])})
+        assert info["pose"][2] == pytest.approx(math.pi)
+        env.close()
+
+    @pytest.mark.parametrize("pose, match", [
+        ((5.0, 5.0, 0.0), "wall"),               # border wall cell (0, 0)
+        ((11.0, 15.0, 0.0), "wall"),             # free cell but the 2 m robot touches the wall
+        ((-30.0, 15.0, 0.0), "wall"),            # outside the map
+        ((15.0, math.nan, 0.0), "finite"),
+        ((15.0, 15.0), "pose"),
+        ("here", "pose"),
+    ])
+    def test_bad_pose_option(self, pose, match):
+        env = gym.make(PASSIVE)
+        with pytest.raises(ValueError, match=match):
+            env.reset(seed=0, options={"pose": pose})
+        env.close()
+
+    def test_unknown_reset_option(self):
+        env = gym.make(PASSIVE)
+        with pytest.raises(ValueError, match="unknown reset option"):
+            env.reset(options={"teleport": True})
+        env.close()
+
+    def test_kidnap_teleports_with_zero_odometry(self):
+        env = gym.make(PASSIVE, motion="random_walk")
+        base = env.unwrapped
+        u = _uniform((12, 12))
+        env.reset(seed=1)
+        obs, *_, info = env.step(u)
+        assert np.abs(obs["odometry"]).sum() > 0 and info["kidnapped"] is False
+        target = (95.0, 15.0, -2.0)  # cell (1, 9)
+        base.kidnap(target)
+        obs, *_, info = env.step(u)
+        assert info["kidnapped"] is True
+        assert info["pose"] == pytest.approx(target, abs=1e-12)
+        assert (obs["odometry"] == 0).all()
+        obs, *_, info = env.step(u)  # back to normal tracking
+        assert info["kidnapped"] is False and np.abs(obs["odometry"]).sum() > 0
+        # random kidnap: a new collision-free pose, odometry says nothing moved
+        before = info["pose"]
+        base.kidnap()
+        obs, *_, info = env.step(u)
+        assert info["kidnapped"] is True and (obs["odometry"] == 0).all()
+        assert info["pose"] != before
+        assert not base.world.collides(*info["pose"][:2])
+        with pytest.raises(ValueError, match="wall"):
+            base.kidnap((5.0, 5.0, 0.0))
+        env.close()
+
+    def test_teleport_mode_has_zero_odometry(self):
+        env = gym.make(PASSIVE, motion="teleport")
+        env.reset(seed=2)
+        poses = []
+        for _ in range(10):
+            obs, *_, info = env.step(_uniform((12, 12)))
+            assert (obs["odometry"] == 0).all()
+            poses.append(info["pose"])
+        assert len(set(poses)) == 10
+        env.close()
+
+
+# ---------------------------------------------------------------------- reward / info
+class TestRewardAndInfo:
+    def test_one_hot_on_true_cell_scores_zero(self):
+        env = gym.make(PASSIVE)
+        _, info = env.reset(seed=0)
+        for _ in range(15):
+            answered = info["cell"]
+            obs, reward, _, _, info = env.step(_one_hot((12, 12), answered))
+            assert reward == 0.0
+            assert info["top1"] == 1.0 and info["cell_error"] == 0.0
+            assert info["log_likelihood"] == 0.0
+            # scored against the observation it answered, not the new one
+            assert info["scored_cell"] == answered
+        env.close()
+
+    def test_scored_against_the_answered_observation(self):
+        env = gym.make(PASSIVE)
+        _, info = env.reset(seed=5)
+        moved = 0
+        for _ in range(10):
+            previous = info["cell"]
+            _, reward, _, _, info = env.step(_one_hot((12, 12), previous))
+            assert reward == 0.0
+            moved += info["cell"] != previous
+        assert moved > 0  # the check above would fail if the new pose were used
+        env.close()
+
+    def test_one_hot_elsewhere_hits_the_floor(self):
+        env = gym.make(PASSIVE)
+        m = env.unwrapped.occupancy_map
+        _, info = env.reset(seed=0, options={"pose": (15.0, 15.0, 0.0)})  # cell (1, 1)
+        wrong = (9, 2)
+        _, reward, _, _, info = env.step(_one_hot((12, 12), wrong))
+        assert reward == pytest.approx(math.log(1e-6))
+        assert info["top1"] == 0.0
+        assert info["cell_error"] == pytest.approx(math.hypot(9 - 1, 2 - 1))
+        assert info["log_likelihood"] == -math.inf
+        assert m.grid[wrong] == 1  # mass on a wall is kept, and is simply wrong
+        env.close()
+
+    def test_partial_mass_and_normalization(self):
+        env = gym.make(PASSIVE)
+        env.reset(seed=0, options={"pose": (15.0, 15.0, 0.0)})
+        b = np.zeros((12, 12), np.float32)
+        b[1, 1], b[1, 3], b[3, 1], b[3, 3] = 1.0, 1.0, 1.0, 1.0  # unnormalized, 1/4 on truth
+        _, reward, _, _, info = env.step(b * 7.0)
+        assert reward == pytest.approx(math.log(0.25))
+        assert info["top1"] == pytest.approx(0.25)  # four-way tie
+        assert info["cell_error"] == pytest.approx(math.sqrt(2))  # mean at cell (2, 2)
+        env.close()
+
+    def test_uniform_over_free_cells(self):
+        env = gym.make(PASSIVE)
+        m = env.unwrapped.occupancy_map
+        env.reset(seed=0)
+        b = m.free_mask.astype(np.float32)
+        _, reward, *_ = env.step(b)
+        assert reward == pytest.approx(math.log(1 / 83))  # documented: about -4.42
+        env.close()
+
+    def test_custom_reward_floor(self):
+        env = gym.make(PASSIVE, reward_floor=1e-3)
+        env.reset(seed=0, options={"pose": (15.0, 15.0, 0.0)})
+        _, reward, *_ = env.step(_one_hot((12, 12), (5, 5)))
+        assert reward == pytest.approx(math.log(1e-3))
+        env.close()
+        for bad in (0.0, 1.0, -1e-3):
+            with pytest.raises(ValueError, match="reward_floor"):
+                GridLidarLocEnv(reward_floor=bad)
+
+    def test_info_cell_error_matches_world_geometry(self, rng):
+        """Eq. 5 computed from world coordinates: expected position -> its cell -> L2."""
+        env = gym.make(PASSIVE)
+        m = env.unwrapped.occupancy_map
+        _, info = env.reset(seed=0)
+        centers = m.cell_centers()
+        for _ in range(10):
+            b = rng.random((12, 12)) ** 4
+            truth = info["cell"]
+            _, _, _, _, info = env.step(b.astype(np.float32))
+            bn = b.astype(np.float32).astype(np.float64)
+            bn /= bn.sum()
+            ex, ey = (centers * bn[..., None]).sum(axis=(0, 1))
+            er, ec = m.cell_of(ex, ey)
+            assert info["cell_error"] == pytest.approx(math.hypot(er - truth[0], ec - truth[1]))
+            assert info["top1"] == float(np.argmax(bn) == truth[0] * 12 + truth[1])
+        env.close()
+
+
+# ---------------------------------------------------------------------- bad actions / args
+class TestBadInput:
+    @pytest.mark.parametrize("action, match", [
+        (np.ones((12, 11)), "shape"),
+        (np.ones(144), "shape"),
+        (np.ones((1, 12, 12)), "shape"),
+        (np.ones(()), "shape"),
+        (-np.ones((12, 12)), "negative"),
+        (np.where(np.eye(12) > 0, -0.5, 1.0), "negative"),
+        (np.full((12, 12), np.nan), "NaN"),
+        (np.where(np.eye(12) > 0, np.nan, 1.0), "NaN"),
+        (np.where(np.eye(12) > 0, np.inf, 1.0), "NaN or inf"),
+        (np.zeros((12, 12)), "no mass"),
+    ])
+    def test_bad_belief_raises_value_error(self, action, match):
+        env = gym.make(PASSIVE)
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=match):
+            env.step(action)
+        env.close()
+
+    @pytest.mark.parametrize("action", ["uniform", {"cell": 3}, object()])
+    def test_non_numeric_belief(self, action):
+        env = GridLidarLocEnv()
+        env.reset(seed=0)
+        with pytest.raises((TypeError, ValueError), match="belief"):
+            env.step(action)
+
+    @pytest.mark.parametrize("kwargs, exc, match", [
+        (dict(speed=3), TypeError, "unknown GridLidarLoc argument"),
+        (dict(motion="fly"), ValueError, "motion"),
+        (dict(raycaster="laser"), ValueError, "raycaster"),
+        (dict(render_mode="ascii"), ValueError, "render_mode"),
+        (dict(lidar=720), TypeError, "lidar"),
+        (dict(lidar={"beams": 3}), ValueError, "unknown LidarSpec field"),
+        (dict(lidar={"bins": 0}), ValueError, "bins"),
+        (dict(map="no-such-map"), ValueError, "no-such-map"),
+        (dict(map=12), TypeError, "map"),
+        (dict(robot_radius=-1.0), ValueError, "robot_radius"),
+        (dict(robot_radius=60.0), ValueError, "fits in no free cell"),
+    ])
+    def test_bad_config(self, kwargs, exc, match):
+        with pytest.raises(exc, match=match):
+            GridLidarLocEnv(**kwargs)
+
+    def test_bad_config_through_gym_make(self):
+        with pytest.raises(TypeError, match="unknown"):
+            gym.make(PASSIVE, speed=3)
+        with pytest.raises(ValueError, match="motion"):
+            gym.make(PASSIVE, motion="fly")
+
+
+# ---------------------------------------------------------------------- rendering
+class TestRender:
+    def test_rgb_array_frame_changes_with_the_belief(self):
+        env = gym.make(PASSIVE, render_mode="rgb_array")
+        base = env.unwrapped
+        pose = (55.0, 45.0, 0.3)
+        env.reset(seed=0, options={"pose": pose})
+        frame0 = env.render()
+        assert frame0.dtype == np.uint8 and frame0.ndim == 3 and frame0.shape[2] == 3
+        h, w = base.occupancy_map.shape
+        assert frame0.shape[0] % h == 0 and frame0.shape[1] % w == 0
+        assert frame0.shape[0] // h == frame0.shape[1] // w >= 2
+
+        def frame_after(belief):
+            base.kidnap(pose)  # same pose and scan, only the belief differs
+            env.step(belief)
+            return env.render()
+
+        assert base.occupancy_map.grid[2, 10] == 0 and base.occupancy_map.grid[9, 3] == 0
+        fa = frame_after(_one_hot((12, 12), (2, 10)))
+        fb = frame_after(_one_hot((12, 12), (9, 3)))
+        fa2 = frame_after(_one_hot((12, 12), (2, 10)))
+        assert not np.array_equal(fa, frame0)
+        assert not np.array_equal(fa, fb)
+        np.testing.assert_array_equal(fa, fa2)
+        # the heat is drawn in the believed cell: its pixels changed between fa and fb
+        ppc = frame0.shape[0] // h
+        row_px = (h - 1 - 2) * ppc  # image row 0 is the top (highest y)
+        patch = (slice(row_px + 1, row_px + ppc - 1), slice(10 * ppc + 1, 11 * ppc - 1))
+        assert not np.array_equal(fa[patch], fb[patch])
+        env.close()
+
+    def test_frame_shows_the_robot(self):
+        env = gym.make(PASSIVE, render_mode="rgb_array")
+        env.reset(seed=0, options={"pose": (15.0, 15.0, 0.0)})
+        f1 = env.render()
+        env.reset(seed=0, options={"pose": (95.0, 95.0, 0.0)})
+        f2 = env.render()
+        assert not np.array_equal(f1, f2)
+        env.close()
+
+    def test_render_without_mode_returns_none(self):
+        env = GridLidarLocEnv()
+        env.reset(seed=0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            assert env.render() is None
+
+    @pytest.mark.filterwarnings("ignore")
+    def test_human_mode_runs_headless(self):
+        env = gym.make(PASSIVE, render_mode="human")
+        env.reset(seed=0)
+        env.step(_uniform((12, 12)))
+        assert env.render() is None
+        env.close()
+
+
+# ---------------------------------------------------------------------- options
+class TestOptions:
+    def test_builtin_name(self):
+        env = gym.make(PASSIVE, map="paper-50x50")
+        obs, _ = env.reset(seed=0)
+        assert obs["map"].shape == (56, 56) and env.action_space.shape == (56, 56)
+        assert env.unwrapped.occupancy_map == builtin_map("paper-50x50")
+        _, r, *_ = env.step(_uniform((56, 56)))
+        assert r == pytest.approx(math.log(1 / 56**2))
+        env.close()
+
+    def test_occupancy_map_instance(self):
+        g = np.ones((6, 8), np.uint8)
+        g[1:-1, 1:-1] = 0
+        m = OccupancyMap(g, cell_size=0.5, origin=(-1.0, 3.0))
+        env = gym.make(PASSIVE, map=m, lidar=LidarSpec(bins=90, max_range=4.0))
+        obs, info = env.reset(seed=0)
+        assert env.unwrapped.occupancy_map == m
+        assert obs["map"].shape == (6, 8) and obs["scan"].shape == (90,)
+        x, y, _ = info["pose"]
+        assert -0.5 < x < 2.5 and 3.5 < y < 5.5
+        assert env.observation_space["scan"].shape == (90,)
+        env.close()
+
+    def test_file_paths(self, tmp_path):
+        (tmp_path / "room.txt").write_text("######\n#....#\n#..#.#\n######\n")
+        env = gym.make(PASSIVE, map=str(tmp_path / "room.txt"))
+        obs, _ = env.reset(seed=0)
+        np.testing.assert_array_equal(obs["map"][2], [1, 0, 0, 0, 0, 1])  # top text row
+        env.close()
+        g = np.zeros((10, 10), np.uint8)
+        g[0] = 1
+        np.save(tmp_path / "g.npy", g)
+        env = gym.make(PASSIVE, map=tmp_path / "g.npy", map_cell_size=2.0)
+        assert env.unwrapped.occupancy_map.shape == (5, 5)
+        assert env.unwrapped.occupancy_map.cell_size == 2.0
+        env.close()
+
+    def test_ros_yaml_path(self, tmp_path):
+        from PIL import Image
+
+        px = np.full((8, 10), 254, np.uint8)
+        px[0, :] = px[-1, :] = px[:, 0] = px[:, -1] = 0
+        Image.fromarray(px).save(tmp_path / "site.pgm")
+        (tmp_path / "site.yaml").write_text(
+            "image: site.pgm\nresolution: 0.5\norigin: [2.0, 1.0, 0.0]\nnegate: 0\n"
+            "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
+        env = gym.make(PASSIVE, map=str(tmp_path / "site.yaml"))
+        m = env.unwrapped.occupancy_map
+        assert m.shape == (8, 10) and m.origin == (2.0, 1.0) and m.cell_size == 0.5
+        obs, _ = env.reset(seed=0)
+        assert obs["map"].sum() == 2 * 10 + 2 * 6
+        env.close()
+
+    def test_lidar_dict(self):
+        env = gym.make(PASSIVE, lidar={"bins": 360, "max_range": 25.0, "noise_std": 0.05})
+        assert env.unwrapped.lidar == LidarSpec(bins=360, max_range=25.0, noise_std=0.05)
+        obs, _ = env.reset(seed=0)
+        assert obs["scan"].shape == (360,)
+        assert env.observation_space["scan"].high.max() == pytest.approx(25.0)
+        env.close()
+
+    def test_observation_arrays_are_fresh(self):
+        env = gym.make(PASSIVE)
+        obs, _ = env.reset(seed=0)
+        obs["map"][:] = 0
+        obs2, *_ = env.step(_uniform((12, 12)))
+        np.testing.assert_array_equal(obs2["map"], env.unwrapped.occupancy_map.grid)
+        env.close()
+
+
+def test_package_exports():
+    for name in ("OccupancyMap", "LidarSpec", "builtin_map", "load_map", "scan_from_points"):
+        assert hasattr(beliefloc_gym, name)

@@ -1,0 +1,453 @@
+"""LiDAR: analytic scans, grid vs pymunk agreement, binning, spec validation, noise."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pymunk
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from beliefloc_gym import LidarSpec, OccupancyMap, World, generate_map, scan_from_points
+from beliefloc_gym.lidar import GridRaycaster, LidarSensor, PymunkRaycaster
+
+TOL = 1e-6  # metres
+
+# ---------------------------------------------------------------------- analytic scenes
+# A rectangular room: 10 x 14 cells of 0.5 m with a one-cell wall on the border, origin
+# (-2, 1). The free interior is x in [XMIN, XMAX], y in [YMIN, YMAX].
+S, ORIGIN, H, W = 0.5, (-2.0, 1.0), 10, 14
+XMIN, XMAX = ORIGIN[0] + S, ORIGIN[0] + (W - 1) * S      # -1.5, 4.5
+YMIN, YMAX = ORIGIN[1] + S, ORIGIN[1] + (H - 1) * S      # 1.5, 5.5
+# A box of cells rows 5-6, cols 8-9 -> x in [2, 3], y in [3.5, 4.5]
+BOX = (ORIGIN[0] + 8 * S, ORIGIN[0] + 10 * S, ORIGIN[1] + 5 * S, ORIGIN[1] + 7 * S)
+
+
+def room_map(box: bool = False) -> OccupancyMap:
+    g = np.zeros((H, W), dtype=np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    if box:
+        g[5:7, 8:10] = 1
+    return OccupancyMap(g, cell_size=S, origin=ORIGIN, name="room")
+
+
+def room_range(x: float, y: float, phi: float) -> float:
+    """Distance from (x, y) inside the room along world angle phi to the walls:
+    to the vertical wall x = a it is (a - x) / cos(phi), to y = b it is (b - y) / sin(phi)."""
+    c, s = math.cos(phi), math.sin(phi)
+    tx = (XMAX - x) / c if c > 0 else (XMIN - x) / c if c < 0 else math.inf
+    ty = (YMAX - y) / s if s > 0 else (YMIN - y) / s if s < 0 else math.inf
+    return min(tx, ty)
+
+
+def box_range(x: float, y: float, phi: float, box=BOX) -> float:
+    """Entry distance of the ray into an axis-aligned box (slab method), inf if it misses."""
+    c, s = math.cos(phi), math.sin(phi)
+    bx0, bx1, by0, by1 = box
+    tmin, tmax = -math.inf, math.inf
+    for p, d, lo, hi in ((x, c, bx0, bx1), (y, s, by0, by1)):
+        if d == 0.0:
+            if not lo <= p <= hi:
+                return math.inf
+            continue
+        t1, t2 = (lo - p) / d, (hi - p) / d
+        tmin, tmax = max(tmin, min(t1, t2)), min(tmax, max(t1, t2))
+    return tmin if (tmax >= tmin and tmin >= 0.0) else math.inf
+
+
+def analytic(x: float, y: float, angles: np.ndarray, box: bool = False) -> np.ndarray:
+    out = np.array([room_range(x, y, a) for a in angles])
+    if box:
+        out = np.minimum(out, [box_range(x, y, a) for a in angles])
+    return out
+
+
+def casters(m: OccupancyMap):
+    world = World(m, robot_radius=0.1)
+    return {
+        "grid": GridRaycaster(m),
+        "pymunk": PymunkRaycaster(world.space, world.lidar_filter),
+    }, world
+
+
+POSES = [(0.3, 2.2, 0.4), (-1.2, 5.1, -2.9), (4.1, 1.7, math.pi), (1.0, 3.0, -math.pi / 2 + 0.1)]
+
+
+# ---------------------------------------------------------------------- analytic tests
+class TestAnalyticRoom:
+    @pytest.mark.parametrize("backend", ["grid", "pymunk"])
+    @pytest.mark.parametrize("box", [False, True], ids=["room", "room+box"])
+    def test_cast_matches_trigonometry(self, backend, box, rng):
+        m = room_map(box)
+        cs, world = casters(m)
+        for x, y, _ in POSES:
+            if box and BOX[0] <= x <= BOX[1] and BOX[2] <= y <= BOX[3]:
+                continue
+            angles = rng.uniform(-math.pi, math.pi, 400)
+            got = cs[backend].cast(x, y, angles, 100.0)
+            np.testing.assert_allclose(got, analytic(x, y, angles, box), atol=TOL, rtol=0)
+
+    @pytest.mark.parametrize("backend", ["grid", "pymunk"])
+    def test_axis_aligned_rays(self, backend):
+        cs, _ = casters(room_map(box=True))
+        x, y = 0.3, 4.0  # level with the box (y in [3.5, 4.5]), left of it
+        got = cs[backend].cast(x, y, np.array([0.0, math.pi / 2, math.pi, -math.pi / 2]), 100.0)
+        np.testing.assert_allclose(got, [BOX[0] - x, YMAX - y, x - XMIN, y - YMIN], atol=TOL, rtol=0)
+
+    @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
+    @pytest.mark.parametrize("box", [False, True], ids=["room", "room+box"])
+    def test_binned_scan(self, raycaster, box):
+        m = room_map(box)
+        cs, _ = casters(m)
+        spec = LidarSpec(max_range=20.0)
+        sensor = LidarSensor(spec, cs[raycaster])
+        delta = 2 * math.pi / 720
+        for x, y, th in POSES[:2]:
+            scan = sensor.scan((x, y, th))
+            assert scan.shape == (720,) and scan.dtype == np.float32
+            centres = -math.pi + (np.arange(720) + 0.5) * delta  # relative to the heading
+            expected = analytic(x, y, th + centres, box)
+            np.testing.assert_allclose(scan, expected.astype(np.float32), atol=TOL, rtol=0)
+
+    @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
+    def test_bin_directions_by_hand(self, raycaster):
+        """Bin 360 starts straight ahead, bins run counter-clockwise, bin 0 looks back."""
+        cs, _ = casters(room_map())
+        sensor = LidarSensor(LidarSpec(max_range=20.0), cs[raycaster])
+        half = math.pi / 720  # half a bin: the centre of bin 360 is at +half
+        x, y = 0.5, 2.5
+        scan = sensor.scan((x, y, 0.0))
+        assert scan[360] == pytest.approx((XMAX - x) / math.cos(half), abs=TOL)   # ahead (+x)
+        assert scan[359] == pytest.approx((XMAX - x) / math.cos(half), abs=TOL)
+        assert scan[540] == pytest.approx((YMAX - y) / math.cos(half), abs=TOL)   # left (+y)
+        assert scan[180] == pytest.approx((y - YMIN) / math.cos(half), abs=TOL)   # right (-y)
+        assert scan[0] == pytest.approx((x - XMIN) / math.cos(half), abs=TOL)     # behind
+        assert scan[719] == pytest.approx((x - XMIN) / math.cos(half), abs=TOL)
+        # turning the robot by +90 degrees turns what bin 360 sees to +y
+        scan = sensor.scan((x, y, math.pi / 2))
+        assert scan[360] == pytest.approx((YMAX - y) / math.cos(half), abs=TOL)
+        assert scan[540] == pytest.approx((x - XMIN) / math.cos(half), abs=TOL)
+
+    @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
+    def test_max_range_gives_minus_one(self, raycaster):
+        cs, _ = casters(room_map(box=True))
+        spec = LidarSpec(max_range=2.5)
+        sensor = LidarSensor(spec, cs[raycaster])
+        x, y, th = POSES[0]
+        exact = analytic(x, y, th + spec.bin_centers(), box=True)
+        expected = np.where(exact <= 2.5, exact, -1.0).astype(np.float32)
+        assert (expected == -1).any() and (expected > 0).any()
+        np.testing.assert_allclose(sensor.scan((x, y, th)), expected, atol=TOL, rtol=0)
+
+    @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
+    def test_min_range_gives_minus_one(self, raycaster):
+        cs, _ = casters(room_map(box=True))
+        spec = LidarSpec(max_range=20.0, min_range=2.0)
+        sensor = LidarSensor(spec, cs[raycaster])
+        x, y, th = POSES[0]
+        exact = analytic(x, y, th + spec.bin_centers(), box=True)
+        expected = np.where(exact >= 2.0, exact, -1.0).astype(np.float32)
+        assert (expected == -1).any() and (expected > 0).any()
+        np.testing.assert_allclose(sensor.scan((x, y, th)), expected, atol=TOL, rtol=0)
+
+    @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
+    def test_env_observation_is_the_analytic_scan(self, raycaster):
+        env = gym.make("GridLidarLoc-v0", map=room_map(box=True), raycaster=raycaster,
+                       lidar={"max_range": 6.0}, robot_radius=0.1)
+        x, y, th = POSES[0]
+        obs, info = env.reset(seed=0, options={"pose": (x, y, th)})
+        spec = env.unwrapped.lidar
+        exact = analytic(x, y, th + spec.bin_centers(), box=True)
+        expected = np.where(exact <= 6.0, exact, -1.0).astype(np.float32)
+        np.testing.assert_allclose(obs["scan"], expected, atol=TOL, rtol=0)
+        env.close()
+
+    def test_grid_caster_start_inside_wall_or_outside(self):
+        g = GridRaycaster(room_map())
+        assert g.cast(ORIGIN[0] + 0.1, ORIGIN[1] + 0.1, np.array([0.3]), 10.0)[0] == 0.0
+        assert g.cast(-50.0, -50.0, np.array([0.3]), 10.0)[0] == 0.0
+
+    def test_outside_of_grid_counts_as_occupied(self):
+        # no border walls: both casters must stop at the grid's edge
+        m = OccupancyMap(np.zeros((4, 6)), cell_size=1.0, origin=(0.0, 0.0))
+        cs, _ = casters(m)
+        x, y = 1.5, 1.25
+        angles = np.linspace(-math.pi, math.pi, 37)
+        c, s = np.cos(angles), np.sin(angles)
+        with np.errstate(divide="ignore"):
+            tx = np.where(c > 0, (6 - x) / c, np.where(c < 0, -x / c, np.inf))
+            ty = np.where(s > 0, (4 - y) / s, np.where(s < 0, -y / s, np.inf))
+        for name in ("grid", "pymunk"):
+            np.testing.assert_allclose(cs[name].cast(x, y, angles, 50.0), np.minimum(tx, ty),
+                                       atol=TOL, rtol=0, err_msg=name)
+
+    def test_pymunk_ignores_the_robot_but_sees_other_shapes(self):
+        m = room_map()
+        cs, world = casters(m)
+        x, y = 0.5, 2.5
+        world.set_pose((x, y, 0.0))  # the robot's own disc must be invisible
+        got = cs["pymunk"].cast(x, y, np.array([0.0, 2.0]), 20.0)
+        np.testing.assert_allclose(got, analytic(x, y, np.array([0.0, 2.0])), atol=TOL)
+        obstacle = pymunk.Circle(world.space.static_body, 0.25, offset=(x + 1.5, y))
+        world.space.add(obstacle)
+        assert cs["pymunk"].cast(x, y, np.array([0.0]), 20.0)[0] == pytest.approx(1.25, abs=TOL)
+        assert cs["grid"].cast(x, y, np.array([0.0]), 20.0)[0] == pytest.approx(XMAX - x, abs=TOL)
+
+
+# ---------------------------------------------------------------------- backend agreement
+def _assert_backends_agree(m: OccupancyMap, rng: np.random.Generator, n_poses: int,
+                           max_range: float, expect_hits: bool = True) -> None:
+    world = World(m, robot_radius=0.1 * m.cell_size)
+    grid, pym = GridRaycaster(m), PymunkRaycaster(world.space, world.lidar_filter)
+    rel = LidarSpec().ray_angles()
+    poses = np.array([world.sample_pose(rng) for _ in range(n_poses)])
+    a = grid.cast_poses(poses, rel, max_range)
+    b = pym.cast_poses(poses, rel, max_range)
+    np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))
+    fin = np.isfinite(a)
+    assert fin.any() or not expect_hits
+    np.testing.assert_allclose(a[fin], b[fin], atol=TOL, rtol=0)
+
+
+@pytest.mark.parametrize("kind, kwargs", [
+    ("rooms", dict(shape=(20, 24))),
+    ("clutter", dict(shape=(18, 18), density=0.25)),
+    ("maze", dict(cells=(6, 6))),
+])
+@pytest.mark.parametrize("seed", range(4))
+def test_backends_agree_on_generated_maps(kind, kwargs, seed):
+    rng = np.random.default_rng(seed)
+    cell = float(rng.uniform(0.05, 2.0))
+    m = generate_map(kind, seed=seed, cell_size=cell, **kwargs)
+    m = OccupancyMap(m.grid, cell, origin=tuple(rng.uniform(-10, 10, 2)))
+    _assert_backends_agree(m, rng, n_poses=4, max_range=50.0 * cell)
+    _assert_backends_agree(m, rng, n_poses=2, max_range=3.0 * cell)  # many "no hit" rays
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    shape=st.tuples(st.integers(2, 14), st.integers(2, 14)),
+    density=st.floats(0.0, 0.5),
+    cell=st.floats(0.01, 5.0),
+    origin=st.tuples(st.floats(-100, 100), st.floats(-100, 100)),
+)
+def test_backends_agree_on_random_grids(seed, shape, density, cell, origin):
+    """Arbitrary grids, no border walls (outside = occupied), any cell size and origin."""
+    rng = np.random.default_rng(seed)
+    grid = (rng.random(shape) < density).astype(np.uint8)
+    grid.flat[rng.integers(grid.size)] = 0
+    m = OccupancyMap(grid, cell_size=cell, origin=origin)
+    _assert_backends_agree(m, rng, n_poses=2, max_range=float(rng.uniform(0.5, 20.0)) * cell,
+                           expect_hits=False)
+
+
+# ---------------------------------------------------------------------- scan_from_points
+class TestScanFromPoints:
+    def test_angle_plus_minus_pi_goes_to_bin_zero(self):
+        for pt in ([-2.0, 0.0], [-2.0, -0.0]):  # atan2 gives +pi and -pi
+            scan = scan_from_points(np.array([pt]))
+            assert scan[0] == pytest.approx(2.0)
+            assert (scan[1:] == -1).all()
+
+    def test_cardinal_directions(self):
+        spec = LidarSpec(max_range=10.0)
+        pts = np.array([[3.0, 0.0],          # straight ahead: bin 360 (starts at 0 rad)
+                        [3.0, -1e-9],        # a hair to the right: bin 359
+                        [0.0, 2.0],          # left (+y): bin 540
+                        [0.0, -2.5]])        # right: bin 180
+        scan = scan_from_points(pts, spec)
+        assert scan[360] == pytest.approx(3.0) and scan[359] == pytest.approx(3.0)
+        assert scan[540] == pytest.approx(2.0) and scan[180] == pytest.approx(2.5)
+        assert np.count_nonzero(scan != -1) == 4
+
+    def test_bin_edges(self):
+        spec = LidarSpec(bins=8, max_range=10.0)  # 45 degree bins, bin 4 = [0, 45)
+        d = 2 * math.pi / 8
+        for k in range(8):
+            a = -math.pi + (k + 0.5) * d
+            scan = scan_from_points([[math.cos(a), math.sin(a)]], spec)
+            assert np.flatnonzero(scan != -1).tolist() == [k]
+        scan = scan_from_points([[math.cos(0.999 * d), math.sin(0.999 * d)]], spec)
+        assert np.flatnonzero(scan != -1).tolist() == [4]
+        scan = scan_from_points([[math.cos(1.001 * d), math.sin(1.001 * d)]], spec)
+        assert np.flatnonzero(scan != -1).tolist() == [5]
+
+    def test_mean_of_points_in_a_bin(self):
+        spec = LidarSpec(bins=720, max_range=10.0)
+        centre = spec.bin_centers()[100]
+        q = spec.bin_width / 4
+        angles = [centre - q, centre, centre + q]
+        ranges = [1.0, 2.0, 4.5]
+        pts = [[r * math.cos(a), r * math.sin(a)] for r, a in zip(ranges, angles)]
+        pts.append([7.0 * math.cos(centre + spec.bin_width), 7.0 * math.sin(centre + spec.bin_width)])
+        scan = scan_from_points(np.array(pts), spec)
+        assert scan[100] == pytest.approx(7.5 / 3, abs=1e-6)
+        assert scan[101] == pytest.approx(7.0, abs=1e-6)
+        assert np.count_nonzero(scan != -1) == 2
+
+    @pytest.mark.parametrize("empty", [np.zeros((0, 2)), [], np.zeros(0)])
+    def test_empty_cloud_is_all_minus_one(self, empty):
+        scan = scan_from_points(empty, LidarSpec(bins=90))
+        assert scan.shape == (90,) and scan.dtype == np.float32 and (scan == -1).all()
+
+    def test_range_limits(self):
+        spec = LidarSpec(bins=4, max_range=10.0, min_range=0.5)
+        scan = scan_from_points([[10.5, 0.0],    # beyond max range: dropped
+                                 [0.0, 10.0],    # exactly max range: kept
+                                 [-0.2, 0.0],    # below min range: dropped
+                                 [0.0, -3.0]], spec)
+        # bins: 0 = [-pi, -pi/2), 1 = [-pi/2, 0), 2 = [0, pi/2), 3 = [pi/2, pi)
+        np.testing.assert_array_equal(scan, np.array([-1, 3.0, -1, 10.0], np.float32))
+        # out-of-range points do not enter the mean of the in-range ones
+        scan = scan_from_points([[20.0, 0.0], [2.0, 0.0], [4.0, 0.0], [0.1, 0.0]], spec)
+        np.testing.assert_array_equal(scan, np.array([-1, -1, 3.0, -1], np.float32))
+
+    def test_spec_as_dict_and_default(self):
+        assert scan_from_points([[1.0, 0.0]]).shape == (720,)
+        assert scan_from_points([[1.0, 0.0]], {"bins": 36}).shape == (36,)
+
+    @pytest.mark.parametrize("bad", [np.zeros((5, 3)), np.zeros(4), np.zeros((2, 2, 2)),
+                                     np.zeros((0, 3)), [[1.0, 2.0, 3.0]]])
+    def test_bad_shape(self, bad):
+        with pytest.raises(ValueError, match="shape"):
+            scan_from_points(bad)
+
+    @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+    def test_non_finite(self, bad):
+        with pytest.raises(ValueError, match="NaN or inf"):
+            scan_from_points(np.array([[1.0, 0.0], [bad, 1.0]]))
+
+    @pytest.mark.parametrize("rays", [100, 2000, 721])
+    @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
+    def test_sensor_with_other_ray_count_equals_binned_points(self, rays, raycaster):
+        m = room_map(box=True)
+        cs, _ = casters(m)
+        spec = LidarSpec(bins=720, rays=rays, max_range=4.0)
+        sensor = LidarSensor(spec, cs[raycaster])
+        pose = POSES[0]
+        ranges, rel = sensor.ranges(pose)
+        ok = np.isfinite(ranges)
+        pts = np.column_stack([ranges[ok] * np.cos(rel[ok]), ranges[ok] * np.sin(rel[ok])])
+        from_points = scan_from_points(pts, spec)
+        scan = sensor.scan(pose)
+        np.testing.assert_array_equal(scan == -1, from_points == -1)
+        np.testing.assert_allclose(scan, from_points, atol=1e-6, rtol=0)
+        assert (scan == -1).any() and (scan > 0).any()
+        if rays < 720:
+            assert np.count_nonzero(scan != -1) <= rays
+
+    def test_noisy_sensor_equals_binned_points(self):
+        m = room_map(box=True)
+        sensor = LidarSensor(LidarSpec(rays=1500, max_range=5.0, noise_std=0.02, dropout=0.1,
+                                       angle_jitter=0.003), GridRaycaster(m))
+        ranges, rel = sensor.ranges(POSES[1], np.random.default_rng(3))
+        ok = np.isfinite(ranges)
+        pts = np.column_stack([ranges[ok] * np.cos(rel[ok]), ranges[ok] * np.sin(rel[ok])])
+        # negative noisy ranges flip the point through the origin: keep only positive ones
+        pts = pts[ranges[ok] >= 0]
+        scan = sensor.scan(POSES[1], np.random.default_rng(3))
+        np.testing.assert_allclose(scan, scan_from_points(pts, sensor.spec), atol=1e-6, rtol=0)
+
+
+# ---------------------------------------------------------------------- LidarSpec
+class TestLidarSpec:
+    def test_defaults_are_the_paper(self):
+        spec = LidarSpec()
+        assert (spec.bins, spec.rays, spec.max_range, spec.min_range) == (720, None, 10.0, 0.0)
+        assert (spec.noise_std, spec.dropout, spec.angle_jitter) == (0.0, 0.0, 0.0)
+        assert spec.is_exact and spec.n_rays == 720
+        assert spec.bin_width == pytest.approx(math.pi / 360)
+        assert not LidarSpec(noise_std=0.1).is_exact and not LidarSpec(rays=10).is_exact
+
+    def test_bin_helpers(self):
+        spec = LidarSpec(bins=720)
+        np.testing.assert_array_equal(spec.bin_of(spec.bin_centers()), np.arange(720))
+        assert spec.bin_of(np.array([-math.pi, math.pi, 0.0, -1e-12]))[:4].tolist() == [0, 0, 360, 359]
+        assert spec.bin_of(np.array([3 * math.pi + 1e-9]))[0] == 0  # wraps
+        np.testing.assert_allclose(spec.bin_centers()[[0, 360]],
+                                   [-math.pi + math.pi / 720, math.pi / 720])
+        np.testing.assert_allclose(LidarSpec(rays=4).ray_angles(),
+                                   [-3 * math.pi / 4, -math.pi / 4, math.pi / 4, 3 * math.pi / 4])
+
+    @pytest.mark.parametrize("kwargs, match", [
+        (dict(bins=0), "bins"), (dict(bins=-3), "bins"), (dict(bins=1.5), "bins"),
+        (dict(bins=True), "bins"), (dict(bins="720"), "bins"),
+        (dict(rays=0), "rays"), (dict(rays=2.5), "rays"),
+        (dict(max_range=0.0), "max_range"), (dict(max_range=-1.0), "max_range"),
+        (dict(max_range=math.nan), "max_range"), (dict(max_range=math.inf), "max_range"),
+        (dict(min_range=-0.1), "min_range"), (dict(min_range=10.0), "min_range"),
+        (dict(min_range=12.0, max_range=10.0), "min_range"),
+        (dict(noise_std=-0.01), "noise_std"), (dict(noise_std=math.nan), "noise_std"),
+        (dict(dropout=-0.1), "dropout"), (dict(dropout=1.01), "dropout"),
+        (dict(angle_jitter=-1.0), "angle_jitter"), (dict(angle_jitter=math.inf), "angle_jitter"),
+    ])
+    def test_invalid_values(self, kwargs, match):
+        with pytest.raises(ValueError, match=match):
+            LidarSpec(**kwargs)
+
+    @pytest.mark.parametrize("field", ["max_range", "noise_std", "dropout"])
+    def test_non_numeric(self, field):
+        with pytest.raises(TypeError, match=field):
+            LidarSpec(**{field: "lots"})
+
+    def test_dict_round_trip_and_coerce(self):
+        spec = LidarSpec(bins=90, rays=200, max_range=4.0, noise_std=0.1)
+        assert LidarSpec.from_dict(spec.to_dict()) == spec
+        assert LidarSpec.coerce(spec) is spec
+        assert LidarSpec.coerce(None) == LidarSpec()
+        assert LidarSpec.coerce({"bins": 90}).bins == 90
+        with pytest.raises(ValueError, match="unknown LidarSpec field"):
+            LidarSpec.from_dict({"bins": 90, "beams": 3})
+        with pytest.raises(TypeError, match="LidarSpec"):
+            LidarSpec.coerce(720)
+
+
+# ---------------------------------------------------------------------- noise
+class TestNoise:
+    @pytest.mark.parametrize("kwargs", [dict(noise_std=0.01), dict(dropout=0.2),
+                                        dict(angle_jitter=0.01)])
+    def test_noisy_spec_needs_a_seeded_rng_and_is_reproducible(self, kwargs):
+        sensor = LidarSensor(LidarSpec(max_range=20.0, **kwargs), GridRaycaster(room_map(True)))
+        pose = POSES[0]
+        with pytest.raises(ValueError, match="rng"):
+            sensor.scan(pose)
+        a = sensor.scan(pose, np.random.default_rng(11))
+        b = sensor.scan(pose, np.random.default_rng(11))
+        c = sensor.scan(pose, np.random.default_rng(12))
+        np.testing.assert_array_equal(a, b)
+        assert not np.array_equal(a, c)
+        exact = LidarSensor(LidarSpec(max_range=20.0), GridRaycaster(room_map(True))).scan(pose)
+        assert not np.array_equal(a, exact)
+
+    def test_range_noise_statistics(self):
+        sensor = LidarSensor(LidarSpec(max_range=20.0, noise_std=0.01), GridRaycaster(room_map()))
+        x, y, th = POSES[0]
+        exact = analytic(x, y, th + sensor.spec.bin_centers())
+        resid = sensor.scan((x, y, th), np.random.default_rng(5)).astype(np.float64) - exact
+        assert abs(resid.mean()) < 4 * 0.01 / math.sqrt(720)
+        assert 0.85 * 0.01 < resid.std() < 1.15 * 0.01
+
+    def test_dropout_statistics(self):
+        m = room_map()
+        sensor = LidarSensor(LidarSpec(max_range=20.0, dropout=0.25), GridRaycaster(m))
+        scan = sensor.scan(POSES[0], np.random.default_rng(6))
+        frac = np.mean(scan == -1)
+        assert 0.25 - 0.07 < frac < 0.25 + 0.07
+        x, y, th = POSES[0]
+        exact = analytic(x, y, th + sensor.spec.bin_centers())
+        kept = scan != -1
+        np.testing.assert_allclose(scan[kept], exact[kept], atol=TOL)  # survivors are exact
+        all_gone = LidarSensor(LidarSpec(max_range=20.0, dropout=1.0), GridRaycaster(m))
+        assert (all_gone.scan(POSES[0], np.random.default_rng(0)) == -1).all()
+
+    def test_angle_jitter_moves_rays(self):
+        sensor = LidarSensor(LidarSpec(max_range=20.0, angle_jitter=0.02), GridRaycaster(room_map()))
+        ranges, rel = sensor.ranges(POSES[0], np.random.default_rng(8))
+        nominal = sensor.spec.ray_angles()
+        assert 0.015 < np.std(rel - nominal) < 0.025
+        x, y, th = POSES[0]
+        np.testing.assert_allclose(ranges, analytic(x, y, th + rel), atol=TOL)  # exact at jittered angle

@@ -1,0 +1,421 @@
+"""OccupancyMap validation and geometry, resampling, file loaders, built-ins, generators."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from beliefloc_gym import OccupancyMap, builtin_map, generate_map, load_map
+from beliefloc_gym.maps import builtin_names, kruskal_maze, parse_ascii, random_clutter, random_rooms
+
+SHARED_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
+
+
+def _free_components(grid: np.ndarray) -> int:
+    """Number of 4-connected components of free cells (independent BFS)."""
+    free = grid == 0
+    seen = np.zeros_like(free)
+    h, w = grid.shape
+    n = 0
+    for start in zip(*np.nonzero(free)):
+        if seen[start]:
+            continue
+        n += 1
+        seen[start] = True
+        queue = deque([start])
+        while queue:
+            r, c = queue.popleft()
+            for rr, cc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+                if 0 <= rr < h and 0 <= cc < w and free[rr, cc] and not seen[rr, cc]:
+                    seen[rr, cc] = True
+                    queue.append((rr, cc))
+    return n
+
+
+def _free_edges(grid: np.ndarray) -> int:
+    """Number of 4-adjacent pairs of free cells."""
+    free = grid == 0
+    return int(np.sum(free[1:, :] & free[:-1, :]) + np.sum(free[:, 1:] & free[:, :-1]))
+
+
+# ---------------------------------------------------------------------- validation
+class TestOccupancyMapValidation:
+    @pytest.mark.parametrize(
+        "grid, match",
+        [
+            (np.zeros(5), "2-D"),
+            (np.zeros((2, 3, 4)), "2-D"),
+            (np.zeros((0, 4)), "empty"),
+            (np.array([[0, 2], [0, 0]]), "binary"),
+            (np.array([[0, -1], [0, 0]]), "binary"),
+            (np.array([[0.0, 0.5], [1.0, 0.0]]), "binary"),
+            (np.array([[0.0, np.nan], [1.0, 0.0]]), "NaN"),
+            (np.array([[0.0, np.inf], [1.0, 0.0]]), "NaN or inf"),
+            (np.ones((3, 3), dtype=np.uint8), "no free cell"),
+        ],
+    )
+    def test_bad_grid_raises_value_error(self, grid, match):
+        with pytest.raises(ValueError, match=match):
+            OccupancyMap(grid)
+
+    @pytest.mark.parametrize("grid", ["##..", None, np.array([[object(), 0]], dtype=object)])
+    def test_non_array_grid_raises_type_error(self, grid):
+        with pytest.raises(TypeError, match="grid"):
+            OccupancyMap(grid)
+
+    @pytest.mark.parametrize("cell_size", [0, 0.0, -1.0, math.nan, math.inf])
+    def test_bad_cell_size_value(self, cell_size):
+        with pytest.raises(ValueError, match="cell_size"):
+            OccupancyMap(np.zeros((2, 2)), cell_size=cell_size)
+
+    @pytest.mark.parametrize("cell_size", ["1.0", None, True])
+    def test_bad_cell_size_type(self, cell_size):
+        with pytest.raises(TypeError, match="cell_size"):
+            OccupancyMap(np.zeros((2, 2)), cell_size=cell_size)
+
+    @pytest.mark.parametrize("origin", [(1.0,), (0.0, math.nan), "ab", (0.0, math.inf)])
+    def test_bad_origin(self, origin):
+        with pytest.raises(ValueError, match="origin"):
+            OccupancyMap(np.zeros((2, 2)), origin=origin)
+
+    @pytest.mark.parametrize("dtype", [np.bool_, np.int64, np.float32, np.float64, np.uint8])
+    def test_accepts_binary_arrays_of_any_numeric_dtype(self, dtype):
+        src = np.array([[1, 0, 0], [0, 1, 0]], dtype=dtype)
+        m = OccupancyMap(src, cell_size=2, origin=(1, -1))
+        assert m.grid.dtype == np.uint8
+        np.testing.assert_array_equal(m.grid, src.astype(np.uint8))
+        assert m.shape == (2, 3)
+        assert m.cell_size == 2.0 and isinstance(m.cell_size, float)
+        assert m.origin == (1.0, -1.0)
+        assert m.n_free == 4
+        np.testing.assert_array_equal(m.free_mask, src == 0)
+
+    def test_map_is_immutable_and_does_not_alias_the_callers_array(self):
+        src = np.zeros((3, 3), dtype=np.uint8)
+        m = OccupancyMap(src)
+        assert src.flags.writeable, "constructing a map must not freeze the caller's array"
+        src[1, 1] = 1
+        assert m.grid[1, 1] == 0, "the map must not change when the caller's array does"
+        with pytest.raises(ValueError):
+            m.grid[0, 0] = 1
+
+    def test_equality(self):
+        g = np.array([[0, 1], [0, 0]])
+        assert OccupancyMap(g, 1.0) == OccupancyMap(g.copy(), 1.0, name="other")
+        assert OccupancyMap(g, 1.0) != OccupancyMap(g, 2.0)
+        assert OccupancyMap(g, 1.0) != OccupancyMap(g, 1.0, origin=(1.0, 0.0))
+        assert OccupancyMap(g, 1.0) != OccupancyMap(1 - g, 1.0)
+
+
+# ---------------------------------------------------------------------- geometry
+class TestGeometry:
+    def test_row_zero_is_lowest_y(self):
+        grid = np.zeros((4, 5), dtype=np.uint8)
+        grid[0, 1] = 1  # bottom row
+        m = OccupancyMap(grid, cell_size=0.5, origin=(-1.0, 2.0))
+        # a point just above the origin, second column -> cell (0, 1): bottom row
+        assert m.cell_of(-1.0 + 0.75, 2.0 + 0.1) == (0, 1)
+        assert not m.is_free_point(-1.0 + 0.75, 2.0 + 0.1)
+        # the highest y inside the map belongs to the last row
+        assert m.cell_of(-1.0 + 0.1, 2.0 + 4 * 0.5 - 1e-9) == (3, 0)
+        assert m.extent == (-1.0, 1.5, 2.0, 4.0)
+
+    def test_cell_bounds_are_half_open(self):
+        m = OccupancyMap(np.zeros((4, 4)), cell_size=0.25, origin=(1.0, 1.0))
+        assert m.cell_of(1.25, 1.5) == (2, 1)  # lower/left boundary belongs to the cell
+        assert m.cell_of(1.25 - 1e-12, 1.5 - 1e-12) == (1, 0)
+        assert m.cell_of(0.9, 0.9) == (-1, -1)  # outside: indices still well defined
+        assert not m.is_free(-1, -1) and not m.is_free(0, 4) and not m.is_free(4, 0)
+        assert m.is_free(0, 0)
+
+    def test_cell_of_center_of_round_trip(self, rng):
+        h, w, s, origin = 7, 9, 0.3, (-2.5, 4.75)
+        m = OccupancyMap(np.zeros((h, w)), cell_size=s, origin=origin)
+        for r in range(h):
+            for c in range(w):
+                x, y = m.center_of(r, c)
+                assert math.isclose(x, origin[0] + (c + 0.5) * s)
+                assert math.isclose(y, origin[1] + (r + 0.5) * s)
+                assert m.cell_of(x, y) == (r, c)
+        # any point of a cell maps back to it
+        pts = np.column_stack([rng.uniform(origin[0], origin[0] + w * s, 500),
+                               rng.uniform(origin[1], origin[1] + h * s, 500)])
+        cells = m.cells_of(pts)
+        for (x, y), (r, c) in zip(pts, cells):
+            assert m.cell_of(x, y) == (r, c)
+            cx, cy = m.center_of(r, c)
+            assert abs(x - cx) <= s / 2 + 1e-12 and abs(y - cy) <= s / 2 + 1e-12
+        centers = m.cell_centers()
+        assert centers.shape == (h, w, 2)
+        assert tuple(centers[3, 5]) == pytest.approx(m.center_of(3, 5))
+
+    def test_with_border_keeps_world_coordinates(self):
+        g = np.array([[0, 1], [0, 0]])
+        m = OccupancyMap(g, cell_size=2.0, origin=(1.0, 1.0))
+        b = m.with_border(2)
+        assert b.shape == (6, 6)
+        assert b.grid[:2].all() and b.grid[-2:].all() and b.grid[:, :2].all() and b.grid[:, -2:].all()
+        for r in range(2):
+            for c in range(2):
+                x, y = m.center_of(r, c)
+                assert b.grid[b.cell_of(x, y)] == m.grid[r, c]
+
+    def test_ascii_round_trip(self):
+        m = OccupancyMap(np.array([[1, 0, 0], [0, 0, 1]]))
+        text = m.to_ascii()
+        assert text.splitlines() == ["..#", "#.."]  # top line = highest y = last row
+        np.testing.assert_array_equal(parse_ascii(text), m.grid)
+
+
+# ---------------------------------------------------------------------- resample
+class TestResample:
+    def test_factor_two_any_rule(self, rng):
+        grid = (rng.random((8, 12)) < 0.08).astype(np.uint8)
+        grid[:2, :2] = 0  # make sure a free coarse cell exists
+        m = OccupancyMap(grid, cell_size=0.5, origin=(3.0, -1.0))
+        r = m.resample(1.0)  # default threshold 0: any occupied source cell
+        blocks = grid.reshape(4, 2, 6, 2)
+        np.testing.assert_array_equal(r.grid, blocks.max(axis=(1, 3)))
+        assert r.cell_size == 1.0 and r.origin == (3.0, -1.0) and r.shape == (4, 6)
+
+    def test_factor_two_majority_rule(self):
+        grid = np.array([
+            [1, 1, 1, 0, 0, 0],
+            [1, 0, 1, 0, 0, 1],
+            [0, 0, 1, 1, 1, 1],
+            [0, 0, 1, 1, 1, 0],
+        ])
+        m = OccupancyMap(grid, cell_size=1.0)
+        # block fractions: [[3/4, 2/4, 1/4], [0, 4/4, 3/4]]
+        np.testing.assert_array_equal(m.resample(2.0, threshold=0.5).grid, [[1, 0, 0], [0, 1, 1]])
+        np.testing.assert_array_equal(m.resample(2.0, threshold=0.0).grid, [[1, 1, 1], [0, 1, 1]])
+        np.testing.assert_array_equal(m.resample(2.0, threshold=0.75).grid, [[0, 0, 0], [0, 1, 0]])
+
+    def test_non_integer_factor(self):
+        # 3x3 source at 1 m -> 1.5 m cells: source centres 0.5 | 1.5, 2.5 fall into coarse 0 | 1
+        grid = np.array([
+            [0, 0, 1],
+            [0, 0, 0],
+            [1, 0, 0],
+        ])
+        m = OccupancyMap(grid, cell_size=1.0, origin=(0.0, 0.0))
+        r = m.resample(1.5)
+        assert r.shape == (2, 2) and r.cell_size == 1.5
+        # coarse (0,0) <- src (0,0); (0,1) <- src (0,1),(0,2); (1,0) <- (1,0),(2,0); (1,1) <- 4 cells
+        np.testing.assert_array_equal(r.grid, [[0, 1], [1, 0]])
+
+    def test_partial_edge_cells_are_padded_with_walls(self):
+        m = OccupancyMap(np.zeros((3, 3)), cell_size=1.0)
+        r = m.resample(2.0)  # coarse 2x2; the last row/col half lies outside -> occupied
+        np.testing.assert_array_equal(r.grid, [[0, 1], [1, 1]])
+        # edge cells are half outside (2/4: no majority); the corner one is 3/4 outside
+        r = m.resample(2.0, threshold=0.5)
+        np.testing.assert_array_equal(r.grid, [[0, 0], [0, 1]])
+
+    def test_finer_raises(self):
+        m = OccupancyMap(np.zeros((4, 4)), cell_size=1.0)
+        with pytest.raises(ValueError, match="finer"):
+            m.resample(0.5)
+
+    @pytest.mark.parametrize("cell_size", [0.0, -2.0, math.nan])
+    def test_bad_cell_size(self, cell_size):
+        with pytest.raises(ValueError, match="cell_size"):
+            OccupancyMap(np.zeros((4, 4))).resample(cell_size)
+
+    @pytest.mark.parametrize("threshold", [-0.1, 1.0, 2.0])
+    def test_bad_threshold(self, threshold):
+        with pytest.raises(ValueError, match="threshold"):
+            OccupancyMap(np.zeros((4, 4))).resample(2.0, threshold=threshold)
+
+    def test_no_free_cell_left_raises(self):
+        grid = np.zeros((4, 4), dtype=np.uint8)
+        grid[::2, ::2] = 1  # one occupied cell in every 2x2 block
+        m = OccupancyMap(grid)
+        with pytest.raises(ValueError, match="no free cell"):
+            m.resample(2.0)
+        assert m.resample(2.0, threshold=0.5).n_free == 4
+
+    def test_load_map_resamples(self, tmp_path):
+        grid = np.zeros((6, 6), dtype=np.uint8)
+        grid[0, 0] = 1
+        np.save(tmp_path / "g.npy", grid)
+        m = load_map(tmp_path / "g.npy", cell_size=2.0, source_cell_size=1.0)
+        np.testing.assert_array_equal(m.grid, [[1, 0, 0], [0, 0, 0], [0, 0, 0]])
+        m = load_map(tmp_path / "g.npy", cell_size=3.0, threshold=0.5)
+        np.testing.assert_array_equal(m.grid, np.zeros((2, 2)))
+
+
+# ---------------------------------------------------------------------- loaders
+class TestFileLoaders:
+    def test_ascii_file(self, tmp_path):
+        (tmp_path / "room.txt").write_text("#####\n#..##\n#...#\n#####\n")
+        m = load_map(tmp_path / "room.txt", source_cell_size=0.5, origin=(1.0, 2.0))
+        expected = np.array([  # bottom row first
+            [1, 1, 1, 1, 1],
+            [1, 0, 0, 0, 1],
+            [1, 0, 0, 1, 1],
+            [1, 1, 1, 1, 1],
+        ])
+        np.testing.assert_array_equal(m.grid, expected)
+        assert m.cell_size == 0.5 and m.origin == (1.0, 2.0)
+        # the '##' near the top right is at high y: cell (2, 3), x in [2.5, 3), y in [3, 3.5)
+        assert m.cell_of(2.75, 3.25) == (2, 3) and not m.is_free_point(2.75, 3.25)
+        assert m.cell_of(2.75, 2.75) == (1, 3) and m.is_free_point(2.75, 2.75)
+
+    def test_ascii_bad_characters_and_empty(self, tmp_path):
+        (tmp_path / "bad.txt").write_text("#.x\n...\n")
+        with pytest.raises(ValueError, match="ASCII"):
+            load_map(tmp_path / "bad.txt")
+        (tmp_path / "empty.txt").write_text("\n\n")
+        with pytest.raises(ValueError, match="empty"):
+            load_map(tmp_path / "empty.txt")
+
+    def test_npy_file(self, tmp_path, rng):
+        grid = (rng.random((5, 7)) < 0.3).astype(np.int64)
+        grid[2, 3] = 0
+        np.save(tmp_path / "g.npy", grid)
+        m = load_map(str(tmp_path / "g.npy"), source_cell_size=0.2, origin=(-1.0, -1.0))
+        np.testing.assert_array_equal(m.grid, grid)  # .npy is already row 0 = lowest y
+        assert m.cell_size == 0.2 and m.origin == (-1.0, -1.0)
+
+    def test_npy_bad_content(self, tmp_path):
+        (tmp_path / "corrupt.npy").write_bytes(b"\x93NUMPY garbage")
+        with pytest.raises(ValueError, match="npy"):
+            load_map(tmp_path / "corrupt.npy")
+        np.save(tmp_path / "nonbinary.npy", np.array([[0, 3], [0, 0]]))
+        with pytest.raises(ValueError, match="binary"):
+            load_map(tmp_path / "nonbinary.npy")
+        np.save(tmp_path / "flat.npy", np.zeros(4))
+        with pytest.raises(ValueError, match="2-D"):
+            load_map(tmp_path / "flat.npy")
+
+    def test_unknown_sources(self, tmp_path):
+        with pytest.raises(ValueError, match="neither a built-in"):
+            load_map("no-such-map")
+        with pytest.raises(ValueError, match="neither a built-in"):
+            load_map(tmp_path / "missing.npy")
+        (tmp_path / "m.csv").write_text("0,1\n")
+        with pytest.raises(ValueError, match="unsupported"):
+            load_map(tmp_path / "m.csv")
+        with pytest.raises(TypeError, match="map must be"):
+            load_map(42)
+
+    def test_load_map_passes_maps_through(self):
+        m = OccupancyMap(np.zeros((2, 2)))
+        assert load_map(m) is m
+
+
+# ---------------------------------------------------------------------- built-ins
+class TestBuiltins:
+    def test_names(self):
+        assert {"paper-10x10", "paper-50x50", "lse-arena"} <= set(builtin_names())
+        with pytest.raises(ValueError, match="unknown built-in"):
+            builtin_map("paper-3x3")
+
+    def test_paper_10x10(self):
+        m = builtin_map("paper-10x10")
+        assert m.shape == (12, 12) and m.cell_size == 10.0 and m.origin == (0.0, 0.0)
+        assert int(m.grid.sum()) == 61 and m.n_free == 83  # DESIGN §6
+        assert m.grid[0].all() and m.grid[-1].all() and m.grid[:, 0].all() and m.grid[:, -1].all()
+        assert load_map("paper-10x10") == m
+
+    def test_paper_50x50(self):
+        m = builtin_map("paper-50x50")
+        assert m.shape == (56, 56) and m.cell_size == 2.0
+        assert 0 < m.n_free < m.grid.size
+
+    @pytest.mark.parametrize("name, fname", [("paper-10x10", "paper_10x10.npy"),
+                                             ("paper-50x50", "paper_50x50.npy")])
+    def test_shipped_data_equals_shared(self, name, fname):
+        src = SHARED_MAPS / fname
+        if not src.exists():
+            pytest.skip(f"{src} not present")
+        np.testing.assert_array_equal(builtin_map(name).grid, np.load(src))
+
+
+# ---------------------------------------------------------------------- generators
+GEN_CASES = [
+    ("rooms", dict(shape=(20, 26))),
+    ("clutter", dict(shape=(16, 18), density=0.2)),
+    ("maze", dict(cells=(6, 7))),
+]
+
+
+class TestGenerators:
+    @pytest.mark.parametrize("kind, kwargs", GEN_CASES)
+    def test_deterministic_per_seed(self, kind, kwargs):
+        a = generate_map(kind, seed=7, **kwargs)
+        b = generate_map(kind, seed=7, **kwargs)
+        assert a == b
+        c = generate_map(kind, seed=np.random.default_rng(7), **kwargs)
+        assert c == a  # a Generator with the same seed is the same stream
+        others = [generate_map(kind, seed=s, **kwargs) for s in range(8, 14)]
+        assert any(o != a for o in others), "different seeds should give different maps"
+
+    @pytest.mark.parametrize("kind, kwargs", GEN_CASES)
+    @pytest.mark.parametrize("seed", range(10))
+    def test_free_cells_and_border_walls(self, kind, kwargs, seed):
+        m = generate_map(kind, seed=seed, cell_size=0.5, **kwargs)
+        g = m.grid
+        assert m.n_free > 0
+        assert g[0].all() and g[-1].all() and g[:, 0].all() and g[:, -1].all()
+        assert m.cell_size == 0.5
+
+    @pytest.mark.parametrize("seed", range(20))
+    def test_rooms_are_connected(self, seed):
+        # Every dividing wall gets a door two cells wide; a later wall inside a sub-room is
+        # one cell thick and at least min_room cells from the parent wall's ends, so it can
+        # block at most one column of a door on each side, and the two door cells are
+        # adjacent to each other: the free space stays one component.
+        m = random_rooms((24, 30), seed=seed)
+        assert _free_components(m.grid) == 1
+        assert m.grid[1:-1, 1:-1].sum() > 0  # it did divide the area
+
+    @pytest.mark.parametrize("seed", range(10))
+    def test_clutter_density(self, seed):
+        h, w, density, max_box = 20, 22, 0.2, 3
+        m = random_clutter((h, w), density=density, max_box=max_box, seed=seed)
+        interior = m.grid[1:-1, 1:-1]
+        frac = interior.mean()
+        # boxes are added until the target is reached; the last adds at most max_box^2 cells
+        assert density <= frac <= density + max_box**2 / interior.size
+
+    @pytest.mark.parametrize("seed", range(15))
+    @pytest.mark.parametrize("cells", [(1, 1), (1, 6), (5, 5), (7, 4)])
+    def test_perfect_maze_is_a_spanning_tree(self, seed, cells):
+        ch, cw = cells
+        m = kruskal_maze(cells, seed=seed)
+        assert m.shape == (2 * ch + 1, 2 * cw + 1)
+        g = m.grid
+        # every lattice cell is free; the even/even "posts" are walls
+        assert (g[1::2, 1::2] == 0).all() and g[::2, ::2].all()
+        # a spanning tree of ch*cw lattice cells opens exactly ch*cw - 1 walls
+        assert m.n_free == ch * cw + (ch * cw - 1)
+        # and the free-cell adjacency graph is a tree: connected with V - 1 edges
+        assert _free_components(g) == 1
+        assert _free_edges(g) == m.n_free - 1
+
+    @pytest.mark.parametrize("seed", range(5))
+    def test_maze_with_loops_and_wide_corridors(self, seed):
+        m = kruskal_maze((6, 6), loops=0.5, seed=seed)
+        assert _free_components(m.grid) == 1
+        assert _free_edges(m.grid) > m.n_free - 1  # loops exist
+        wide = kruskal_maze((4, 5), corridor=3, seed=seed)
+        assert wide.shape == (27, 33)
+        assert _free_components(wide.grid) == 1
+        # same topology as the corridor-1 maze, blown up 3x
+        np.testing.assert_array_equal(wide.grid[::3, ::3], kruskal_maze((4, 5), seed=seed).grid)
+
+    def test_generator_errors(self):
+        with pytest.raises(ValueError, match="unknown map generator"):
+            generate_map("cave", seed=0)
+        with pytest.raises(ValueError, match="shape"):
+            random_rooms((5, 5), seed=0)
+        with pytest.raises(ValueError, match="density"):
+            random_clutter((10, 10), density=0.95, seed=0)
+        with pytest.raises(ValueError, match="corridor"):
+            kruskal_maze((3, 3), corridor=0, seed=0)

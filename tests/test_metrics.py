@@ -1,0 +1,146 @@
+"""Belief scores: paper eq. 5 cell error, top-k with ties, log-likelihood, entropy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from beliefloc_gym import OccupancyMap
+from beliefloc_gym.metrics import as_belief, cell_error, entropy, expected_cell, log_likelihood, top_k
+
+
+class TestCellError:
+    def test_hand_computed_3x3(self):
+        # Cell centres in (row, col) units are at r + 0.5, c + 0.5.
+        b = np.array([[0.5, 0.0, 0.0],
+                      [0.0, 0.0, 0.0],
+                      [0.0, 0.0, 0.5]])
+        # expected (row, col) = 0.5 * (0.5, 0.5) + 0.5 * (2.5, 2.5) = (1.5, 1.5) -> cell (1, 1)
+        assert tuple(expected_cell(b)) == (1, 1)
+        assert cell_error(b, (0, 0)) == pytest.approx(math.sqrt(2))
+        assert cell_error(b, (1, 1)) == 0.0
+        assert cell_error(b, (2, 0)) == pytest.approx(math.sqrt(2))
+
+        b = np.array([[0.0, 0.0, 0.0],
+                      [0.0, 0.0, 0.0],
+                      [0.6, 0.4, 0.0]])
+        # row = 2.5; col = 0.6 * 0.5 + 0.4 * 1.5 = 0.9 -> cell (2, 0)
+        assert tuple(expected_cell(b)) == (2, 0)
+        assert cell_error(b, (0, 2)) == pytest.approx(math.sqrt(8))
+        assert cell_error(b, (2, 1)) == pytest.approx(1.0)
+
+        b = np.array([[0.1, 0.2, 0.1],
+                      [0.0, 0.3, 0.0],
+                      [0.0, 0.0, 0.3]])
+        # row = 0.4 * 0.5 + 0.3 * 1.5 + 0.3 * 2.5 = 1.4 -> 1; col = 0.1*.5 + 0.5*1.5 + 0.4*2.5 = 1.8 -> 1
+        assert tuple(expected_cell(b)) == (1, 1)
+        assert cell_error(b, (2, 2)) == pytest.approx(math.sqrt(2))
+        assert cell_error(b * 10, (2, 2)) == pytest.approx(math.sqrt(2))  # unnormalized is fine
+
+    def test_matches_world_coordinates(self, rng):
+        """Eq. 5 as written: expected world position from cell centres, its cell, L2 in cells."""
+        m = OccupancyMap(np.zeros((7, 11)), cell_size=0.37, origin=(-3.0, 12.5))
+        centers = m.cell_centers()
+        for _ in range(200):
+            b = rng.random(m.shape) ** 6
+            b /= b.sum()
+            truth = (int(rng.integers(7)), int(rng.integers(11)))
+            ex, ey = (centers * b[..., None]).sum(axis=(0, 1))
+            r, c = m.cell_of(ex, ey)
+            assert tuple(expected_cell(b)) == (r, c)
+            assert cell_error(b, truth) == pytest.approx(math.hypot(r - truth[0], c - truth[1]))
+
+
+class TestTopK:
+    def test_strict_argmax(self):
+        b = np.array([[0.1, 0.6], [0.2, 0.1]])
+        assert top_k(b, (0, 1), 1) == 1.0
+        assert top_k(b, (1, 0), 1) == 0.0
+        assert top_k(b, (1, 0), 2) == 1.0
+        assert top_k(b, (0, 0), 2) == 0.0
+        # (0, 0) ties with (1, 1) for third place: one of the two fits in k = 3
+        assert top_k(b, (0, 0), 3) == pytest.approx(0.5)
+        assert top_k(b, (0, 0), 4) == 1.0
+
+    @pytest.mark.parametrize("n", [1, 2, 5, 12])
+    def test_uniform_over_n_cells_scores_one_over_n(self, n, rng):
+        b = np.zeros((4, 6))
+        cells = rng.choice(24, size=n, replace=False)
+        b.flat[cells] = 1.0 / n
+        inside = divmod(int(cells[0]), 6)
+        assert top_k(b, inside, 1) == pytest.approx(1.0 / n)
+        assert top_k(b, inside, 2) == pytest.approx(min(1.0, 2.0 / n))
+        assert top_k(b, inside, n) == 1.0
+        if n < 24:
+            outside = divmod(int(np.setdiff1d(np.arange(24), cells)[0]), 6)
+            assert top_k(b, outside, 1) == 0.0
+
+    def test_uniform_everywhere(self):
+        assert top_k(np.ones((3, 3)), (1, 2), 1) == pytest.approx(1 / 9)
+
+    def test_bad_k(self):
+        with pytest.raises(ValueError, match="k"):
+            top_k(np.ones((2, 2)), (0, 0), 0)
+
+
+class TestLogLikelihoodAndEntropy:
+    def test_log_likelihood(self):
+        b = np.array([[2.0, 1.0], [1.0, 0.0]])  # normalized: 0.5, 0.25, 0.25, 0
+        assert log_likelihood(b, (0, 0)) == pytest.approx(math.log(0.5))
+        assert log_likelihood(b, (1, 0)) == pytest.approx(math.log(0.25))
+        assert log_likelihood(b, (1, 1)) == -math.inf
+        assert log_likelihood(b, (1, 1), floor=1e-6) == pytest.approx(math.log(1e-6))
+        assert log_likelihood(b, (0, 0), floor=1e-6) == pytest.approx(math.log(0.5))
+
+    def test_entropy(self):
+        assert entropy(np.ones((3, 4))) == pytest.approx(math.log(12))
+        assert entropy(np.array([[0.0, 1.0, 0.0]])) == 0.0
+        b = np.array([[0.5, 0.25], [0.25, 0.0]])
+        assert entropy(b) == pytest.approx(-(0.5 * math.log(0.5) + 2 * 0.25 * math.log(0.25)))
+        assert entropy(b * 4) == pytest.approx(entropy(b))
+        assert np.isfinite(entropy(b))
+
+
+class TestBatched:
+    def test_batched_equals_single(self, rng):
+        n, h, w = 40, 5, 7
+        beliefs = rng.random((n, h, w)) ** 5
+        beliefs[rng.random((n, h, w)) < 0.4] = 0.0
+        beliefs[:, 0, 0] += 1e-3  # keep some mass everywhere in the batch
+        beliefs[3] = 1.0          # all-tied belief
+        beliefs[4] = 0.0
+        beliefs[4, 2, 3] = 1.0    # one-hot
+        truth = np.column_stack([rng.integers(0, h, n), rng.integers(0, w, n)])
+        truth[4] = (2, 3)
+        for fn in (lambda b, t: cell_error(b, t), lambda b, t: top_k(b, t, 1),
+                   lambda b, t: top_k(b, t, 3), lambda b, t: log_likelihood(b, t, 1e-9)):
+            batch = fn(beliefs, truth)
+            assert np.shape(batch) == (n,)
+            single = [fn(beliefs[i], tuple(truth[i])) for i in range(n)]
+            np.testing.assert_allclose(batch, single, rtol=1e-12, atol=0)
+        np.testing.assert_array_equal(expected_cell(beliefs), [expected_cell(b) for b in beliefs])
+        np.testing.assert_allclose(entropy(beliefs), [entropy(b) for b in beliefs], rtol=1e-12)
+        assert top_k(beliefs, truth, 1)[4] == 1.0 and cell_error(beliefs, truth)[4] == 0.0
+
+
+class TestAsBelief:
+    def test_normalizes(self):
+        b = as_belief([[1, 3], [0, 0]], (2, 2))
+        assert b.dtype == np.float64
+        np.testing.assert_allclose(b, [[0.25, 0.75], [0, 0]])
+
+    @pytest.mark.parametrize("bad, exc, match", [
+        (np.ones((2, 3)), ValueError, "shape"),
+        (np.ones(4), ValueError, "shape"),
+        (np.array([[1.0, -0.1], [0.0, 0.0]]), ValueError, "negative"),
+        (np.array([[1.0, np.nan], [0.0, 0.0]]), ValueError, "NaN"),
+        (np.array([[1.0, np.inf], [0.0, 0.0]]), ValueError, "inf"),
+        (np.array([[np.inf, -np.inf], [0.0, 0.0]]), ValueError, "NaN"),
+        (np.zeros((2, 2)), ValueError, "no mass"),
+        ("flat", TypeError, "numeric"),
+    ])
+    def test_rejects(self, bad, exc, match):
+        with pytest.raises(exc, match=match):
+            as_belief(bad, (2, 2))

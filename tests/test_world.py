@@ -1,0 +1,295 @@
+"""The pymunk world: merged wall rectangles, kidnapping, collisions, odometry."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from beliefloc_gym import OccupancyMap, OdometryNoise, World, builtin_map, generate_map
+from beliefloc_gym.world import merge_rectangles, relative_motion, wrap_angle
+
+
+def clearance(m: OccupancyMap, x: float, y: float) -> float:
+    """Distance from (x, y) to the nearest occupied cell or the outside of the grid,
+    computed independently of the World (brute force over all occupied cells)."""
+    x0, y0 = m.origin
+    s = m.cell_size
+    h, w = m.shape
+    rows, cols = np.nonzero(m.grid)
+    xa, ya = x0 + cols * s, y0 + rows * s
+    dx = np.maximum.reduce([xa - x, np.zeros_like(xa), x - (xa + s)])
+    dy = np.maximum.reduce([ya - y, np.zeros_like(ya), y - (ya + s)])
+    d_cells = np.sqrt(dx**2 + dy**2).min() if rows.size else math.inf
+    d_out = min(x - x0, x0 + w * s - x, y - y0, y0 + h * s - y)
+    return float(min(d_cells, d_out))
+
+
+# ---------------------------------------------------------------------- rectangles
+def _check_cover(grid: np.ndarray) -> list[tuple[int, int, int, int]]:
+    rects = merge_rectangles(grid)
+    count = np.zeros(grid.shape, dtype=np.int64)
+    h, w = grid.shape
+    for r0, r1, c0, c1 in rects:
+        assert 0 <= r0 < r1 <= h and 0 <= c0 < c1 <= w, (r0, r1, c0, c1)
+        count[r0:r1, c0:c1] += 1
+    # every occupied cell covered exactly once, no free cell covered
+    np.testing.assert_array_equal(count, grid.astype(np.int64))
+    return rects
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(1, 25), w=st.integers(1, 25),
+       density=st.floats(0.0, 1.0))
+def test_merge_rectangles_covers_occupied_cells_exactly(seed, h, w, density):
+    grid = (np.random.default_rng(seed).random((h, w)) < density).astype(np.uint8)
+    _check_cover(grid)
+
+
+@pytest.mark.parametrize("kind, kwargs", [("rooms", {}), ("clutter", {}), ("maze", {})])
+def test_merge_rectangles_on_generated_maps(kind, kwargs):
+    for seed in range(5):
+        m = generate_map(kind, seed=seed, **kwargs)
+        rects = _check_cover(m.grid)
+        assert len(rects) < int(m.grid.sum())  # merging actually merges
+
+
+def test_merge_rectangles_known_shapes():
+    room = np.ones((7, 9), dtype=np.uint8)
+    room[1:-1, 1:-1] = 0
+    assert len(_check_cover(room)) == 4
+    block = np.ones((5, 6), dtype=np.uint8)
+    assert merge_rectangles(block) == [(0, 5, 0, 6)]
+    assert merge_rectangles(np.zeros((3, 3))) == []
+
+
+def test_world_adds_one_shape_per_rectangle_not_per_cell():
+    m = builtin_map("paper-50x50")
+    w = World(m, robot_radius=0.3)
+    assert w.n_wall_shapes == len(merge_rectangles(m.grid)) + 4  # + 4 outer walls
+    assert w.n_wall_shapes < int(m.grid.sum()) // 2
+
+
+# ---------------------------------------------------------------------- kidnapping
+@pytest.mark.parametrize("name, radius", [
+    ("paper-10x10", 2.0), ("maze", 0.3), ("clutter", 0.45), ("lse-arena", 0.02),
+])
+def test_sample_pose_is_collision_free_in_a_free_cell(name, radius):
+    if name == "maze":
+        m = generate_map("maze", seed=1, cells=(6, 6))
+    elif name == "clutter":
+        m = generate_map("clutter", seed=2, shape=(14, 14), density=0.3)
+    else:
+        m = builtin_map(name)
+    w = World(m, robot_radius=radius)
+    rng = np.random.default_rng(0)
+    poses = np.array([w.sample_pose(rng) for _ in range(1500)])
+    for x, y, th in poses:
+        assert m.is_free_point(x, y)
+        assert w.feasible[m.cell_of(x, y)]
+        assert clearance(m, x, y) >= radius - 1e-9
+        assert -math.pi < th <= math.pi
+    assert poses[:, 2].min() < -3.0 and poses[:, 2].max() > 3.0
+
+
+def test_kidnap_covers_every_feasible_cell_and_is_seeded():
+    m = builtin_map("paper-10x10")
+    w = World(m, robot_radius=2.0)
+    assert w.feasible.sum() == m.n_free  # 2 m robot fits in every 10 m free cell
+    rng = np.random.default_rng(1)
+    cells = {m.cell_of(*w.kidnap(rng)[:2]) for _ in range(3000)}
+    assert cells == {tuple(rc) for rc in np.argwhere(m.free_mask)}
+    a = [World(m, 2.0).sample_pose(np.random.default_rng(9)) for _ in range(2)]
+    assert a[0] == a[1]
+    p = w.kidnap(np.random.default_rng(4))
+    assert w.pose == pytest.approx(p)
+
+
+def test_feasible_cells_exclude_cells_too_tight_for_the_robot():
+    # a 1-cell corridor next to walls: a robot wider than the corridor fits nowhere
+    g = np.ones((5, 7), dtype=np.uint8)
+    g[2, 1:6] = 0
+    m = OccupancyMap(g, cell_size=1.0)
+    assert World(m, robot_radius=0.45).feasible.sum() == 5
+    with pytest.raises(ValueError, match="fits in no free cell"):
+        World(m, robot_radius=0.55)
+
+
+def test_world_argument_errors():
+    m = builtin_map("paper-10x10")
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="robot_radius"):
+            World(m, robot_radius=bad)
+    with pytest.raises(ValueError, match="OdometryNoise"):
+        OdometryNoise(trans_per_m=-0.1)
+    w = World(m, robot_radius=2.0)
+    with pytest.raises(ValueError, match="collision-free"):
+        w.set_pose((5.0, 5.0, 0.0))  # cell (0, 0) is a border wall
+    with pytest.raises(ValueError, match="finite"):
+        w.set_pose((math.nan, 15.0, 0.0))
+
+
+def test_wrap_angle():
+    assert wrap_angle(math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(0.0) == 0.0
+    for a in np.random.default_rng(0).uniform(-50, 50, 1000):
+        b = wrap_angle(a)
+        assert -math.pi < b <= math.pi
+        assert math.isclose(math.cos(a), math.cos(b), abs_tol=1e-9)
+        assert math.isclose(math.sin(a), math.sin(b), abs_tol=1e-9)
+
+
+# ---------------------------------------------------------------------- motion
+TOL_PEN = 0.01  # the physics may leave contacts overlapping by at most 1% of the radius
+
+
+def test_driving_into_walls_never_passes_through_them():
+    m = builtin_map("paper-10x10")
+    r = 2.0
+    w = World(m, robot_radius=r, odometry_noise=OdometryNoise(0, 0, 0))
+    rng = np.random.default_rng(3)
+    w.kidnap(rng)
+    for _ in range(400):  # aggressive: long straight drives, mostly into walls
+        w.move(rng.uniform(-math.pi, math.pi), rng.uniform(5.0, 40.0), rng)
+        x, y, _ = w.pose
+        assert m.is_free_point(x, y)
+        assert clearance(m, x, y) >= r * (1 - TOL_PEN)
+
+
+def test_thin_wall_stops_the_robot():
+    g = np.ones((6, 11), dtype=np.uint8)
+    g[1:-1, 1:-1] = 0
+    g[1:-1, 5] = 1  # a one-cell wall splitting the room in two
+    m = OccupancyMap(g, cell_size=1.0)
+    w = World(m, robot_radius=0.3, odometry_noise=OdometryNoise(0, 0, 0))
+    rng = np.random.default_rng(0)
+    for speed in (5.0, 20.0, 200.0):
+        w.set_pose((2.0, 3.0, 0.0))
+        odom = w.move(0.0, speed, rng)
+        x, y, th = w.pose
+        assert x == pytest.approx(5.0 - 0.3, abs=0.3 * TOL_PEN), speed  # resting on the wall face
+        assert y == pytest.approx(3.0, abs=1e-6) and th == pytest.approx(0.0, abs=1e-12)
+        assert odom[0] == pytest.approx(x - 2.0, abs=1e-5)
+
+
+def test_move_in_free_space_is_exact():
+    g = np.ones((12, 12), dtype=np.uint8)
+    g[1:-1, 1:-1] = 0
+    m = OccupancyMap(g, cell_size=1.0)
+    w = World(m, robot_radius=0.2, odometry_noise=OdometryNoise(0, 0, 0))
+    rng = np.random.default_rng(0)
+    w.set_pose((3.0, 3.0, 0.3))
+    odom = w.move(0.5, 2.0, rng)
+    x, y, th = w.pose
+    assert th == pytest.approx(0.8, abs=1e-12)
+    assert (x, y) == pytest.approx((3.0 + 2.0 * math.cos(0.8), 3.0 + 2.0 * math.sin(0.8)), abs=1e-6)
+    # in the previous robot frame (heading 0.3) the motion is 2 m at +0.5 rad
+    np.testing.assert_allclose(odom, [2.0 * math.cos(0.5), 2.0 * math.sin(0.5), 0.5], atol=1e-5)
+    odom = w.move(-math.pi / 2, 0.0, rng)  # turn in place
+    np.testing.assert_allclose(odom, [0.0, 0.0, -math.pi / 2], atol=1e-6)
+    assert w.pose[:2] == pytest.approx((x, y), abs=1e-9)
+
+
+def _hand_relative(p0, p1):
+    """World displacement rotated by -theta0 (written out, not the package's helper)."""
+    wx, wy = p1[0] - p0[0], p1[1] - p0[1]
+    c, s = math.cos(p0[2]), math.sin(p0[2])
+    d = (p1[2] - p0[2] + math.pi) % (2 * math.pi) - math.pi
+    return np.array([c * wx + s * wy, -s * wx + c * wy, d])
+
+
+def test_relative_motion():
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        p0 = (*rng.uniform(-10, 10, 2), rng.uniform(-math.pi, math.pi))
+        p1 = (*rng.uniform(-10, 10, 2), rng.uniform(-math.pi, math.pi))
+        got = np.array(relative_motion(p0, p1))
+        ref = _hand_relative(p0, p1)
+        np.testing.assert_allclose(got[:2], ref[:2], atol=1e-12)
+        assert math.isclose(math.cos(got[2]), math.cos(ref[2]), abs_tol=1e-12)
+        # composing p0 with the relative motion gives p1 back
+        c, s = math.cos(p0[2]), math.sin(p0[2])
+        assert p0[0] + c * got[0] - s * got[1] == pytest.approx(p1[0], abs=1e-9)
+        assert p0[1] + s * got[0] + c * got[1] == pytest.approx(p1[1], abs=1e-9)
+
+
+@pytest.mark.parametrize("mapname", ["paper-10x10", "maze"])
+def test_random_walk_stays_out_of_walls_and_odometry_is_exact_without_noise(mapname):
+    m = builtin_map(mapname) if mapname != "maze" else generate_map("maze", seed=5, cells=(5, 5))
+    env = gym.make("GridLidarLoc-v0", map=m, motion="random_walk",
+                   odometry_noise=OdometryNoise(0.0, 0.0, 0.0)).unwrapped
+    obs, info = env.reset(seed=4)
+    r = env.world.robot_radius
+    prev = info["pose"]
+    belief = np.ones(m.shape)
+    travelled = 0.0
+    for _ in range(400):
+        obs, _, _, _, info = env.step(belief)
+        x, y, th = info["pose"]
+        assert m.is_free_point(x, y)
+        assert clearance(m, x, y) >= r * (1 - TOL_PEN)
+        expected = _hand_relative(prev, info["pose"])
+        np.testing.assert_allclose(obs["odometry"][:2], expected[:2], atol=2e-5)
+        assert abs(wrap_angle(float(obs["odometry"][2]) - expected[2])) < 2e-5
+        travelled += math.hypot(*expected[:2])
+        prev = info["pose"]
+    assert travelled > 400 * 0.2 * env.step_length  # it really moves
+
+
+def test_odometry_noise_is_seeded_and_scales_with_motion():
+    m = builtin_map("paper-10x10")
+    w = World(m, robot_radius=2.0, odometry_noise=OdometryNoise(0.1, 0.1, 0.05))
+    p0, p1 = (15.0, 15.0, 0.2), (18.0, 16.0, 0.7)
+    a = w.noisy_odometry(p0, p1, np.random.default_rng(1))
+    b = w.noisy_odometry(p0, p1, np.random.default_rng(1))
+    c = w.noisy_odometry(p0, p1, np.random.default_rng(2))
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    true = np.array(relative_motion(p0, p1))
+    samples = np.array([w.noisy_odometry(p0, p1, np.random.default_rng(s)) for s in range(400)])
+    dist = math.hypot(3.0, 1.0)
+    np.testing.assert_allclose(samples.mean(axis=0), true, atol=4 * 0.1 * dist / math.sqrt(400) + 1e-3)
+    assert samples[:, 0].std() == pytest.approx(0.1 * dist, rel=0.15)
+    assert samples[:, 2].std() == pytest.approx(0.1 * 0.5 + 0.05 * dist, rel=0.15)
+    # no motion -> no noise
+    np.testing.assert_array_equal(w.noisy_odometry(p0, p0, np.random.default_rng(0)), np.zeros(3))
+
+
+def test_noisy_random_walk_is_reproducible():
+    def run(seed):
+        env = gym.make("GridLidarLoc-v0", motion="random_walk",
+                       odometry_noise={"trans_per_m": 0.1, "rot_per_rad": 0.1, "rot_per_m": 0.02})
+        env.reset(seed=seed)
+        out = [env.step(np.ones((12, 12)))[0]["odometry"] for _ in range(15)]
+        env.close()
+        return np.array(out)
+
+    a, b, c = run(3), run(3), run(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+@pytest.mark.slow
+def test_long_random_drives_on_many_maps_stay_out_of_walls():
+    """Stress version of the collision checks (about 20 s): 24,000 drives of up to 20
+    radii in random directions on maps with narrow corridors and big open rooms."""
+    cases = [(builtin_map("paper-10x10"), 2.0), (builtin_map("paper-10x10"), 4.5),
+             (generate_map("maze", seed=1, cells=(6, 6)), 0.45),
+             (generate_map("clutter", seed=2, shape=(20, 20), density=0.3), 0.3),
+             (builtin_map("paper-50x50"), 0.4), (builtin_map("lse-arena"), 0.02)]
+    for m, r in cases:
+        for seed in range(4):
+            w = World(m, robot_radius=r, odometry_noise=OdometryNoise(0, 0, 0))
+            rng = np.random.default_rng(seed)
+            w.kidnap(rng)
+            for _ in range(1000):
+                w.move(rng.uniform(-math.pi, math.pi), rng.uniform(0.0, 20.0 * r), rng)
+                x, y, _ = w.pose
+                assert m.is_free_point(x, y)
+                assert clearance(m, x, y) >= r * (1 - TOL_PEN)
