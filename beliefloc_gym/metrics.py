@@ -28,7 +28,8 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
         ) from None
     if arr.shape != tuple(shape):
         raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
-    total = float(arr.sum())
+    with np.errstate(invalid="ignore", over="ignore"):
+        total = float(arr.sum())
     if not math.isfinite(total):
         raise ValueError(f"{name} contains NaN or inf; expected finite probabilities")
     if arr.min() < 0.0:

@@ -241,6 +241,12 @@ class World:
         ``duration`` seconds, colliding with walls. Returns the new pose and the noisy
         odometry ``(dx, dy, dtheta)`` in the previous robot frame."""
         start = self.pose
+        self._integrate(v, omega, duration, substeps)
+        end = self.pose
+        return end, self.noisy_odometry(start, end, rng)
+
+    def _integrate(self, v: float, omega: float, duration: float, substeps: int) -> None:
+        """Run the physics for ``duration`` s under a constant (v, omega) command."""
         # A substep moves at most a tenth of the radius: no tunnelling, shallow impacts.
         substeps = max(int(substeps), math.ceil(abs(v) * duration / (0.1 * self.robot_radius)))
         dt = duration / substeps
@@ -277,8 +283,6 @@ class World:
             body.velocity_func = pymunk.Body.update_velocity
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
-        end = self.pose
-        return end, self.noisy_odometry(start, end, rng)
 
     def move(self, turn: float, distance: float, rng: np.random.Generator,
              substeps: int = 10) -> np.ndarray:
@@ -286,7 +290,7 @@ class World:
         physics (stopping at or sliding along walls). Returns the noisy odometry."""
         start = self.pose
         self.body.angle = wrap_angle(start[2] + turn)  # a disc turning in place cannot collide
-        _, _ = self.drive(distance, 0.0, 1.0, rng, substeps)
+        self._integrate(distance, 0.0, 1.0, substeps)
         return self.noisy_odometry(start, self.pose, rng)
 
     def noisy_odometry(self, p0: Pose, p1: Pose, rng: np.random.Generator) -> np.ndarray:

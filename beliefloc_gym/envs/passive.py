@@ -256,7 +256,7 @@ class GridLidarLocEnv(gym.Env):
         odom = np.clip(odometry, self.observation_space["odometry"].low,
                        self.observation_space["odometry"].high)
         # Fresh arrays every call: callers keep observations (Gymnasium's rule).
-        return {"scan": self._scan, "map": self.occupancy_map.grid.copy(), "odometry": odom}
+        return {"scan": self._scan.copy(), "map": self.occupancy_map.grid.copy(), "odometry": odom}
 
     def _random_walk_step(self) -> np.ndarray:
         """Turn by a random angle, then drive forward ``~step_length``; steer towards open
