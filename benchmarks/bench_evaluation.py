@@ -1,0 +1,46 @@
+"""Evaluation-harness overhead (issue 5): time spent outside the localizers' ``update``.
+
+    python benchmarks/bench_evaluation.py [--n 500]
+
+For each localizer, ``overhead = (wall time of run_localizer - sum of update times) /
+sum of update times``, both measured in the same run. Target: <= 10 % for the real
+localizers (``uniform`` does no work, so its ratio only shows the harness' fixed cost per
+step in absolute terms).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_localizer
+
+SPECS = {
+    "paper-10x10": ["uniform", "markov[mode=paper]", "markov[mode=beam,headings=8]", "neural"],
+    "paper-50x50": ["uniform", "markov[mode=beam,headings=8]", "neural[checkpoint=general]"],
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=500, help="poses per map")
+    args = ap.parse_args()
+    print(f"{'map':12s} {'localizer':34s} {'ms/update':>10s} {'harness us/step':>16s} {'overhead':>9s}")
+    for map_name, specs in SPECS.items():
+        ep = oneshot_episode(map_name, n=args.n, seed=7)
+        for spec in specs:
+            try:
+                label, loc = build_localizer(spec)
+            except (ImportError, ValueError) as exc:
+                print(f"{map_name:12s} {spec:34s} unavailable: {exc}")
+                continue
+            run_localizer(loc, ep, progress=False)  # warm-up: compile, caches
+            run = run_localizer(loc, ep, label=label, progress=False)
+            s = run.summary()
+            upd = run.update_seconds.sum()
+            per_step_us = 1e6 * (run.wall_seconds - upd) / len(ep)
+            print(f"{map_name:12s} {label:34s} {s['ms_per_update']:10.3f} {per_step_us:16.1f} "
+                  f"{100 * s['overhead_fraction']:8.1f}%")
+
+
+if __name__ == "__main__":
+    main()
