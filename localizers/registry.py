@@ -22,6 +22,7 @@ Factory = Callable[..., Localizer]
 # neural localizer pulls in torch).
 _BUILTIN: dict[str, str] = {
     "uniform": "localizers.uniform:UniformLocalizer",
+    "neural": "localizers.neural:NeuralLocalizer",
 }
 _REGISTERED: dict[str, Factory] = {}
 

@@ -1,0 +1,103 @@
+"""``beliefloc train``: train a neural localizer on a dataset from ``beliefloc collect``.
+
+    beliefloc train --data data/paper10.npz --out runs/paper10.pt                 # paper network, MSE
+    beliefloc train --data data/paper10.npz --out runs/p10kl.pt --loss kl         # KL on log-probs
+    beliefloc train --data data/family --arch polar --out runs/general.pt        # generalizing net
+    beliefloc train ... --resume                                                  # continue a run
+
+The best checkpoint (lowest validation loss) is written to ``--out``; the resumable
+training state to ``<out>.last.pt`` after each epoch. Use it with
+``localizers.make("neural", checkpoint="runs/paper10.pt")``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+__all__ = ["add_arguments", "run"]
+
+_DEFAULTS = {  # per architecture: epochs, batch size, lr, patience, lr patience
+    "paper": {"epochs": 2000, "batch_size": 64, "lr": 1e-3, "patience": 60, "lr_patience": 20},
+    "polar": {"epochs": 40, "batch_size": 32, "lr": 2e-3, "patience": 6, "lr_patience": 2},
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset (.npz or folder) from `beliefloc collect`")
+    p.add_argument("--out", required=True, help="checkpoint to write (.pt)")
+    p.add_argument("--arch", choices=["paper", "polar"], default=None,
+                   help="paper network (one map) or the generalizing polar network (map family); "
+                        "default: paper for a single-map dataset, polar otherwise")
+    g = p.add_argument_group("paper network")
+    g.add_argument("--loss", choices=["mse", "kl", "ce"], default="mse",
+                   help="mse (paper default) on the softmax, kl to the smoothed label, ce with the hard label")
+    g.add_argument("--activation", choices=["tanh", "relu"], default="tanh")
+    g.add_argument("--dropout", type=float, default=0.1)
+    g.add_argument("--mask-occupied", action="store_true", help="exclude occupied cells from the softmax")
+    g.add_argument("--augment-rotations", action="store_true",
+                   help="train on randomly rotated scans (cyclic shifts; not in the paper)")
+    g.add_argument("--label-smoothing", type=float, default=0.05,
+                   help="label mass spread uniformly over free cells (default 0.05)")
+    q = p.add_argument_group("generalizing (polar) network")
+    q.add_argument("--sectors", type=int, default=36)
+    q.add_argument("--sub", type=int, default=2, help="rays per sector and point for the map features")
+    q.add_argument("--channels", type=int, default=8)
+    q.add_argument("--hidden", type=int, default=64)
+    q.add_argument("--scan-convs", type=int, default=2)
+    q.add_argument("--maps-per-batch", type=int, default=8)
+    t = p.add_argument_group("optimization")
+    t.add_argument("--epochs", type=int, default=None, help="max epochs (paper 2000, polar 40)")
+    t.add_argument("--batch-size", type=int, default=None, help="paper: 64; polar: scans per map in a step, 32")
+    t.add_argument("--lr", type=float, default=None, help="Adam learning rate (paper 1e-3, polar 2e-3)")
+    t.add_argument("--weight-decay", type=float, default=0.0)
+    t.add_argument("--val-fraction", type=float, default=0.1, help="of samples (paper) or of maps (polar)")
+    t.add_argument("--patience", type=int, default=None, help="early stopping: epochs without improvement")
+    t.add_argument("--lr-patience", type=int, default=None, help="halve the LR after this many bad epochs")
+    t.add_argument("--lr-factor", type=float, default=0.5)
+    t.add_argument("--min-lr", type=float, default=1e-5)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--resume", action="store_true", help="continue from <out>.last.pt")
+    p.add_argument("--half", action="store_true", help="store the best checkpoint's weights as float16 (shipping)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..data.format import load_dataset
+
+    ds = load_dataset(args.data)
+    arch = args.arch or ("paper" if ds.single_map else "polar")
+    d = _DEFAULTS[arch]
+    from localizers.neural.checkpoint import load_model, save_checkpoint
+    from localizers.neural.training import TrainOptions, train_paper, train_polar
+
+    opts = TrainOptions(
+        epochs=args.epochs or d["epochs"], batch_size=args.batch_size or d["batch_size"], lr=args.lr or d["lr"],
+        weight_decay=args.weight_decay, val_fraction=args.val_fraction,
+        patience=args.patience if args.patience is not None else d["patience"],
+        lr_patience=args.lr_patience if args.lr_patience is not None else d["lr_patience"],
+        lr_factor=args.lr_factor, min_lr=args.min_lr, seed=args.seed, max_minutes=args.max_minutes,
+        threads=args.threads, progress=not args.no_progress)
+    command = "beliefloc train " + " ".join(shlex.quote(a) for a in (sys.argv[2:] if sys.argv[1:2] == ["train"] else []))
+    extra = {"data": str(args.data), "args": {k: v for k, v in vars(args).items() if not k.startswith("_")}}
+    print(f"training the {arch} network on {len(ds)} samples ({ds.n_maps} map(s)) from {args.data} -> {args.out}")
+    if arch == "paper":
+        res = train_paper(ds, args.out, loss=args.loss, activation=args.activation, dropout=args.dropout,
+                          mask_occupied=args.mask_occupied, label_smoothing=args.label_smoothing,
+                          augment_rotations=args.augment_rotations, opts=opts,
+                          resume=args.resume, extra_config=extra)
+    else:
+        res = train_polar(ds, args.out, arch={"sectors": args.sectors, "sub": args.sub, "channels": args.channels,
+                                              "hidden": args.hidden, "scan_convs": args.scan_convs},
+                          opts=opts, maps_per_batch=args.maps_per_batch, resume=args.resume, extra_config=extra)
+    model, cfg = load_model(args.out)
+    cfg["training"]["command"] = command
+    save_checkpoint(args.out, model, {k: v for k, v in cfg.items() if k != "weights_dtype"}, half=args.half)
+    best = res.history[res.best_epoch - 1] if res.best_epoch else {}
+    summary = ", ".join(f"{k} {v:.4g}" for k, v in best.items() if k.startswith("val_"))
+    print(f"stopped ({res.stopped}) after {res.epochs_run} epochs; best epoch {res.best_epoch}: {summary}")
+    print(f"checkpoint: {args.out}  (resumable state: {args.out.rsplit('.', 1)[0]}.last.pt)")
+    return 0

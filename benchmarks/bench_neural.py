@@ -1,0 +1,132 @@
+"""Neural-localizer and dataset-collection performance (issue 4).
+
+    python benchmarks/bench_neural.py [--quick] [--threads N]
+
+Prints, for each shipped checkpoint on its map:
+* batch-1 latency of ``update`` (the full Localizer call: validation, forward, normalization),
+* batched throughput of ``update_batch``,
+* the ratio to ``markov`` mode ``beam`` ``update`` on the same map, measured in the same run
+  (these machines are noisy: compare ratios, not absolute numbers across runs);
+and the collection rate on ``paper-50x50`` with all cores.
+Targets: <= 1 ms/scan at batch 1 and >= 10,000 scans/s batched (paper network on
+paper-10x10); collection >= 2,000 samples/s on paper-50x50 with both cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+
+import numpy as np
+
+
+def _median_time(fn, n: int) -> float:
+    ts = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def _best(fn, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_localizer(name: str, kwargs: dict, map_name: str, n_single: int, n_batch: int, batch: int) -> dict:
+    import localizers
+    from beliefloc_gym import LidarSpec, builtin_map
+    from beliefloc_gym.data import collect_samples
+
+    m = builtin_map(map_name)
+    spec = LidarSpec()
+    ds = collect_samples(m, max(n_single, n_batch), seed=0)
+    loc = localizers.make(name, **kwargs)
+    loc.reset(m, spec)
+    scans = ds.scans
+    for s in scans[:20]:
+        loc.update(s)  # warm-up (compilation, allocator)
+    it = iter(range(10**9))
+    t1 = _median_time(lambda: loc.update(scans[next(it) % len(scans)]), n_single)
+    out = {"ms_batch1": 1e3 * t1}
+    if hasattr(loc, "batch_size") and type(loc).update_batch is not localizers.Localizer.update_batch:
+        loc.batch_size = batch
+        loc.update_batch(scans[:batch])
+        tb = _best(lambda: loc.update_batch(scans[:n_batch]), 3)
+        out["scans_per_s_batched"] = n_batch / tb
+    return out
+
+
+def bench_collect(n: int, workers: int) -> float:
+    from beliefloc_gym import LidarSpec, builtin_map
+    from beliefloc_gym.data.collect import CollectConfig, collect
+
+    m = builtin_map("paper-50x50")
+    cfg = CollectConfig(n=n, lidar=LidarSpec().to_dict(), seed=0, chunk_size=2048,
+                        map={"name": m.name, "grid": m.grid.tolist(), "cell_size": m.cell_size,
+                             "origin": list(m.origin)})
+    d = tempfile.mkdtemp(prefix="bench_collect_")
+    try:
+        collect(os.path.join(d, "warm"), CollectConfig(**{**cfg.__dict__, "n": 2048}), workers=1, progress=False)
+        t = time.perf_counter()
+        collect(os.path.join(d, "data"), cfg, workers=workers, progress=False)
+        return n / (time.perf_counter() - t)
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    a = p.parse_args()
+    import torch
+
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    n_single, n_batch = (300, 4096) if a.quick else (2000, 20000)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU cores: {os.cpu_count()}")
+    cases = [("paper-10x10", "neural", {"checkpoint": "paper-10x10", "device": "cpu"}),
+             ("paper-50x50", "neural", {"checkpoint": "paper-50x50", "device": "cpu"}),
+             ("paper-50x50", "neural", {"checkpoint": "general", "device": "cpu"})]
+    from localizers.neural.checkpoint import shipped_names
+
+    have = set(shipped_names())
+    rows = []
+    for map_name, name, kw in cases:
+        if kw["checkpoint"] not in have:
+            print(f"(skipping {kw['checkpoint']}: not shipped)")
+            continue
+        r = bench_localizer(name, kw, map_name, n_single, n_batch, 1024)
+        try:
+            mk = bench_localizer("markov", {"mode": "beam"}, map_name, max(50, n_single // 10), 0, 1)
+        except Exception as exc:  # markov not available
+            print(f"(markov beam unavailable: {type(exc).__name__}: {exc})")
+            mk = None
+        rows.append((map_name, kw["checkpoint"], r, mk))
+    print()
+    print("| map | checkpoint | ms/scan batch 1 | scans/s batched | markov beam ms/update | speed-up batch 1 | speed-up batched |")
+    print("|---|---|---|---|---|---|---|")
+    for map_name, ck, r, mk in rows:
+        mk_ms = mk["ms_batch1"] if mk else float("nan")
+        sb = r.get("scans_per_s_batched", float("nan"))
+        print(f"| {map_name} | {ck} | {r['ms_batch1']:.3f} | {sb:,.0f} | {mk_ms:.3f} | "
+              f"{mk_ms / r['ms_batch1']:.1f}x | {mk_ms * sb / 1e3:.1f}x |")
+    rate = bench_collect(20000 if a.quick else 60000, os.cpu_count() or 1)
+    rate1 = bench_collect(10000 if a.quick else 30000, 1)
+    print()
+    print(f"collection on paper-50x50: {rate:,.0f} samples/s with {os.cpu_count()} workers "
+          f"({rate1:,.0f} with 1; target >= 2,000 with both cores)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,152 @@
+"""Checkpoints: one file, ``torch.save`` of plain data, read back with ``weights_only=True``.
+
+    {"format": "beliefloc-neural", "version": 1,
+     "config": {...JSON-serializable...},      # architecture, map or map family, cell size,
+                                                # LidarSpec, scan normalization, git version, training
+     "state_dict": {name: tensor},             # float32 (or float16 for shipped weights)
+     "train_state": {...} | absent}            # optimizer/scheduler/RNG/epoch: resumable runs
+
+Shipped checkpoints live in ``localizers/neural/weights/<name>.pt`` and are addressed by
+name (``"paper-10x10"``, ``"general"``, ...). Every problem — a missing, truncated or
+foreign file, a config that does not parse, weights that do not fit the architecture —
+is a ``ValueError`` (``FileNotFoundError`` for a path that does not exist) naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+
+from .models import build_model
+
+__all__ = ["FORMAT", "VERSION", "save_checkpoint", "load_checkpoint", "load_model", "shipped_names",
+           "resolve_checkpoint", "git_version"]
+
+FORMAT = "beliefloc-neural"
+VERSION = 1
+_WEIGHTS = "localizers.neural"
+
+
+def git_version() -> str:
+    """``git describe`` of the source tree (or the package version outside a checkout)."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], cwd=here,
+                             capture_output=True, text=True, timeout=5)
+        if out.returncode == 0 and out.stdout.strip():
+            return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        from importlib.metadata import version
+
+        return f"beliefloc-gym {version('beliefloc-gym')}"
+    except Exception:
+        return "unknown"
+
+
+def shipped_names() -> list[str]:
+    """Names of the checkpoints shipped with the package."""
+    d = resources.files(_WEIGHTS).joinpath("weights")
+    try:
+        return sorted(p.name[:-3] for p in d.iterdir() if p.name.endswith(".pt"))
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+
+
+def resolve_checkpoint(checkpoint: str | os.PathLike) -> Path:
+    """A shipped name or a file path -> the file's path."""
+    p = Path(checkpoint)
+    if isinstance(checkpoint, str) and p.suffix == "" and os.sep not in checkpoint and "/" not in checkpoint:
+        ref = resources.files(_WEIGHTS).joinpath("weights", f"{checkpoint}.pt")
+        if not ref.is_file():
+            raise ValueError(f"no shipped checkpoint named {checkpoint!r}; shipped: {', '.join(shipped_names())} "
+                             "(or give the path of a .pt file)")
+        return Path(str(ref))
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint {p} does not exist")
+    return p
+
+
+def save_checkpoint(path: str | os.PathLike, model: torch.nn.Module, config: Mapping[str, Any], *,
+                    train_state: Mapping[str, Any] | None = None, half: bool = False) -> Path:
+    """Write a checkpoint atomically. ``half`` stores the weights as float16 (shipping)."""
+    path = Path(path)
+    try:
+        cfg = json.loads(json.dumps(config))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"checkpoint config must be JSON-serializable: {exc}") from None
+    sd = {k: v.detach().to("cpu").clone() for k, v in model.state_dict().items()}
+    if half:
+        sd = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
+    cfg["weights_dtype"] = "float16" if half else "float32"
+    obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "config": cfg, "state_dict": sd}
+    if train_state is not None:
+        obj["train_state"] = dict(train_state)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(checkpoint: str | os.PathLike) -> dict[str, Any]:
+    """Read and check a checkpoint's structure (weights_only=True); returns the dict."""
+    path = resolve_checkpoint(checkpoint)
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable neural-localizer checkpoint "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a {FORMAT} checkpoint (a bare state dict or another program's file?)")
+    if int(obj.get("version", 0)) > VERSION:
+        raise ValueError(f"{path}: checkpoint version {obj.get('version')} is newer than this code ({VERSION})")
+    cfg, sd = obj.get("config"), obj.get("state_dict")
+    if not isinstance(cfg, dict) or not isinstance(sd, dict):
+        raise ValueError(f"{path}: checkpoint lacks its config or state_dict")
+    for key in ("architecture", "lidar", "scan_norm", "cell_size"):
+        if key not in cfg:
+            raise ValueError(f"{path}: checkpoint config lacks {key!r}")
+    obj["path"] = str(path)
+    return obj
+
+
+def load_model(checkpoint: str | os.PathLike | Mapping[str, Any]) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """Build the network of a checkpoint and load its weights (float32, eval mode)."""
+    obj = checkpoint if isinstance(checkpoint, Mapping) else load_checkpoint(checkpoint)
+    where = obj.get("path", "checkpoint")
+    cfg = obj["config"]
+    model = build_model(cfg["architecture"])
+    sd = {k: (v.float() if v.is_floating_point() else v) for k, v in obj["state_dict"].items()}
+    own = model.state_dict()
+    missing = sorted(set(own) - set(sd))
+    extra = sorted(set(sd) - set(own))
+    wrong = sorted(k for k in set(own) & set(sd) if tuple(own[k].shape) != tuple(sd[k].shape))
+    if missing or extra or wrong:
+        detail = "; ".join(x for x in (
+            f"missing {missing[:4]}" if missing else "",
+            f"unexpected {extra[:4]}" if extra else "",
+            "shape mismatch " + ", ".join(f"{k} {tuple(sd[k].shape)} vs {tuple(own[k].shape)}" for k in wrong[:4])
+            if wrong else "") if x)
+        raise ValueError(f"{where}: weights do not fit the {cfg['architecture'].get('kind')} architecture "
+                         f"in its config ({detail})")
+    model.load_state_dict(sd)
+    model.eval()
+    return model, cfg

@@ -1,0 +1,98 @@
+"""One-shot evaluation of localizers on many *held-out generated maps*.
+
+    python -m localizers.neural.evaluate --maps 120 --poses 20 --seed 777 \\
+        -l uniform -l "markov[mode=beam]" -l "neural[checkpoint=general]" --out runs/heldout
+
+Each map is drawn from a :class:`~beliefloc_gym.data.MapFamily` with its own seed, and
+its poses come from ``GridLidarLoc-v0`` in teleport mode (the same harness as
+``beliefloc evaluate``), so every localizer sees the same scans. ``--exclude DATASET``
+checks that none of the evaluation maps occurs in a training dataset. The paper maps are
+evaluated with ``beliefloc evaluate`` (see ``localizers/neural/weights/README.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["evaluate_heldout", "main"]
+
+
+def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, seed: int = 777,
+                     family: dict | None = None, exclude: str | None = None, progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from beliefloc_gym.data import MapFamily, load_dataset
+    from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_localizer
+
+    fam = MapFamily.from_dict(family) if family else MapFamily(size=(16, 44), cell_size=2.0)
+    seen: set[bytes] = set()
+    if exclude:
+        ds = load_dataset(exclude)
+        seen = {g.tobytes() + bytes(str(g.shape), "ascii") for g in ds.grids}
+    locs = [build_localizer(s) for s in specs]
+    per: dict[str, dict[str, list[float]]] = {lab: {"cell_error": [], "top1": [], "log_likelihood": [],
+                                                    "ms_per_update": []} for lab, _ in locs}
+    rng = np.random.default_rng(seed)
+    overlap = 0
+    for i in tqdm(range(n_maps), desc="held-out maps", unit="map", disable=not progress):
+        m = fam.sample(rng)
+        if m.grid.tobytes() + bytes(str(m.grid.shape), "ascii") in seen:
+            overlap += 1
+        ep = oneshot_episode(m, n=poses, seed=seed * 100_000 + i)
+        for lab, loc in locs:
+            r = run_localizer(loc, ep, label=lab, progress=False)
+            per[lab]["cell_error"] += r.cell_error.tolist()
+            per[lab]["top1"] += r.top1.tolist()
+            per[lab]["log_likelihood"] += r.log_likelihood.tolist()
+            per[lab]["ms_per_update"].append(r.summary()["ms_per_update"])
+    summary = {lab: {"n": len(v["cell_error"]), "mean_cell_error": float(np.mean(v["cell_error"])),
+                     "top1": float(np.mean(v["top1"])), "mean_log_likelihood": float(np.mean(v["log_likelihood"])),
+                     "ms_per_update": float(np.mean(v["ms_per_update"]))} for lab, v in per.items()}
+    return {"meta": {"n_maps": n_maps, "poses_per_map": poses, "seed": seed, "family": fam.to_dict(),
+                     "maps_also_in_training_data": overlap if exclude else None, "exclude": exclude},
+            "summary": summary}
+
+
+def markdown(res: dict) -> str:
+    rows = ["| localizer | n | mean cell error | top-1 | mean log-lik | ms/update |", "|---|---|---|---|---|---|"]
+    for lab, s in res["summary"].items():
+        rows.append(f"| {lab} | {s['n']} | {s['mean_cell_error']:.3f} | {s['top1']:.3f} | "
+                    f"{s['mean_log_likelihood']:.3f} | {s['ms_per_update']:.3f} |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m localizers.neural.evaluate", description=__doc__.split("\n\n")[0])
+    p.add_argument("-l", "--localizer", action="append", required=True)
+    p.add_argument("--maps", type=int, default=120)
+    p.add_argument("--poses", type=int, default=20)
+    p.add_argument("--seed", type=int, default=777)
+    p.add_argument("--family-size", default="16:44")
+    p.add_argument("--cell-size", type=float, default=2.0)
+    p.add_argument("--exclude", default=None, help="training dataset whose maps must not be evaluated on")
+    p.add_argument("--out", default=None, help="folder for results.json / results.md")
+    p.add_argument("--threads", type=int, default=None)
+    a = p.parse_args(argv)
+    if a.threads:
+        import torch
+
+        torch.set_num_threads(a.threads)
+    lo, _, hi = a.family_size.partition(":")
+    fam = {"kinds": ["rooms", "clutter", "maze"], "size": [int(lo), int(hi or lo)], "cell_size": a.cell_size}
+    res = evaluate_heldout(a.localizer, n_maps=a.maps, poses=a.poses, seed=a.seed, family=fam, exclude=a.exclude)
+    print(json.dumps(res["meta"]))
+    print(markdown(res))
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
+        (out / "results.md").write_text(markdown(res) + "\n")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,105 @@
+"""Input features of the neural localizers (numpy/numba only; no torch here).
+
+* :func:`normalize_scans` — the scan normalization stored in every checkpoint:
+  returns scaled by ``1 / max_range`` into [0, 1], "no return" kept at ``-1`` (the paper's
+  representation, DESIGN §3).
+* :func:`scan_sector_features` — the generalizing network's view of a scan: per bin a
+  *hit* flag and a *proximity* ``hit * (1 - r / max_range)``, grouped into ``A`` angular
+  sectors of ``bins / A`` bins.
+* :func:`polar_map_features` — the generalizing network's view of a map: for every free
+  cell and every world-frame sector, what an exact LiDAR would see from a few points of the
+  cell (its centre and four points offset along and across the sector direction) at a few
+  angles inside the sector, with the same hit/proximity encoding. Computed once per map
+  with the exact grid ray-marcher.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numba as nb
+import numpy as np
+
+from beliefloc_gym.lidar.grid_cast import cast_ray
+
+__all__ = ["normalize_scans", "SCAN_NORM", "scan_sector_features", "polar_map_features",
+           "POLAR_OFFSETS"]
+
+SCAN_NORM = "range_scale"
+
+
+def scan_norm_config(max_range: float) -> dict[str, Any]:
+    """The JSON description of :func:`normalize_scans` stored in a checkpoint."""
+    return {"kind": SCAN_NORM, "scale": 1.0 / float(max_range), "no_return": -1.0}
+
+
+def normalize_scans(scans: np.ndarray, norm: Mapping[str, Any]) -> np.ndarray:
+    """``(N, bins)`` scans (m, -1 = none) -> float32 network input (see module doc)."""
+    if norm.get("kind") != SCAN_NORM:
+        raise ValueError(f"unknown scan normalization {norm.get('kind')!r}")
+    s = np.asarray(scans, dtype=np.float32)
+    return np.where(s >= 0, s * np.float32(norm["scale"]), np.float32(norm["no_return"])).astype(np.float32)
+
+
+def scan_sector_features(scans: np.ndarray, max_range: float, sectors: int) -> np.ndarray:
+    """``(N, bins)`` scans -> ``(N, sectors, 2 * bins / sectors)`` float32: per bin of a sector
+    its hit flag then its proximity ``1 - r / max_range`` (0 without a return)."""
+    s = np.asarray(scans, dtype=np.float32)
+    n, bins = s.shape
+    if bins % sectors:
+        raise ValueError(f"{bins} scan bins cannot be split into {sectors} equal sectors")
+    hit = (s >= 0).astype(np.float32)
+    prox = hit * np.clip(1.0 - s / np.float32(max_range), 0.0, 1.0)
+    per = bins // sectors
+    return np.concatenate([hit.reshape(n, sectors, per), prox.reshape(n, sectors, per)], axis=-1)
+
+
+# Points of a cell the map features look from: centre, then +-along and +-across the
+# sector direction, as fractions of the cell size.
+POLAR_OFFSETS = ((0.0, 0.0), (0.3, 0.0), (-0.3, 0.0), (0.0, 0.3), (0.0, -0.3))
+
+
+@nb.njit(cache=True, nogil=True)
+def _polar_kernel(grid, x0, y0, s, max_range, sectors, sub, offsets, out):
+    h, w = grid.shape
+    npts = offsets.shape[0]
+    width = 2.0 * math.pi / sectors
+    for r in range(h):
+        for c in range(w):
+            if grid[r, c] != 0:
+                continue
+            cx = x0 + (c + 0.5) * s
+            cy = y0 + (r + 0.5) * s
+            for a in range(sectors):
+                phi = -math.pi + (a + 0.5) * width
+                ux, uy = math.cos(phi), math.sin(phi)
+                k = 0
+                for p in range(npts):
+                    px = cx + (offsets[p, 0] * ux - offsets[p, 1] * uy) * s
+                    py = cy + (offsets[p, 0] * uy + offsets[p, 1] * ux) * s
+                    for q in range(sub):
+                        ang = phi + ((q + 0.5) / sub - 0.5) * width
+                        d = cast_ray(grid, x0, y0, s, px, py, math.cos(ang), math.sin(ang), max_range)
+                        if d <= max_range:
+                            out[r, c, a, k] = 1.0
+                            out[r, c, a, k + 1] = 1.0 - d / max_range
+                        k += 2
+    return out
+
+
+def polar_map_features(grid: np.ndarray, cell_size: float, max_range: float, sectors: int,
+                       sub: int = 2, origin: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """``(H, W, sectors, 2 * len(POLAR_OFFSETS) * sub)`` float32 (zeros on occupied cells).
+
+    World sector ``a`` is centred on the world angle ``-pi + (a + 0.5) * 2 pi / sectors``,
+    the same layout as scan sectors in the robot frame, so a robot with heading
+    ``k * 2 pi / sectors`` sees world sector ``(j + k) mod sectors`` in its scan sector ``j``.
+    """
+    g = np.ascontiguousarray(grid, dtype=np.uint8)
+    h, w = g.shape
+    f = 2 * len(POLAR_OFFSETS) * sub
+    out = np.zeros((h, w, sectors, f), dtype=np.float32)
+    offs = np.asarray(POLAR_OFFSETS, dtype=np.float64)
+    return _polar_kernel(g, float(origin[0]), float(origin[1]), float(cell_size), float(max_range),
+                         int(sectors), int(sub), offs, out)

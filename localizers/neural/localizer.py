@@ -1,0 +1,174 @@
+"""``NeuralLocalizer``: a trained network (paper or generalizing) behind the Localizer API.
+
+    loc = localizers.make("neural")                          # shipped "paper-10x10"
+    loc = localizers.make("neural", checkpoint="general")    # any map with 2 m cells (or a multiple)
+    loc = localizers.make("neural", checkpoint="run/best.pt", device="cuda")
+    loc.reset(occupancy_map, lidar_spec); loc.update(scan); loc.update_batch(scans)
+
+The network is *one-shot*: each belief comes from its scan alone; odometry is accepted
+(for the API) and ignored. Runs on CPU by default and on CUDA when it is available.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+
+from beliefloc_gym.lidar import LidarSpec
+from beliefloc_gym.maps import OccupancyMap
+
+from ..base import Localizer
+from .checkpoint import load_checkpoint, load_model
+from .features import normalize_scans, polar_map_features, scan_sector_features
+
+__all__ = ["NeuralLocalizer"]
+
+
+def _check_scans(scans: Any, spec: LidarSpec) -> np.ndarray:
+    try:
+        arr = np.asarray(scans, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"scans must be a numeric (N, {spec.bins}) array, got {type(scans).__name__}") from None
+    if arr.ndim != 2 or arr.shape[1] != spec.bins:
+        raise ValueError(f"scans must have shape (N, {spec.bins}) (LidarSpec.bins), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("scans contain NaN or inf; use -1 for bins without a return")
+    bad = (arr != -1.0) & ((arr < 0.0) | (arr > spec.max_range * (1 + 1e-6)))
+    if np.any(bad):
+        raise ValueError(f"scan values must be -1 (no return) or ranges in [0, {spec.max_range}] m; "
+                         f"found {arr[bad][:3].tolist()}")
+    return arr
+
+
+class NeuralLocalizer(Localizer):
+    """A neural localizer loaded from a checkpoint (a shipped name or a ``.pt`` path).
+
+    Parameters
+    ----------
+    checkpoint: ``"paper-10x10"`` (default), ``"general"``, another shipped name or a path.
+    device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
+    batch_size: scans per forward pass in :meth:`update_batch`.
+    """
+
+    name = "neural"
+
+    def __init__(self, checkpoint: str | os.PathLike = "paper-10x10", device: str | None = None,
+                 batch_size: int = 1024) -> None:
+        super().__init__()
+        obj = load_checkpoint(checkpoint)
+        self.checkpoint_path = obj["path"]
+        self.model, self.config = load_model(obj)
+        self.arch = self.config["architecture"]["kind"]
+        self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.model.to(self.device)
+        self.batch_size = int(batch_size)
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.trained_spec = LidarSpec.from_dict(self.config["lidar"])
+        self.cell_size = float(self.config["cell_size"])
+        self.map_input: torch.Tensor | None = None   # what the network is fed for the map
+        self._refine = 1
+
+    def __repr__(self) -> str:
+        return f"NeuralLocalizer(arch={self.arch!r}, checkpoint={self.checkpoint_path!r}, device={str(self.device)!r})"
+
+    # ------------------------------------------------------------------ reset
+    def _check_spec(self, spec: LidarSpec) -> None:
+        t = self.trained_spec
+        diff = [k for k in ("bins", "max_range", "min_range") if getattr(spec, k) != getattr(t, k)]
+        if diff:
+            raise ValueError(f"this network was trained for LidarSpec(bins={t.bins}, max_range={t.max_range}, "
+                             f"min_range={t.min_range}); the given spec differs in {', '.join(diff)}: {spec}")
+
+    def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
+        self._check_spec(spec)
+        m = occupancy_map
+        if self.arch == "paper":
+            a = self.config["architecture"]
+            shape = (int(a["height"]), int(a["width"]))
+            if m.shape != shape:
+                raise ValueError(f"checkpoint {self.checkpoint_path} is a paper network for a {shape[0]}x{shape[1]} "
+                                 f"map ({self.config.get('map', {}).get('name', '?')}); map {m.name!r} is "
+                                 f"{m.shape[0]}x{m.shape[1]}. Train one for this map (beliefloc train) or use "
+                                 "checkpoint='general'")
+            if m.cell_size != self.cell_size:
+                raise ValueError(f"checkpoint {self.checkpoint_path} was trained with {self.cell_size} m cells; "
+                                 f"map {m.name!r} has {m.cell_size} m cells")
+            trained = self.config.get("map", {}).get("grid")
+            if trained is not None and not np.array_equal(np.asarray(trained, dtype=np.uint8), m.grid):
+                warnings.warn(f"map {m.name!r} differs from the map this paper network was trained on "
+                              f"({self.config['map'].get('name')}); its beliefs will not be meaningful",
+                              stacklevel=3)
+            # The true map, row 0 = lowest y (DESIGN §3): exactly the grid, no shuffling.
+            self.map_input = torch.from_numpy(np.array(m.grid, dtype=np.float32)).to(self.device)
+            with torch.inference_mode():
+                self._map_feat = self.model.map_features(self.map_input)
+            self._occupied = torch.as_tensor(m.grid.ravel() != 0, device=self.device)
+        else:
+            ratio = m.cell_size / self.cell_size
+            k = int(round(ratio))
+            if k < 1 or abs(ratio - k) > 1e-9:
+                raise ValueError(f"the generalizing network works at {self.cell_size} m cells (or integer "
+                                 f"multiples, which it refines); map {m.name!r} has {m.cell_size} m cells")
+            self._refine = k
+            grid = np.kron(m.grid, np.ones((k, k), dtype=np.uint8)) if k > 1 else m.grid
+            feats = self.config["features"]
+            polar = polar_map_features(grid, self.cell_size, spec.max_range, feats["sectors"], feats["sub"],
+                                       m.origin)
+            free = grid.ravel() == 0
+            self._free_idx = torch.as_tensor(np.flatnonzero(free), device=self.device)
+            self._fine_shape = grid.shape
+            self.map_input = torch.from_numpy(np.array(grid, dtype=np.float32)).to(self.device)
+            pf = torch.as_tensor(polar.reshape(-1, *polar.shape[2:])[free], device=self.device)
+            with torch.inference_mode():
+                self._map_emb = self.model.encode_map(pf)
+        return m.free_mask.astype(np.float64)
+
+    # ------------------------------------------------------------------ inference
+    @torch.inference_mode()
+    def log_belief_batch(self, scans: np.ndarray) -> np.ndarray:
+        """``(N, bins)`` validated scans -> ``(N, H, W)`` float32 log-probabilities
+        (``-inf`` on occupied cells)."""
+        assert self.map is not None and self.spec is not None
+        h, w = self.map.shape
+        out = np.empty((scans.shape[0], h, w), dtype=np.float32)
+        for i in range(0, scans.shape[0], self.batch_size):
+            chunk = scans[i:i + self.batch_size]
+            out[i:i + chunk.shape[0]] = self._forward(chunk).cpu().numpy()
+        return out
+
+    def _forward(self, scans: np.ndarray) -> torch.Tensor:
+        h, w = self.map.shape
+        n = scans.shape[0]
+        if self.arch == "paper":
+            x = torch.as_tensor(normalize_scans(scans, self.config["scan_norm"]), device=self.device)
+            logits = self.model(x, self._map_feat)
+            logits = logits.masked_fill(self._occupied, float("-inf"))   # zero on occupied cells
+            return torch.log_softmax(logits, dim=1).reshape(n, h, w)
+        feats = self.config["features"]
+        x = torch.as_tensor(scan_sector_features(scans, self.spec.max_range, feats["sectors"]), device=self.device)
+        lp = torch.log_softmax(self.model(x, self._map_emb), dim=1)
+        fh, fw = self._fine_shape
+        full = torch.full((n, fh * fw), float("-inf"), device=self.device)
+        full[:, self._free_idx] = lp
+        if self._refine == 1:
+            return full.reshape(n, h, w)
+        k = self._refine
+        return torch.logsumexp(full.reshape(n, h, k, w, k), dim=(2, 4))
+
+    def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
+        return np.exp(self.log_belief_batch(scan[None])[0].astype(np.float64))
+
+    def update_batch(self, scans: np.ndarray) -> np.ndarray:
+        """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)`` float64 (batched)."""
+        if self.map is None or self.spec is None:
+            raise RuntimeError("NeuralLocalizer.update_batch called before reset(occupancy_map, lidar_spec)")
+        arr = _check_scans(scans, self.spec)
+        b = np.exp(self.log_belief_batch(arr).astype(np.float64))
+        b /= b.sum(axis=(1, 2), keepdims=True)
+        self.belief = b[-1] if len(b) else self.belief
+        return b

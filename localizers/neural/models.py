@@ -1,0 +1,159 @@
+"""The two networks (torch).
+
+``PaperNet`` — the report's network (DESIGN §6), for one map of fixed size:
+
+    scan (bins) -> Dense 360 -> 180 -> 144 -> 72                     (tanh, or ReLU)
+    map (H, W)  -> Conv1d over the rows (W filters, kernel 2, linear) x 2 -> MaxPool 2 -> flatten
+    concat      -> Dense 132 (tanh) -> Dropout 0.1 -> Dense H*W -> softmax
+
+The map branch sees the **true** map (the original code fed a scrambled copy; fixed here).
+Since the map is constant for a trained network, its branch is computed once per map at
+inference (:meth:`PaperNet.map_features`).
+
+``PolarNet`` — the generalizing network (any map size at its cell size). It scores every
+(cell, heading) by correlating a learned embedding of the scan with a learned embedding of
+what the map looks like from that cell:
+
+    scan  -> A sectors x (hit, proximity) of bins/A bins -> shared MLP per sector
+             -> circular convolutions across sectors -> S (A, C)        (robot frame)
+    map   -> per free cell, A world sectors of exact polar ray features from 5 points of
+             the cell -> shared MLP per sector -> M (cell, A, C)          (world frame)
+    score(cell, k) = sum_j <S[j], M[cell, (j + k) mod A]> for the A headings k * 2pi/A
+    logit(cell) = logsumexp_k score(cell, k) ; occupied cells -> -inf ; softmax over cells
+
+Rotating the robot by one sector is a cyclic shift of the scan sectors, so the score is
+exactly equivariant to those rotations; everything is translation-invariant and shared
+across cells, so one network serves maps of any size.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+__all__ = ["PaperNet", "PolarNet", "build_model", "ARCHS"]
+
+
+def _act(name: str) -> nn.Module:
+    if name == "tanh":
+        return nn.Tanh()
+    if name == "relu":
+        return nn.ReLU()
+    raise ValueError(f"activation must be 'tanh' or 'relu', got {name!r}")
+
+
+class PaperNet(nn.Module):
+    """See the module docstring. ``forward(scans, map_feat)`` returns logits ``(N, H*W)``."""
+
+    def __init__(self, bins: int, height: int, width: int, activation: str = "tanh",
+                 dropout: float = 0.1, mask_occupied: bool = False) -> None:
+        super().__init__()
+        if height < 4 or width < 1:
+            raise ValueError(f"PaperNet needs a map of at least 4 rows, got {height}x{width}")
+        self.bins, self.height, self.width = int(bins), int(height), int(width)
+        self.mask_occupied = bool(mask_occupied)
+        self.scan_mlp = nn.Sequential(
+            nn.Linear(bins, 360), _act(activation), nn.Linear(360, 180), _act(activation),
+            nn.Linear(180, 144), _act(activation), nn.Linear(144, 72), _act(activation))
+        # Keras Conv1D over (rows, cols): sequence = rows, channels = columns.
+        self.map_conv1 = nn.Conv1d(width, width, kernel_size=2)
+        self.map_conv2 = nn.Conv1d(width, width, kernel_size=2)
+        self.map_pool = nn.MaxPool1d(2)
+        n_map = width * ((height - 2) // 2)
+        self.head = nn.Sequential(nn.Linear(72 + n_map, 132), _act(activation), nn.Dropout(dropout),
+                                  nn.Linear(132, height * width))
+
+    def map_features(self, grid: torch.Tensor) -> torch.Tensor:
+        """``(H, W)`` or ``(N, H, W)`` occupancy (1 = occupied) -> ``(N, W * ((H-2)//2))``."""
+        x = grid if grid.dim() == 3 else grid.unsqueeze(0)
+        if tuple(x.shape[1:]) != (self.height, self.width):
+            raise ValueError(f"this network is for {self.height}x{self.width} maps, got {tuple(x.shape[1:])}")
+        x = x.transpose(1, 2)                     # (N, channels = W, length = H)
+        x = self.map_pool(self.map_conv2(self.map_conv1(x)))
+        return x.transpose(1, 2).flatten(1)      # Keras flattens (length, channels)
+
+    def forward(self, scans: torch.Tensor, map_feat: torch.Tensor,
+                occupied: torch.Tensor | None = None) -> torch.Tensor:
+        z = self.scan_mlp(scans)
+        m = map_feat.expand(z.shape[0], -1) if map_feat.shape[0] == 1 else map_feat
+        logits = self.head(torch.cat([z, m], dim=1))
+        if self.mask_occupied and occupied is not None:
+            logits = logits.masked_fill(occupied.reshape(1, -1).bool(), -1e9)
+        return logits
+
+
+class _CircConv(nn.Module):
+    """Residual circular 1-D convolution across sectors: (..., A, C) -> (..., A, C)."""
+
+    def __init__(self, channels: int, kernel: int = 3) -> None:
+        super().__init__()
+        self.pad = kernel // 2
+        self.conv = nn.Conv1d(channels, channels, kernel)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        shp = x.shape
+        y = x.reshape(-1, shp[-2], shp[-1]).transpose(1, 2)
+        y = F.pad(y, (self.pad, self.pad), mode="circular")
+        y = self.conv(y).transpose(1, 2).reshape(shp)
+        return x + F.gelu(y)
+
+
+class PolarNet(nn.Module):
+    """See the module docstring.
+
+    ``encode_map(polar)``: ``(cells, A, F_map)`` -> ``(cells, A*C)``;
+    ``encode_scan(sectors)``: ``(N, A, F_scan)`` -> ``(N, A, C)``;
+    ``forward(sectors, map_emb)`` -> log-likelihood scores ``(N, cells)`` (un-normalized).
+    """
+
+    def __init__(self, sectors: int, scan_features: int, map_features: int, channels: int = 8,
+                 hidden: int = 64, scan_convs: int = 2) -> None:
+        super().__init__()
+        self.sectors, self.channels = int(sectors), int(channels)
+        self.scan_in = nn.Sequential(nn.Linear(scan_features, hidden), nn.GELU(),
+                                     nn.Linear(hidden, hidden), nn.GELU())
+        self.scan_ctx = nn.Sequential(*[_CircConv(hidden) for _ in range(scan_convs)])
+        self.scan_out = nn.Linear(hidden, channels)
+        self.map_mlp = nn.Sequential(nn.Linear(map_features, hidden), nn.GELU(),
+                                     nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, channels))
+        self.log_scale = nn.Parameter(torch.zeros(()))
+        # index table for the A cyclic shifts of the scan embedding
+        a = torch.arange(self.sectors)
+        self.register_buffer("shift_index", (a[None, :] - a[:, None]) % self.sectors, persistent=False)
+
+    def encode_map(self, polar: torch.Tensor) -> torch.Tensor:
+        return self.map_mlp(polar).flatten(-2)
+
+    def encode_scan(self, sectors: torch.Tensor) -> torch.Tensor:
+        return self.scan_out(self.scan_ctx(self.scan_in(sectors)))
+
+    def forward(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
+        s = self.encode_scan(sectors)                                   # (N, A, C)
+        n = s.shape[0]
+        # rolled[n, k, a] = s[n, (a - k) mod A]: the scan as seen with heading k
+        rolled = s[:, self.shift_index]                                 # (N, K, A, C)
+        scores = rolled.reshape(n * self.sectors, -1) @ map_emb.T      # (N*K, cells)
+        scores = scores.reshape(n, self.sectors, -1) * self.log_scale.exp()
+        return torch.logsumexp(scores, dim=1) - math.log(self.sectors)  # (N, cells)
+
+
+ARCHS = ("paper", "polar")
+
+
+def build_model(arch: Mapping[str, Any]) -> nn.Module:
+    """A fresh network from the ``architecture`` part of a checkpoint config."""
+    kind = arch.get("kind")
+    kw = {k: v for k, v in arch.items() if k != "kind"}
+    try:
+        if kind == "paper":
+            return PaperNet(**kw)
+        if kind == "polar":
+            kw.pop("sub", None)
+            return PolarNet(**kw)
+    except TypeError as exc:
+        raise ValueError(f"invalid {kind} architecture {dict(arch)}: {exc}") from None
+    raise ValueError(f"unknown architecture kind {kind!r}; known: {ARCHS}")

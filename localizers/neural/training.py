@@ -1,0 +1,467 @@
+"""Training the neural localizers: seeded, resumable, with early stopping and an LR schedule.
+
+* :func:`train_paper` — the paper network on a single-map dataset. Losses: ``"mse"`` on the
+  softmax vs. a smoothed one-hot label (the paper's default), ``"kl"`` (KL divergence to the
+  same smoothed label, i.e. cross-entropy on log-probabilities) and ``"ce"`` (cross-entropy
+  with the hard label).
+* :func:`train_polar` — the generalizing network on a map-family dataset: negative
+  log-likelihood of the true cell; validation on held-out *maps*.
+
+Both split off a validation set, keep the checkpoint with the best validation loss at
+``out`` and the full training state (model, optimizer, scheduler, RNG states, history)
+at ``<out>.last.pt`` after every epoch, so ``resume=True`` continues an interrupted run
+exactly. Early stopping: ``patience`` epochs without a validation improvement;
+``ReduceLROnPlateau`` halves the learning rate after ``lr_patience`` such epochs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from beliefloc_gym.data.format import Dataset
+from beliefloc_gym.metrics import cell_error
+
+from .checkpoint import git_version, load_checkpoint, save_checkpoint
+from .features import normalize_scans, polar_map_features, scan_norm_config, scan_sector_features
+from .models import PaperNet, PolarNet
+
+__all__ = ["TrainOptions", "train_paper", "train_polar", "paper_map_tensor", "smoothed_labels",
+           "TrainResult", "last_path"]
+
+
+@dataclass
+class TrainOptions:
+    epochs: int = 2000
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    val_fraction: float = 0.1
+    patience: int = 60
+    lr_patience: int = 20
+    lr_factor: float = 0.5
+    min_lr: float = 1e-5
+    seed: int = 0
+    max_minutes: float | None = None
+    threads: int | None = None
+    progress: bool = True
+
+    def check(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch_size must be >= 1")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be positive, got {self.lr}")
+
+
+@dataclass
+class TrainResult:
+    best_path: Path
+    best_epoch: int
+    best_val: float
+    epochs_run: int
+    stopped: str
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def last_path(out: str | Path) -> Path:
+    out = Path(out)
+    return out.with_name(out.stem + ".last.pt")
+
+
+def _fingerprint(ds: Dataset) -> dict[str, Any]:
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(ds.poses).tobytes())
+    for g in ds.grids[:64]:
+        h.update(g.tobytes())
+    return {"n": len(ds), "n_maps": ds.n_maps, "sha1": h.hexdigest()[:16]}
+
+
+def paper_map_tensor(grid: np.ndarray) -> torch.Tensor:
+    """The map as the paper network sees it: the grid itself (1 = occupied, row 0 = lowest y).
+
+    The original code fed a scrambled copy of the map; this is the fix, used by training and
+    by :class:`~localizers.neural.NeuralLocalizer` alike."""
+    return torch.from_numpy(np.array(grid, dtype=np.float32))
+
+
+def smoothed_labels(cells_flat: torch.Tensor, free: torch.Tensor, eps: float) -> torch.Tensor:
+    """``(N, H*W)``: ``1 - eps`` on the true cell plus ``eps`` spread uniformly over free cells."""
+    n, hw = cells_flat.shape[0], free.shape[0]
+    y = torch.zeros(n, hw)
+    y[torch.arange(n), cells_flat] = 1.0 - eps
+    return y + eps * (free.float() / free.float().sum())[None, :]
+
+
+# ---------------------------------------------------------------------------- generic loop
+class _Loop:
+    """Epoch loop with validation, ReduceLROnPlateau, early stopping and resumable state."""
+
+    def __init__(self, model: torch.nn.Module, config: dict[str, Any], opts: TrainOptions, out: Path,
+                 resume: bool, lr: float) -> None:
+        self.model, self.config, self.opts, self.out = model, config, opts, Path(out)
+        self.opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=opts.weight_decay)
+        self.sched = torch.optim.lr_scheduler.ReduceLROnPlateau(self.opt, factor=opts.lr_factor,
+                                                                patience=opts.lr_patience, min_lr=opts.min_lr)
+        self.gen = torch.Generator().manual_seed(opts.seed)
+        self.np_rng = np.random.default_rng(opts.seed)
+        self.epoch, self.best, self.best_epoch, self.bad = 0, math.inf, 0, 0
+        self.history: list[dict[str, float]] = []
+        self.last = last_path(out)
+        if resume and self.last.is_file():
+            self._restore()
+        elif resume:
+            print(f"no {self.last} to resume from; starting a new run")
+
+    def _state(self) -> dict[str, Any]:
+        return {"epoch": self.epoch, "best": self.best, "best_epoch": self.best_epoch, "bad": self.bad,
+                "history": self.history, "optimizer": self.opt.state_dict(), "scheduler": self.sched.state_dict(),
+                "torch_rng": torch.get_rng_state(), "gen_rng": self.gen.get_state(),
+                "np_rng": _np_state(self.np_rng)}
+
+    def _restore(self) -> None:
+        obj = load_checkpoint(self.last)
+        if "train_state" not in obj:
+            raise ValueError(f"{self.last} holds no training state to resume from")
+        old, new = _resume_key(obj["config"]), _resume_key(self.config)
+        if old != new:
+            keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            keys += sorted(f"training.{k}" for k in set(old.get("training", {})) | set(new.get("training", {}))
+                           if old.get("training", {}).get(k) != new.get("training", {}).get(k))
+            raise ValueError(f"cannot resume {self.last}: it was trained with different settings "
+                             f"(differs in: {', '.join(keys)})")
+        self.model.load_state_dict(obj["state_dict"])
+        st = obj["train_state"]
+        self.opt.load_state_dict(st["optimizer"])
+        self.sched.load_state_dict(st["scheduler"])
+        torch.set_rng_state(st["torch_rng"])
+        self.gen.set_state(st["gen_rng"])
+        self.np_rng.bit_generator.state = _np_unstate(st["np_rng"])
+        self.epoch, self.best, self.best_epoch, self.bad = st["epoch"], st["best"], st["best_epoch"], st["bad"]
+        self.history = list(st["history"])
+        print(f"resumed from {self.last} after epoch {self.epoch} (best val {self.best:.5f} at epoch {self.best_epoch})")
+
+    def run(self, train_epoch: Callable[[], float], validate: Callable[[], dict[str, float]],
+            n_steps: int) -> TrainResult:
+        from tqdm import tqdm
+
+        opts = self.opts
+        t0 = time.monotonic()
+        stopped = "epochs"
+        if self.bad >= opts.patience:
+            stopped = "early-stopping"
+        bar = tqdm(total=opts.epochs, initial=self.epoch, unit="epoch", desc="train",
+                   disable=not opts.progress, dynamic_ncols=True)
+        try:
+            while self.epoch < opts.epochs and self.bad < opts.patience:
+                self.model.train()
+                tr = train_epoch()
+                self.model.eval()
+                with torch.no_grad():
+                    val = validate()
+                self.epoch += 1
+                vloss = val["val_loss"]
+                self.sched.step(vloss)
+                lr = self.opt.param_groups[0]["lr"]
+                rec = {"epoch": self.epoch, "train_loss": tr, **val, "lr": lr}
+                self.history.append(rec)
+                improved = vloss < self.best - 1e-12 * abs(self.best if math.isfinite(self.best) else 1)
+                if improved:
+                    self.best, self.best_epoch, self.bad = vloss, self.epoch, 0
+                    cfg = {**self.config, "metrics": {**rec, "best_epoch": self.epoch}}
+                    save_checkpoint(self.out, self.model, cfg)
+                else:
+                    self.bad += 1
+                save_checkpoint(self.last, self.model, self.config, train_state=self._state())
+                bar.update(1)
+                bar.set_postfix(loss=f"{tr:.4g}", val=f"{vloss:.4g}", best=f"{self.best:.4g}@{self.best_epoch}",
+                                lr=f"{lr:.1e}", **{k[4:]: f"{v:.3g}" for k, v in val.items()
+                                                    if k.startswith("val_") and k != "val_loss"})
+                if opts.max_minutes is not None and time.monotonic() - t0 > 60 * opts.max_minutes:
+                    stopped = "time-limit"
+                    break
+            else:
+                stopped = "early-stopping" if self.bad >= opts.patience else "epochs"
+        finally:
+            bar.close()
+        return TrainResult(self.out, self.best_epoch, self.best, self.epoch, stopped, self.history)
+
+
+# May change when resuming: how long to go on and how to run, not what is learned.
+_RESUMABLE = {"epochs", "max_minutes", "progress", "threads", "patience", "args", "data", "command"}
+
+
+def _resume_key(cfg: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in cfg.items() if k not in ("git", "weights_dtype", "metrics")}
+    out["training"] = {k: v for k, v in cfg.get("training", {}).items() if k not in _RESUMABLE}
+    return out
+
+
+def _np_state(rng: np.random.Generator) -> dict[str, Any]:
+    st = rng.bit_generator.state
+    return {"bit_generator": st["bit_generator"], "state": str(st["state"]["state"]),
+            "inc": str(st["state"]["inc"]), "has_uint32": st["has_uint32"], "uinteger": st["uinteger"]}
+
+
+def _np_unstate(d: dict[str, Any]) -> dict[str, Any]:
+    return {"bit_generator": d["bit_generator"], "state": {"state": int(d["state"]), "inc": int(d["inc"])},
+            "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
+
+
+def _threads(opts: TrainOptions) -> None:
+    if opts.threads is not None:
+        torch.set_num_threads(int(opts.threads))
+    torch.manual_seed(opts.seed)
+
+
+# ---------------------------------------------------------------------------- paper network
+def paper_config(ds: Dataset, *, loss: str, activation: str, dropout: float, mask_occupied: bool,
+                 label_smoothing: float, opts: TrainOptions, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    m = ds.map
+    h, w = m.shape
+    return {
+        "architecture": {"kind": "paper", "bins": ds.spec.bins, "height": h, "width": w,
+                         "activation": activation, "dropout": dropout, "mask_occupied": mask_occupied},
+        "map": {"name": m.name, "grid": m.grid.tolist(), "cell_size": m.cell_size, "origin": list(m.origin)},
+        "cell_size": m.cell_size,
+        "lidar": ds.spec.to_dict(),
+        "scan_norm": scan_norm_config(ds.spec.max_range),
+        "training": {"loss": loss, "label_smoothing": label_smoothing, **asdict(opts),
+                     "dataset": _fingerprint(ds), **(extra or {})},
+        "git": git_version(),
+    }
+
+
+def _paper_loss(kind: str, logits: torch.Tensor, target: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    if kind == "mse":
+        return F.mse_loss(torch.softmax(logits, dim=1), target)
+    if kind == "kl":
+        return (torch.xlogy(target, target) - target * torch.log_softmax(logits, dim=1)).sum(1).mean()
+    if kind == "ce":
+        return F.cross_entropy(logits, y)
+    raise ValueError(f"loss must be 'mse', 'kl' or 'ce', got {kind!r}")
+
+
+def roll_scans(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Each scan cyclically shifted by a random number of bins: the scan the robot would see
+    at the same position with its heading turned by that many bins (exact for one ray per
+    bin centre), and the cell label does not change."""
+    n, bins = x.shape
+    shift = torch.randint(0, bins, (n, 1), generator=gen)
+    idx = (torch.arange(bins)[None, :] + shift) % bins
+    return torch.gather(x, 1, idx)
+
+
+def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: str = "tanh",
+                dropout: float = 0.1, mask_occupied: bool = False, label_smoothing: float = 0.05,
+                augment_rotations: bool = False, opts: TrainOptions | None = None, resume: bool = False,
+                extra_config: dict[str, Any] | None = None) -> TrainResult:
+    """Train the paper network on a single-map dataset; best checkpoint at ``out``.
+
+    ``augment_rotations``: train on randomly rotated copies of the scans (random cyclic
+    shifts, see :func:`roll_scans`), which the paper did not do; it needs an exact sensor
+    (one ray per bin centre) and multiplies the effective data by the number of bins."""
+    opts = opts or TrainOptions()
+    opts.check()
+    if loss not in ("mse", "kl", "ce"):
+        raise ValueError(f"loss must be 'mse', 'kl' or 'ce', got {loss!r}")
+    if not 0.0 <= label_smoothing < 1.0:
+        raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing}")
+    _threads(opts)
+    m = ds.map  # ValueError for a map family
+    h, w = m.shape
+    if augment_rotations and ds.spec.rays is not None:
+        raise ValueError("augment_rotations needs one ray per bin centre (LidarSpec.rays=None)")
+    cfg = paper_config(ds, loss=loss, activation=activation, dropout=dropout, mask_occupied=mask_occupied,
+                       label_smoothing=label_smoothing, opts=opts,
+                       extra={"augment_rotations": bool(augment_rotations), **(extra_config or {})})
+    model = PaperNet(ds.spec.bins, h, w, activation, dropout, mask_occupied)
+    loop = _Loop(model, cfg, opts, Path(out), resume, opts.lr)
+
+    x = torch.as_tensor(normalize_scans(ds.scans, cfg["scan_norm"]))
+    y = torch.as_tensor(ds.cells[:, 0] * w + ds.cells[:, 1], dtype=torch.long)
+    free = torch.as_tensor(m.free_mask.ravel())
+    occupied = ~free
+    target_all = smoothed_labels(y, free, label_smoothing)
+    map_t = paper_map_tensor(m.grid)                          # the TRUE map (original bug: scrambled)
+    perm = np.random.default_rng(opts.seed).permutation(len(ds))
+    n_val = int(round(opts.val_fraction * len(ds)))
+    if opts.val_fraction > 0 and n_val == 0:
+        n_val = 1
+    val_idx, tr_idx = torch.as_tensor(perm[:n_val]), torch.as_tensor(perm[n_val:])
+    if len(tr_idx) == 0:
+        raise ValueError(f"no training samples left after a {opts.val_fraction} validation split of {len(ds)}")
+    eval_idx = val_idx if n_val else tr_idx
+
+    def train_epoch() -> float:
+        order = tr_idx[torch.randperm(len(tr_idx), generator=loop.gen)]
+        total, count = 0.0, 0
+        for i in range(0, len(order), opts.batch_size):
+            b = order[i:i + opts.batch_size]
+            xb = roll_scans(x[b], loop.gen) if augment_rotations else x[b]
+            logits = model(xb, model.map_features(map_t), occupied)
+            lo = _paper_loss(loss, logits, target_all[b], y[b])
+            loop.opt.zero_grad(set_to_none=True)
+            lo.backward()
+            loop.opt.step()
+            total += float(lo.detach()) * len(b)
+            count += len(b)
+        return total / count
+
+    def validate() -> dict[str, float]:
+        logits = torch.cat([model(x[eval_idx[i:i + 4096]], model.map_features(map_t), occupied)
+                            for i in range(0, len(eval_idx), 4096)])
+        vloss = float(_paper_loss(loss, logits, target_all[eval_idx], y[eval_idx]))
+        lp = torch.log_softmax(logits.masked_fill(occupied, float("-inf")), dim=1)
+        nll = float(-lp[torch.arange(len(eval_idx)), y[eval_idx]].clamp_min(math.log(1e-12)).mean())
+        bel = lp.exp().reshape(-1, h, w).numpy()
+        ce = float(np.mean(cell_error(bel, ds.cells[eval_idx.numpy()])))
+        return {"val_loss": vloss, "val_nll": nll, "val_cell_error": ce}
+
+    steps = -(-len(tr_idx) // opts.batch_size)
+    return loop.run(train_epoch, validate, steps)
+
+
+# ---------------------------------------------------------------------------- generalizing network
+POLAR_DEFAULTS = {"sectors": 36, "sub": 2, "channels": 8, "hidden": 64, "scan_convs": 2}
+
+
+def _quantize(f: np.ndarray) -> np.ndarray:
+    return np.round(f * 255.0).astype(np.uint8)
+
+
+def polar_config(ds: Dataset, *, arch: dict[str, Any], opts: TrainOptions, maps_per_batch: int,
+                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    a = {**POLAR_DEFAULTS, **arch}
+    sectors = int(a["sectors"])
+    if ds.spec.bins % sectors:
+        raise ValueError(f"{ds.spec.bins} scan bins cannot be split into {sectors} sectors")
+    from .features import POLAR_OFFSETS
+
+    return {
+        "architecture": {"kind": "polar", "sectors": sectors, "scan_features": 2 * ds.spec.bins // sectors,
+                         "map_features": 2 * len(POLAR_OFFSETS) * int(a["sub"]), "channels": int(a["channels"]),
+                         "hidden": int(a["hidden"]), "scan_convs": int(a["scan_convs"])},
+        "features": {"sectors": sectors, "sub": int(a["sub"]), "offsets": [list(o) for o in POLAR_OFFSETS]},
+        "family": ds.meta.get("config", {}).get("family") or ds.meta.get("family"),
+        "cell_size": ds.cell_size,
+        "lidar": ds.spec.to_dict(),
+        "scan_norm": scan_norm_config(ds.spec.max_range),
+        "training": {"loss": "nll", "maps_per_batch": maps_per_batch, **asdict(opts),
+                     "dataset": _fingerprint(ds), **(extra or {})},
+        "git": git_version(),
+    }
+
+
+class _PolarData:
+    """Per-map cached polar features (uint8) and per-sample free-cell labels."""
+
+    def __init__(self, ds: Dataset, sectors: int, sub: int, progress: bool) -> None:
+        from tqdm import tqdm
+
+        self.ds = ds
+        self.feats: list[torch.Tensor] = []
+        self.free_index: list[np.ndarray] = []
+        self.free_flat: list[np.ndarray] = []
+        lookup = []
+        for k in tqdm(range(ds.n_maps), desc="map features", unit="map", disable=not progress, leave=False):
+            g = ds.grids[k]
+            pf = polar_map_features(g, ds.cell_size, ds.spec.max_range, sectors, sub, tuple(ds.origins[k]))
+            free = np.flatnonzero(g.ravel() == 0)
+            self.feats.append(torch.from_numpy(_quantize(pf.reshape(-1, *pf.shape[2:])[free])))
+            idx = np.full(g.size, -1, dtype=np.int64)
+            idx[free] = np.arange(free.size)
+            lookup.append(idx)
+            self.free_flat.append(free)
+        w = np.array([g.shape[1] for g in ds.grids])
+        flat = ds.cells[:, 0] * w[ds.map_index] + ds.cells[:, 1]
+        self.label = np.array([lookup[k][f] for k, f in zip(ds.map_index, flat)], dtype=np.int64)
+        if np.any(self.label < 0):
+            raise ValueError("some samples lie in occupied cells of their map")
+        self.sectors = sectors
+        self.by_map = [np.flatnonzero(ds.map_index == k) for k in range(ds.n_maps)]
+
+    def map_feats(self, k: int) -> torch.Tensor:
+        return self.feats[k].float() / 255.0
+
+    def scans(self, idx: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(scan_sector_features(self.ds.scans[idx], self.ds.spec.max_range, self.sectors))
+
+
+def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = None,
+                opts: TrainOptions | None = None, maps_per_batch: int = 8, resume: bool = False,
+                extra_config: dict[str, Any] | None = None) -> TrainResult:
+    """Train the generalizing network on a (map-family) dataset; validation on held-out maps.
+
+    ``opts.batch_size`` is the number of scans per map in a step; a step holds
+    ``maps_per_batch`` such groups."""
+    opts = opts or TrainOptions(epochs=40, batch_size=32, lr=2e-3, patience=6, lr_patience=2)
+    opts.check()
+    _threads(opts)
+    cfg = polar_config(ds, arch=arch or {}, opts=opts, maps_per_batch=maps_per_batch, extra=extra_config)
+    a = cfg["architecture"]
+    model = PolarNet(a["sectors"], a["scan_features"], a["map_features"], a["channels"], a["hidden"], a["scan_convs"])
+    rng = np.random.default_rng(opts.seed)
+    maps = rng.permutation(ds.n_maps)
+    n_val = int(round(opts.val_fraction * ds.n_maps))
+    if opts.val_fraction > 0 and n_val == 0 and ds.n_maps > 1:
+        n_val = 1
+    val_maps, tr_maps = maps[:n_val], maps[n_val:]
+    if len(tr_maps) == 0:
+        raise ValueError("no training maps left after the validation split")
+    eval_maps = val_maps if n_val else tr_maps
+    cfg["training"]["val_maps"] = int(n_val)
+    data = _PolarData(ds, a["sectors"], cfg["features"]["sub"], opts.progress)
+    loop = _Loop(model, cfg, opts, Path(out), resume, opts.lr)
+
+    def group_loss(k: int, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        emb = model.encode_map(data.map_feats(k))
+        scores = model(data.scans(idx), emb)
+        return F.cross_entropy(scores, torch.from_numpy(data.label[idx]), reduction="sum"), scores
+
+    def train_epoch() -> float:
+        blocks = []
+        for k in tr_maps:
+            idx = data.by_map[k][loop.np_rng.permutation(len(data.by_map[k]))]
+            blocks += [(int(k), idx[i:i + opts.batch_size]) for i in range(0, len(idx), opts.batch_size)]
+        order = loop.np_rng.permutation(len(blocks))
+        total, count = 0.0, 0
+        for s in range(0, len(order), maps_per_batch):
+            group = [blocks[j] for j in order[s:s + maps_per_batch]]
+            n = sum(len(b[1]) for b in group)
+            loop.opt.zero_grad(set_to_none=True)
+            lsum = 0.0
+            for k, idx in group:
+                lo, _ = group_loss(k, idx)
+                (lo / n).backward()
+                lsum += float(lo.detach())
+            loop.opt.step()
+            total += lsum
+            count += n
+        return total / count
+
+    def validate() -> dict[str, float]:
+        tot, cnt, top1, cerr = 0.0, 0, 0.0, 0.0
+        for k in eval_maps:
+            idx = data.by_map[k]
+            lo, scores = group_loss(int(k), idx)
+            tot += float(lo)
+            cnt += len(idx)
+            top1 += float((scores.argmax(1).numpy() == data.label[idx]).sum())
+            g = ds.grids[k]
+            bel = np.zeros((len(idx), g.size))
+            bel[:, data.free_flat[k]] = torch.softmax(scores, 1).numpy()
+            cerr += float(cell_error(bel.reshape(len(idx), *g.shape), ds.cells[idx]).sum())
+        return {"val_loss": tot / cnt, "val_top1": top1 / cnt, "val_cell_error": cerr / cnt}
+
+    steps = -(-sum(-(-len(data.by_map[k]) // opts.batch_size) for k in tr_maps) // maps_per_batch)
+    return loop.run(train_epoch, validate, steps)

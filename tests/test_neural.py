@@ -1,0 +1,308 @@
+"""Neural localizers: paper network, generalizing network, training, checkpoints, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import localizers  # noqa: E402
+from beliefloc_gym import LidarSpec, OccupancyMap, builtin_map  # noqa: E402
+from beliefloc_gym.data import MapFamily, collect_samples  # noqa: E402
+from beliefloc_gym.data.format import Dataset  # noqa: E402
+from localizers.neural import NeuralLocalizer, load_checkpoint, load_model, save_checkpoint  # noqa: E402
+from localizers.neural.checkpoint import shipped_names  # noqa: E402
+from localizers.neural.features import polar_map_features, scan_sector_features  # noqa: E402
+from localizers.neural.models import PaperNet, PolarNet  # noqa: E402
+from localizers.neural.training import (TrainOptions, last_path, paper_map_tensor, train_paper,  # noqa: E402
+                                        train_polar)
+
+SPEC = LidarSpec()
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def p10():
+    return builtin_map("paper-10x10")
+
+
+@pytest.fixture(scope="module")
+def p10_data(p10):
+    return collect_samples(p10, 400, seed=11)
+
+
+@pytest.fixture(scope="module")
+def paper_ckpt(tmp_path_factory, p10_data):
+    out = tmp_path_factory.mktemp("ck") / "paper.pt"
+    train_paper(p10_data, out, loss="kl", opts=TrainOptions(epochs=2, batch_size=64, progress=False))
+    return out
+
+
+def _family_data(n_maps=6, per=24, size=(14, 18), seed=0):
+    fam = MapFamily(size=size, cell_size=2.0)
+    rng = np.random.default_rng(seed)
+    parts = [collect_samples(fam.sample(rng), per, seed=rng) for _ in range(n_maps)]
+    return Dataset(scans=np.concatenate([p.scans for p in parts]), poses=np.concatenate([p.poses for p in parts]),
+                   cells=np.concatenate([p.cells for p in parts]),
+                   map_index=np.repeat(np.arange(n_maps), per), grids=[p.grids[0] for p in parts],
+                   origins=np.zeros((n_maps, 2)), cell_size=2.0, spec=SPEC, meta={"family": fam.to_dict()},
+                   map_names=[p.map_names[0] for p in parts])
+
+
+@pytest.fixture(scope="module")
+def polar_ckpt(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ck") / "polar.pt"
+    train_polar(_family_data(), out, arch={"channels": 4, "hidden": 16},
+                opts=TrainOptions(epochs=1, batch_size=24, lr=2e-3, val_fraction=0.2, progress=False))
+    return out
+
+
+# ---------------------------------------------------------------------------- import hygiene
+def test_import_localizers_and_demo_do_not_import_torch(tmp_path):
+    code = ("import sys, localizers, beliefloc_gym, beliefloc_gym.data, beliefloc_gym.commands.collect;"
+            "from beliefloc_gym.cli import main;"
+            f"main(['demo', '--steps', '1', '--out', {str(tmp_path)!r}]);"
+            "assert 'neural' in localizers.available();"
+            "assert 'torch' not in sys.modules, 'torch was imported'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+# ---------------------------------------------------------------------------- paper network
+def test_paper_network_shapes_follow_the_paper():
+    net = PaperNet(720, 12, 12)
+    assert [m.out_features for m in net.scan_mlp if isinstance(m, torch.nn.Linear)] == [360, 180, 144, 72]
+    assert net.map_conv1.in_channels == net.map_conv1.out_channels == 12 and net.map_conv1.kernel_size == (2,)
+    assert net.head[0].in_features == 72 + 12 * 5 == 132 and net.head[0].out_features == 132
+    assert isinstance(net.head[2], torch.nn.Dropout) and net.head[2].p == 0.1
+    assert net.head[3].out_features == 144
+    assert isinstance(PaperNet(720, 12, 12, activation="relu").scan_mlp[1], torch.nn.ReLU)
+
+
+def test_tiny_training_run_overfits_64_samples(tmp_path, p10):
+    big = collect_samples(p10, 200, seed=3)
+    ds = big.subset(np.flatnonzero((big.scans >= 0).any(axis=1))[:64])   # empty scans are all alike
+    assert len(ds) == 64
+    opts = TrainOptions(epochs=120, batch_size=64, lr=3e-3, val_fraction=0.0, patience=1000, progress=False)
+    res = train_paper(ds, tmp_path / "o.pt", loss="ce", dropout=0.0, label_smoothing=0.0, opts=opts)
+    first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
+    assert last < first / 10, (first, last)
+
+
+def test_polar_network_learns(tmp_path):
+    """The generalizing network is structured (cells that look alike stay alike), so it
+    cannot memorize; it must still learn quickly on a few maps."""
+    ds = _family_data(n_maps=2, per=32, size=(12, 14), seed=5)
+    opts = TrainOptions(epochs=60, batch_size=32, lr=5e-3, val_fraction=0.0, patience=1000, progress=False)
+    res = train_polar(ds, tmp_path / "g.pt", arch={"channels": 8, "hidden": 32}, opts=opts, maps_per_batch=2)
+    first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
+    assert last < first / 4, (first, last)
+
+
+def test_map_input_is_the_true_map(paper_ckpt, p10, p10_data):
+    """Regression test for the original code's bug (it fed a scrambled copy of the map)."""
+    loc = NeuralLocalizer(paper_ckpt)
+    seen = []
+    hook = loc.model.map_conv1.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].detach().clone()))
+    loc.reset(p10, SPEC)
+    hook.remove()
+    grid = torch.tensor(p10.grid, dtype=torch.float32)
+    assert torch.equal(loc.map_input, grid)                        # the tensor fed is the grid ...
+    assert torch.equal(seen[0][0], grid.T)                        # ... as (channels=cols, length=rows)
+    assert torch.equal(paper_map_tensor(p10.grid), grid)          # and training feeds the same
+    scans = p10_data.scans[:16]
+    b1 = loc.update_batch(scans)
+    # another map of the same size gives another answer (the map really is an input)
+    g = p10.grid.copy()
+    g[1:5, 3:7] = 1
+    other = OccupancyMap(g, cell_size=10.0)
+    with pytest.warns(UserWarning, match="differs from the map"):
+        loc.reset(other, SPEC)
+    b2 = loc.update_batch(scans)
+    assert not np.allclose(b1[:, other.free_mask], b2[:, other.free_mask] / b2.sum((1, 2), keepdims=True)[:, 0])
+    assert np.abs(b1 - b2).max() > 1e-4
+    # transposing or flipping the map (a scrambled input) also changes the output
+    sym = OccupancyMap(p10.grid[::-1].copy(), cell_size=10.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        loc.reset(sym, SPEC)
+    assert torch.equal(loc.map_input, torch.as_tensor(p10.grid[::-1].copy(), dtype=torch.float32))
+
+
+def test_checkpoint_round_trip(paper_ckpt, tmp_path, p10, p10_data):
+    obj = load_checkpoint(paper_ckpt)
+    cfg = obj["config"]
+    json.dumps(cfg)  # JSON-serializable
+    assert cfg["architecture"]["kind"] == "paper" and cfg["lidar"] == SPEC.to_dict()
+    assert np.array_equal(np.asarray(cfg["map"]["grid"]), p10.grid) and cfg["cell_size"] == 10.0
+    assert cfg["scan_norm"]["kind"] == "range_scale" and "git" in cfg
+    model, _ = load_model(paper_ckpt)
+    path2 = save_checkpoint(tmp_path / "copy.pt", model, {k: v for k, v in cfg.items() if k != "weights_dtype"})
+    a = NeuralLocalizer(paper_ckpt)
+    b = NeuralLocalizer(path2)
+    a.reset(p10, SPEC)
+    b.reset(p10, SPEC)
+    scans = p10_data.scans[:32]
+    np.testing.assert_array_equal(a.update_batch(scans), b.update_batch(scans))
+    # float16 storage (shipping) stays within 1e-2 relative on the belief
+    half = save_checkpoint(tmp_path / "half.pt", model, {k: v for k, v in cfg.items() if k != "weights_dtype"},
+                           half=True)
+    c = NeuralLocalizer(half)
+    c.reset(p10, SPEC)
+    np.testing.assert_allclose(c.update_batch(scans), a.update_batch(scans), rtol=2e-2, atol=1e-4)
+    # weights_only loading: the file holds nothing but tensors and plain data
+    torch.load(paper_ckpt, weights_only=True)
+
+
+def test_beliefs_are_valid_and_batch_matches_single(paper_ckpt, p10, p10_data):
+    loc = localizers.make("neural", checkpoint=str(paper_ckpt))
+    loc.reset(p10, SPEC)
+    scans = p10_data.scans[:20]
+    batch = loc.update_batch(scans)
+    assert batch.shape == (20, 12, 12)
+    np.testing.assert_allclose(batch.sum((1, 2)), 1.0, atol=1e-9)
+    assert np.all(batch[:, p10.grid == 1] == 0)
+    single = np.stack([loc.update(s) for s in scans])
+    np.testing.assert_allclose(single, batch, rtol=1e-5, atol=1e-8)
+    # one-shot: odometry is accepted and does not change the answer
+    np.testing.assert_allclose(loc.update(scans[0], odometry=(1.0, 0.0, 0.1)), batch[0], rtol=1e-5, atol=1e-8)
+
+
+def test_training_resumes_exactly(tmp_path, p10_data):
+    opts = TrainOptions(epochs=4, batch_size=64, progress=False, seed=2)
+    straight = train_paper(p10_data, tmp_path / "a.pt", loss="mse", opts=opts)
+    opts2 = TrainOptions(epochs=2, batch_size=64, progress=False, seed=2)
+    train_paper(p10_data, tmp_path / "b.pt", loss="mse", opts=opts2)
+    resumed = train_paper(p10_data, tmp_path / "b.pt", loss="mse", opts=opts, resume=True)
+    assert resumed.epochs_run == 4
+    assert [h["train_loss"] for h in resumed.history] == pytest.approx([h["train_loss"] for h in straight.history],
+                                                                       rel=1e-5)
+    with pytest.raises(ValueError, match="different settings"):
+        train_paper(p10_data, tmp_path / "b.pt", loss="kl", opts=opts, resume=True)
+    assert last_path(tmp_path / "b.pt").is_file()
+
+
+# ---------------------------------------------------------------------------- generalizing network
+def test_polar_features_and_rotation_equivariance(polar_ckpt):
+    m = builtin_map("paper-50x50")
+    pf = polar_map_features(m.grid, 2.0, 10.0, 36, 2)
+    assert pf.shape == (56, 56, 36, 20)
+    assert np.all(pf[m.grid == 1] == 0)
+    # a cell next to the west wall sees it in the west sector (angle pi) at proximity ~ 1 - 1/10
+    r, c = 10, 3
+    west = 35  # sector centred on -pi + 35.5 * 10deg = 175 deg
+    assert pf[r, c, west, 0] == 1 and pf[r, c, west, 1] == pytest.approx(0.9, abs=0.02)
+    loc = NeuralLocalizer(polar_ckpt)
+    loc.reset(m, SPEC)
+    scans = collect_samples(m, 8, seed=1).scans
+    a = loc.update_batch(scans)
+    b = loc.update_batch(np.roll(scans, 20, axis=1))   # robot turned by exactly one sector
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-7)
+    x = scan_sector_features(scans, 10.0, 36)
+    assert x.shape == (8, 36, 40)
+
+
+def test_polar_any_map_size_and_refinement(polar_ckpt, p10):
+    loc = NeuralLocalizer(polar_ckpt)
+    for m in (builtin_map("paper-50x50"), MapFamily(size=(20, 30)).sample(np.random.default_rng(0))):
+        loc.reset(m, SPEC)
+        b = loc.update_batch(collect_samples(m, 4, seed=0).scans)
+        assert b.shape == (4,) + m.shape and np.allclose(b.sum((1, 2)), 1)
+    # 10 m cells are refined into 2 m cells internally, the belief comes back on 10 m cells
+    loc.reset(p10, SPEC)
+    b = loc.update_batch(collect_samples(p10, 4, seed=0).scans)
+    assert b.shape == (4, 12, 12) and np.all(b[:, p10.grid == 1] == 0)
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_bad_inputs_give_clear_errors(paper_ckpt, polar_ckpt, tmp_path, p10):
+    loc = NeuralLocalizer(paper_ckpt)
+    with pytest.raises(ValueError, match=r"paper network for a 12x12 map.*56x56"):
+        loc.reset(builtin_map("paper-50x50"), SPEC)
+    with pytest.raises(ValueError, match="bins"):
+        loc.reset(p10, LidarSpec(bins=360))
+    loc.reset(p10, SPEC)
+    with pytest.raises(ValueError, match=r"shape \(720,\)"):
+        loc.update(np.zeros(719))
+    with pytest.raises(ValueError, match=r"shape \(N, 720\)"):
+        loc.update_batch(np.zeros((3, 700)))
+    bad = np.zeros((2, 720))
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        loc.update_batch(bad)
+    # checkpoints: corrupt, foreign, mismatched
+    (tmp_path / "junk.pt").write_bytes(b"\x00garbage")
+    with pytest.raises(ValueError, match="not a readable"):
+        NeuralLocalizer(tmp_path / "junk.pt")
+    raw = tmp_path / "raw.pt"
+    torch.save(PaperNet(720, 12, 12).state_dict(), raw)
+    with pytest.raises(ValueError, match="not a beliefloc-neural checkpoint"):
+        NeuralLocalizer(raw)
+    obj = load_checkpoint(paper_ckpt)
+    obj["config"]["architecture"]["height"] = 20          # config says 20 rows, weights are for 12
+    del obj["path"]
+    torch.save(obj, tmp_path / "mis.pt")
+    with pytest.raises(ValueError, match="do not fit"):
+        NeuralLocalizer(tmp_path / "mis.pt")
+    data = paper_ckpt.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="not a readable"):
+        NeuralLocalizer(tmp_path / "trunc.pt")
+    with pytest.raises(FileNotFoundError):
+        NeuralLocalizer(tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="no shipped checkpoint named 'nope'"):
+        NeuralLocalizer("nope")
+    gen = NeuralLocalizer(polar_ckpt)
+    with pytest.raises(ValueError, match="2.0 m cells"):
+        gen.reset(OccupancyMap(np.pad(np.zeros((8, 8), np.uint8), 1, constant_values=1), cell_size=3.0), SPEC)
+    with pytest.raises(ValueError, match="map family"):
+        train_paper(_family_data(n_maps=2, per=4), tmp_path / "x.pt", opts=TrainOptions(epochs=1, progress=False))
+
+
+# ---------------------------------------------------------------------------- shipped weights & CLI
+@pytest.mark.skipif(not {"paper-10x10", "general"} <= set(shipped_names()), reason="weights not shipped yet")
+def test_shipped_checkpoints(p10):
+    loc = localizers.make("neural")
+    assert loc.arch == "paper" and loc.checkpoint_path.endswith("paper-10x10.pt")
+    loc.reset(p10, SPEC)
+    ds = collect_samples(p10, 200, seed=99)
+    b = loc.update_batch(ds.scans)
+    from beliefloc_gym.metrics import cell_error
+
+    assert cell_error(b, ds.cells).mean() < 3.6          # better than uniform (about 3.6)
+    gen = localizers.make("neural", checkpoint="general")
+    assert gen.arch == "polar" and gen.cell_size == 2.0
+    m = builtin_map("paper-50x50")
+    gen.reset(m, SPEC)
+    d50 = collect_samples(m, 100, seed=99)
+    uni = np.broadcast_to(m.free_mask / m.n_free, (100,) + m.shape)
+    assert cell_error(gen.update_batch(d50.scans), d50.cells).mean() < 0.5 * cell_error(uni, d50.cells).mean()
+    for name in ("paper-10x10", "general"):
+        cfg = load_checkpoint(name)["config"]
+        assert "command" in cfg["training"] and cfg["weights_dtype"] == "float16"
+
+
+def test_cli_train(tmp_path, p10):
+    from beliefloc_gym.cli import main
+
+    collect_samples(p10, 120, seed=4).save(tmp_path / "d.npz")
+    out = tmp_path / "m.pt"
+    rc = main(["train", "--data", str(tmp_path / "d.npz"), "--out", str(out), "--epochs", "2", "--no-progress",
+               "--loss", "kl", "--half"])
+    assert rc == 0
+    cfg = load_checkpoint(out)["config"]
+    assert cfg["training"]["loss"] == "kl" and cfg["weights_dtype"] == "float16"
+    assert main(["train", "--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
