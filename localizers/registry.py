@@ -23,6 +23,7 @@ Factory = Callable[..., Localizer]
 _BUILTIN: dict[str, str] = {
     "uniform": "localizers.uniform:UniformLocalizer",
     "neural": "localizers.neural:NeuralLocalizer",
+    "markov": "localizers.markov:MarkovLocalizer",
 }
 _REGISTERED: dict[str, Factory] = {}
 

@@ -1,0 +1,325 @@
+"""The full per-beam perception model (``markov`` mode ``"beam"``).
+
+State: lattice points (``subcell`` × ``subcell`` per free cell, see :class:`.model.Lattice`)
+× K headings ``theta_k = 2 pi k / K``. Its likelihood for a scan ``z`` is
+
+    p(z | point, k) = mean_j  prod_b  p(z_b | zhat_b(point, theta_kj)) ** beam_weight
+
+over ``J = heading_samples`` headings ``theta_kj = theta_k + (j - J//2) * 2 pi / (K J)``
+spread evenly over the heading bin, so a state stands for its whole heading interval
+(the sub-cell position is covered by the lattice itself, and the remaining offset of at
+most half a lattice spacing by the model's ``sigma``; see :func:`auto_sigma`).
+
+Per-beam model, for an expected range ``zhat`` (ray from the point through the bin centre;
+``inf`` beyond ``max_range + 5 sigma``), measured ``z`` (m, or -1 = no return), LiDAR max and
+min range ``R``, ``r0``, dropout ``q`` and random-measurement weight ``eps``:
+
+* in range:   ``p(z) = (1 - eps)(1 - q) N(z; zhat, sigma^2) + eps * 0.5 / (R - r0)``
+* no return:  ``p(-1) = (1 - eps)(1 - (1 - q)(Phi((R - zhat)/sigma) - Phi((r0 - zhat)/sigma))) + eps * 0.5``
+
+i.e. a Gaussian range, censored at the sensor's range limits exactly as the sensor turns
+out-of-range returns into -1 (so a wall just beyond ``R`` makes -1 likely but not certain),
+plus a small uniform term (half on -1, half spread over ``[r0, R]``). With nothing within
+reach (``zhat = inf``) ``p(-1) = 1 - eps/2``.
+
+Computation (why it is fast): ranges are quantized to ``range_resolution`` (1 cm), so a
+beam's log-likelihood is a lookup ``table[base(z) - level(zhat)]`` in one small table
+that holds all four cases (hit/hit by range difference, hit/no-return, -1/hit by
+``zhat``, -1/-1) at disjoint offsets. Rotating the robot by one bin is a circular shift of
+its scan, so one expected scan per lattice point (cast once, at heading 0) serves every
+heading at bin resolution; the numba kernel sums ``table[...]`` over beams for every point ×
+heading sample, in parallel over points. An FFT cross-correlation would give all shifts
+at once, but only for kernels that factor into products; the robust (mixture) kernel
+here does not, and at 720 beams the table gather is as fast as the FFT of a low-rank
+approximation while staying exact.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from beliefloc_gym.lidar import GridRaycaster, LidarSpec
+from beliefloc_gym.maps import OccupancyMap
+
+from .model import Lattice, normal_cdf
+
+__all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
+
+
+def _kernel_body(q0, scan_of, phase_of, offset_of, base, table, out, p):
+    for h in range(scan_of.shape[0]):
+        row = q0[p, scan_of[h], phase_of[h]]
+        o = offset_of[h]
+        acc = 0.0
+        for i in range(base.shape[0]):
+            acc += table[base[i] - row[i + o]]
+        out[p, h] = acc
+
+
+_body = nb.njit(cache=True, nogil=True, inline="always")(_kernel_body)
+
+
+@nb.njit(cache=True, nogil=True)
+def beam_loglik_kernel(q0, scan_of, phase_of, offset_of, base, table, out):
+    """out[p, h] = sum_i table[base[i] - q0[p, scan_of[h], phase_of[h], i + offset_of[h]]].
+
+    q0: (P, S, stride, 2*nb) int16 expected-range levels of the used beams: expected scan
+    ``s`` of point ``p`` decimated by the beam stride, one row per phase, stored twice so
+    that a heading shift never wraps; a shift of ``sh`` bins reads phase ``sh % stride`` from
+    ``sh // stride``, so the inner loop is contiguous. base: (nb,) int64 measured level +
+    table offset. Serial: on a machine whose cores are shared, the static split of a
+    parallel loop waits for the busiest core (measured 2x slower than serial under load)."""
+    for p in range(q0.shape[0]):
+        _body(q0, scan_of, phase_of, offset_of, base, table, out, p)
+    return out
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def beam_loglik_kernel_parallel(q0, scan_of, phase_of, offset_of, base, table, out):
+    """:func:`beam_loglik_kernel` with the points split over numba's threads."""
+    for p in nb.prange(q0.shape[0]):
+        _body(q0, scan_of, phase_of, offset_of, base, table, out, p)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def mix_heading_samples(raw, weight, K, J, out):
+    """out[k, p] = log(mean_j exp(weight * raw[p, k*J + j])): the tempered likelihood of
+    heading state k, averaged over its J heading samples (a stable log-sum-exp)."""
+    logj = math.log(J)
+    for p in range(raw.shape[0]):
+        for k in range(K):
+            m = -math.inf
+            for j in range(J):
+                v = weight * raw[p, k * J + j]
+                if v > m:
+                    m = v
+            if m == -math.inf:
+                out[k, p] = m
+                continue
+            acc = 0.0
+            for j in range(J):
+                acc += math.exp(weight * raw[p, k * J + j] - m)
+            out[k, p] = m + math.log(acc) - logj
+    return out
+
+
+def auto_sigma(spacing: float, heading_step: float, max_range: float, noise_std: float = 0.0) -> float:
+    """Default range std (m) of the beam model.
+
+    Besides the sensor noise it absorbs what the lattice cannot resolve: the robot lies
+    up to half a lattice ``spacing`` (m) from its point and up to half a ``heading_step``
+    (rad, between heading samples) from its heading; that moves returns by about the
+    position offset plus ``range × angle`` (a quarter of ``max_range`` as typical range).
+    Each uniform offset contributes its standard deviation ``width / sqrt(12)``; the
+    floor of 5 cm keeps the model from trusting the 1 cm quantization.
+    """
+    pos = spacing / math.sqrt(12.0)
+    ang = 0.25 * max_range * heading_step / math.sqrt(12.0)
+    return math.sqrt(0.05 ** 2 + noise_std ** 2 + pos ** 2 + ang ** 2)
+
+
+def _divisors(n: int) -> list[int]:
+    return [d for d in range(1, n + 1) if n % d == 0]
+
+
+def auto_heading_samples(headings: int, bins: int, min_total: int = 36) -> int:
+    """Smallest J with ``headings * J >= min_total`` (heading samples at most 10° apart)
+    whose samples fall on whole bins (``headings * J`` divides ``bins``); 1 if none does."""
+    for j in range(1, max(1, min_total) + 1):
+        if headings * j >= min_total and bins % (headings * j) == 0:
+            return j
+    return 1
+
+
+def auto_subcell(cell_size: float, max_range: float) -> int:
+    """Lattice points per cell axis so that their spacing is at most ``max_range / 6``:
+    what a scan resolves scales with the range it sees (10 m cells, 10 m range -> 6)."""
+    return max(1, math.ceil(cell_size / (max_range / 6.0) - 1e-9))
+
+
+def auto_beams(bins: int, target: int = 90) -> int:
+    """The largest divisor of ``bins`` that is at most ``target`` (every 8th of 720 bins):
+    neighbouring 0.5° beams carry nearly the same information, so the budget is better
+    spent on a finer lattice."""
+    return max(d for d in _divisors(bins) if d <= target)
+
+
+class BeamModel:
+    """Per-beam likelihood on a lattice of positions × K headings; see the module docstring.
+
+    Parameters (units: metres, radians; ``"auto"`` values are chosen per map and sensor):
+    headings: K, number of heading states.
+    heading_samples: J heading samples per state, averaged (integrates the heading bin);
+        ``"auto"``: :func:`auto_heading_samples` (K·J ≥ 36).
+    subcell: points per cell axis (the lattice); ``"auto"``: :func:`auto_subcell`.
+    clearance: lattice points closer than this to a wall are not valid (e.g. robot radius).
+    sigma: range std of the hit term; ``None`` = :func:`auto_sigma`.
+    p_rand: weight ``eps`` of the uniform term.
+    beam_weight: exponent of each beam's likelihood (``< 1`` tempers the product of
+        correlated beams); ``None`` = ``min(1, 72 / beams)``, as if 72 beams were independent.
+    beams: number of beams used (every ``bins/beams``-th bin); ``None`` = all; ``"auto"`` =
+        :func:`auto_beams` (90 of 720).
+    range_resolution: quantization step of ranges (m).
+    parallel: split the likelihood kernel over numba's threads (worth it on idle cores).
+    """
+
+    def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, headings: int = 36,
+                 heading_samples: int | str = "auto", subcell: int | str = "auto", clearance: float = 0.0,
+                 sigma: float | None = None, p_rand: float = 0.05, beam_weight: float | None = None,
+                 beams: int | str | None = "auto", range_resolution: float = 0.01,
+                 parallel: bool = False) -> None:
+        bins = spec.bins
+        if isinstance(headings, bool) or not isinstance(headings, (int, np.integer)) or headings < 1:
+            raise ValueError(f"headings must be a positive integer, got {headings!r}")
+        if heading_samples == "auto":
+            heading_samples = auto_heading_samples(int(headings), bins)
+        if isinstance(heading_samples, bool) or not isinstance(heading_samples, (int, np.integer)) \
+                or heading_samples < 1:
+            raise ValueError(f"heading_samples must be a positive integer or 'auto', got {heading_samples!r}")
+        if not 0.0 <= p_rand < 1.0:
+            raise ValueError(f"p_rand must be in [0, 1), got {p_rand!r}")
+        if not (math.isfinite(range_resolution) and range_resolution > 0):
+            raise ValueError(f"range_resolution must be a positive number of metres, got {range_resolution!r}")
+        self.map = occupancy_map
+        self.spec = spec
+        self.K = int(headings)
+        self.J = int(heading_samples)
+        if subcell == "auto":
+            subcell = auto_subcell(occupancy_map.cell_size, spec.max_range)
+        self.lattice = Lattice(occupancy_map, subcell, clearance)
+        if beams is None:
+            beams = bins
+        elif beams == "auto":
+            beams = auto_beams(bins)
+        if (isinstance(beams, bool) or not isinstance(beams, (int, np.integer)) or not 1 <= beams <= bins
+                or bins % beams):
+            raise ValueError(f"beams must be a divisor of the bin count {bins} (every "
+                             f"{bins}/beams-th bin is used), 'auto' or None for all, got {beams!r}")
+        self.stride = bins // int(beams)
+        self.beam_idx = np.arange(int(beams), dtype=np.int64) * self.stride
+        self.n_beams = int(beams)
+        heading_step = 2.0 * math.pi / (self.K * self.J)
+        if sigma is None:
+            sigma = auto_sigma(self.lattice.spacing, heading_step, spec.max_range, spec.noise_std)
+        if not (math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"sigma must be a positive number of metres, got {sigma!r}")
+        self.sigma = float(sigma)
+        self.p_rand = float(p_rand)
+        if beam_weight is None:
+            beam_weight = min(1.0, 72.0 / self.n_beams)
+        if not (math.isfinite(beam_weight) and beam_weight > 0):
+            raise ValueError(f"beam_weight must be positive, got {beam_weight!r}")
+        self.beam_weight = float(beam_weight)
+        self.res = float(range_resolution)
+        self._kernel = beam_loglik_kernel_parallel if parallel else beam_loglik_kernel
+
+        # Heading samples theta_kj, k-major, at offsets (j - J//2) / J of the heading bin:
+        # symmetric for odd J, and on whole bins whenever K*J divides the bin count (for
+        # even J that costs a half-sample asymmetry, far below the bin width).
+        frac = np.arange(self.J) - (self.J // 2)
+        self.sample_headings = (2.0 * math.pi / self.K) * (
+            np.arange(self.K)[:, None] + frac[None, :] / self.J)          # (K, J) rad
+        shifts = self.sample_headings.ravel() / spec.bin_width
+        self.shift_mode = bool(np.allclose(shifts, np.round(shifts), atol=1e-9))
+        self._build_table()
+        self._precompute(shifts)
+        self._empty_ll: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ precomputation
+    def _build_table(self) -> None:
+        """The lookup table of per-beam log-likelihoods (module docstring), in float64."""
+        spec, res, sig, eps = self.spec, self.res, self.sigma, self.p_rand
+        R, r0, q = spec.max_range, spec.min_range, spec.dropout
+        self.r_ext = R + 5.0 * sig                      # expected ranges beyond this: no return
+        Q = int(math.floor(R / res + 0.5))
+        Qe = int(math.ceil(self.r_ext / res))
+        M = Q + Qe + 1                                  # level of "nothing within r_ext"
+        D = M + Q + Qe + 2                              # level of a measured -1
+        self.Q, self.Qe, self.level_miss, self.level_none = Q, Qe, M, D
+        self.offset = M                                 # table index = offset + d, d in [-M, D]
+        table = np.full(M + D + 1, np.nan)
+        u_hit = eps * 0.5 / (R - r0)
+        d = np.arange(-Qe, Q + 1)
+        dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
+        table[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
+        table[self.offset - M: self.offset - Qe] = math.log(u_hit) if eps > 0 else -np.inf
+        zhat = np.arange(Qe + 1) * res
+        p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
+        with np.errstate(divide="ignore"):
+            table[self.offset + D - np.arange(Qe + 1)] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
+            table[self.offset + D - M] = math.log((1 - eps) + eps * 0.5)
+        self.table = table
+
+    def _precompute(self, shifts: np.ndarray) -> None:
+        """Cast the expected scans (m) of every lattice point and quantize them to levels."""
+        spec = self.spec
+        bins = spec.bins
+        caster = GridRaycaster(self.map)
+        xy = self.lattice.xy
+        P = xy.shape[0]
+        rel = spec.bin_centers()
+        if self.shift_mode:
+            thetas = np.zeros((1,))
+            self.scan_of = np.zeros(self.K * self.J, dtype=np.int64)
+            self.shift_of = np.mod(np.round(shifts).astype(np.int64), bins)
+        else:
+            thetas = self.sample_headings.ravel()
+            self.scan_of = np.arange(self.K * self.J, dtype=np.int64)
+            self.shift_of = np.zeros(self.K * self.J, dtype=np.int64)
+        self.phase_of = self.shift_of % self.stride
+        self.offset_of = self.shift_of // self.stride
+        S = thetas.size
+        if P * S * bins > 200_000_000:
+            raise ValueError(
+                f"{self.K} headings x {self.J} heading samples do not fall on whole scan bins "
+                f"({bins} bins), so every heading needs its own expected scan: {P} points x {S} "
+                f"headings x {bins} beams is too much memory; choose headings * heading_samples "
+                f"dividing {bins}")
+        poses = np.empty((P, S, 3))
+        poses[..., 0] = xy[:, None, 0]
+        poses[..., 1] = xy[:, None, 1]
+        poses[..., 2] = thetas[None, :]
+        ranges = caster.cast_poses(poses.reshape(-1, 3), rel, self.r_ext).reshape(P, S, bins)
+        self.expected = ranges                          # (P, S, bins) m, inf = nothing in reach
+        levels = np.where(np.isfinite(ranges), np.round(ranges / self.res), self.level_miss)
+        levels = np.minimum(levels, self.level_miss).astype(np.int16)
+        twice = np.concatenate([levels, levels], axis=-1)                 # (P, S, 2*bins)
+        # phase f, element i  <-  bin f + i*stride of the doubled scan
+        self.q0 = np.ascontiguousarray(
+            twice.reshape(P, S, 2 * self.n_beams, self.stride).transpose(0, 1, 3, 2))
+
+    # ------------------------------------------------------------------ evaluation
+    def measured_levels(self, scan: np.ndarray) -> np.ndarray:
+        """Level of each used beam of a ``(bins,)`` scan (m, -1 = none)."""
+        z = np.asarray(scan, dtype=np.float64)[self.beam_idx]
+        hit = z >= 0
+        lv = np.where(hit, np.clip(np.round(np.where(hit, z, 0.0) / self.res), 0, self.Q), self.level_none)
+        return lv.astype(np.int64)
+
+    def raw_loglik(self, scan: np.ndarray) -> np.ndarray:
+        """``(P, K*J)`` untempered ``sum_b log p(z_b | point, heading sample)``."""
+        base = self.offset + self.measured_levels(scan)
+        out = np.empty((self.lattice.n_points, self.K * self.J))
+        self._kernel(self.q0, self.scan_of, self.phase_of, self.offset_of, base, self.table, out)
+        return out
+
+    def loglik(self, scan: np.ndarray) -> np.ndarray:
+        """``(K, P)`` log-likelihood of each heading state × valid lattice point."""
+        empty = not np.any(np.asarray(scan)[self.beam_idx] >= 0)
+        if empty and self._empty_ll is not None:
+            # A scan without any return is common (open space) and always the same.
+            return self._empty_ll.copy()
+        ll = mix_heading_samples(self.raw_loglik(scan), self.beam_weight, self.K, self.J,
+                                 np.empty((self.K, self.lattice.n_points)))
+        if empty:
+            self._empty_ll = ll.copy()
+        return ll
+
+    @property
+    def terms_per_update(self) -> int:
+        """Table look-ups per scan (points × heading samples × beams): the cost measure."""
+        return self.lattice.n_points * self.K * self.J * self.n_beams

@@ -1,0 +1,161 @@
+"""`MarkovLocalizer`: a grid Bayes filter over (position, heading), two perception models.
+
+    loc = localizers.make("markov", mode="beam", headings=8)   # or mode="paper"
+    prior = loc.reset(occupancy_map, lidar_spec)
+    belief = loc.update(scan)                  # one-shot: prior x likelihood of this scan
+    belief = loc.update(scan, odometry)        # tracking: motion update, then perception
+
+State: the points of a :class:`.model.Lattice` (``subcell`` × ``subcell`` per free cell;
+the cell centres in ``paper`` mode) × K headings ``theta_k = 2 pi k / K``. The prior gives
+every free cell the same mass (spread evenly over its valid points and headings), as the
+environments draw poses. The reported belief is the ``(H, W)`` marginal; ``belief_full``
+is the ``(K, H, W)`` marginal over the sub-cell points.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from beliefloc_gym.lidar import LidarSpec
+from beliefloc_gym.maps import OccupancyMap
+
+from ..base import Localizer
+from .beam import BeamModel
+from .model import Lattice
+from .motion import MotionModel
+from .paper import PaperModel
+
+__all__ = ["MarkovLocalizer"]
+
+_BEAM_ONLY = ("heading_samples", "subcell", "clearance", "p_rand", "beam_weight", "beams",
+              "range_resolution", "parallel")
+_PAPER_ONLY = ("n_bins", "bin_width", "original_binning")
+
+
+class MarkovLocalizer(Localizer):
+    """Markov (grid Bayes) localization; ``mode="paper"`` (the report's baseline,
+    :mod:`.paper`) or ``mode="beam"`` (full per-beam model, :mod:`.beam`).
+
+    Common parameters: ``headings`` K (paper: 8 only), ``sigma`` (m; paper default 30,
+    beam default :func:`.beam.auto_sigma`), ``motion`` (a :class:`.motion.MotionModel` or a
+    dict of its fields), ``floor`` (weight of the uniform mixed in after each motion update,
+    so a kidnapped robot is found again). Beam-mode parameters are those of
+    :class:`.beam.BeamModel`; paper-mode ones those of :class:`.paper.PaperModel`.
+    """
+
+    name = "markov"
+
+    def __init__(self, mode: str = "beam", headings: int | None = None, *, sigma: float | None = None,
+                 motion: MotionModel | Mapping[str, float] | None = None, floor: float = 1e-3,
+                 **model_kwargs: Any) -> None:
+        super().__init__()
+        if mode not in ("beam", "paper"):
+            raise ValueError(f"markov mode must be 'beam' or 'paper', got {mode!r}")
+        own, other = (_BEAM_ONLY, _PAPER_ONLY) if mode == "beam" else (_PAPER_ONLY, _BEAM_ONLY)
+        for key in model_kwargs:
+            if key not in own:
+                hint = f" (a {'paper' if mode == 'beam' else 'beam'}-mode option)" if key in other else ""
+                raise TypeError(f"markov mode {mode!r} got an unexpected option {key!r}{hint}; "
+                                f"valid: {sorted(own + ('headings', 'sigma', 'motion', 'floor'))}")
+        if headings is None:
+            headings = 36 if mode == "beam" else 8
+        if mode == "paper" and headings != 8:
+            raise ValueError(f"paper mode has exactly 8 headings (N, NE, ..., NW), got headings={headings!r}")
+        if isinstance(headings, bool) or not isinstance(headings, (int, np.integer)) or headings < 1:
+            raise ValueError(f"headings must be a positive integer, got {headings!r}")
+        if not 0.0 <= floor < 1.0:
+            raise ValueError(f"floor must be in [0, 1), got {floor!r}")
+        if motion is None:
+            motion = MotionModel()
+        elif isinstance(motion, Mapping):
+            motion = MotionModel(**motion)
+        elif not isinstance(motion, MotionModel):
+            raise TypeError(f"motion must be a MotionModel or a dict of its fields, got {type(motion).__name__}")
+        self.mode = mode
+        self.K = int(headings)
+        self.sigma = sigma
+        self.motion = motion
+        self.floor = float(floor)
+        self.model_kwargs = dict(model_kwargs)
+        self.name = f"markov-{mode}"
+        self.model: BeamModel | PaperModel | None = None
+        self.lattice: Lattice | None = None
+        self._bel: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ Localizer API
+    def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
+        if self.mode == "beam":
+            kw = dict(self.model_kwargs, headings=self.K, sigma=self.sigma)
+            self.model = BeamModel(occupancy_map, spec, **kw)
+            self.lattice = self.model.lattice
+        else:
+            kw = dict(self.model_kwargs)
+            if self.sigma is not None:
+                kw["sigma"] = self.sigma
+            self.model = PaperModel(occupancy_map, spec, **kw)
+            self.lattice = Lattice(occupancy_map, 1)
+        lat = self.lattice
+        # Every free cell gets the same prior mass, spread over its valid points.
+        counts = np.bincount(lat.cells, minlength=occupancy_map.grid.size)
+        w = 1.0 / counts[lat.cells]
+        self._prior_pts = w / (w.sum() * self.K)                       # (P,) per heading
+        self._prior = np.broadcast_to(self._prior_pts, (self.K, lat.n_points)).copy()
+        self._bel = self._prior.copy()
+        return self._marginal(self._bel)
+
+    def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
+        assert self.model is not None and self.lattice is not None and self._bel is not None
+        if odometry is None:
+            bel = self._prior
+        else:
+            bel = self._predict(self._bel, odometry)
+        ll = self.loglik(scan)
+        with np.errstate(divide="ignore"):
+            logb = np.log(bel) + ll
+        top = logb.max()
+        if not math.isfinite(top):  # every state ruled out: nothing is known any more
+            self._bel = self._prior.copy()
+        else:
+            post = np.exp(logb - top)
+            self._bel = post / post.sum()
+        return self._marginal(self._bel)
+
+    @property
+    def belief_full(self) -> np.ndarray | None:
+        """``(K, H, W)`` belief over headings ``theta_k = 2 pi k / K`` × cells."""
+        if self._bel is None or self.lattice is None:
+            return None
+        return self.lattice.to_cells(self.lattice.scatter(self._bel))
+
+    # ------------------------------------------------------------------ pieces
+    def loglik(self, scan: np.ndarray) -> np.ndarray:
+        """``(K, P)`` log-likelihood of ``scan`` for every heading × valid lattice point."""
+        assert self.model is not None
+        if self.mode == "beam":
+            return self.model.loglik(scan)
+        return self.model.loglik(scan)  # paper: lattice points are the free cells, row-major
+
+    def _predict(self, bel: np.ndarray, odometry: np.ndarray) -> np.ndarray:
+        """Motion update of the compact ``(K, P)`` belief, then the uniform floor."""
+        lat = self.lattice
+        assert lat is not None
+        if np.any(odometry != 0):
+            dense = lat.scatter(bel)
+            moved = self.motion.apply(dense, lat.valid, lat.spacing, odometry)
+            bel = moved.reshape(self.K, -1)[:, lat.flat]
+        total = bel.sum()
+        bel = bel / total if total > 0 and math.isfinite(total) else self._prior
+        return (1.0 - self.floor) * bel + self.floor * self._prior
+
+    def _marginal(self, bel: np.ndarray) -> np.ndarray:
+        lat = self.lattice
+        assert lat is not None and self.map is not None
+        cells = np.bincount(lat.cells, weights=bel.sum(axis=0), minlength=self.map.grid.size)
+        return cells.reshape(self.map.shape)
+
+    def __repr__(self) -> str:
+        extra = "".join(f", {k}={v!r}" for k, v in self.model_kwargs.items())
+        return f"MarkovLocalizer(mode={self.mode!r}, headings={self.K}{extra})"

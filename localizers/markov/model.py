@@ -1,0 +1,149 @@
+"""Pieces shared by the Markov perception models: the state lattice and small math helpers.
+
+The filter's state is a *lattice* of positions × K headings. A lattice has ``n × n``
+points per map cell (``n = 1``: the cell centres), point (i, j) at
+
+    x = x0 + (j + 0.5) * s / n,   y = y0 + (i + 0.5) * s / n      (metres, world frame)
+
+so point (i, j) lies in cell (i // n, j // n). A point is *valid* (can hold the robot) when
+its cell is free and, optionally, it is at least ``clearance`` metres from every occupied
+cell (a robot of that radius cannot be closer to a wall). Headings are
+``theta_k = 2 pi k / K`` (rad, counter-clockwise from +x, DESIGN §3).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from beliefloc_gym.maps import OccupancyMap
+
+__all__ = ["Lattice", "normal_cdf", "normal_interval", "logsumexp"]
+
+
+def normal_cdf(x: np.ndarray | float) -> np.ndarray:
+    """Standard normal CDF, elementwise, via ``math.erfc`` (no scipy dependency).
+
+    ``erfc`` keeps full relative precision in the lower tail, where ``1 + erf`` would
+    cancel to zero."""
+    f = np.frompyfunc(lambda v: 0.5 * math.erfc(-float(v) / math.sqrt(2.0)), 1, 1)
+    return np.asarray(f(np.asarray(x, dtype=np.float64)), dtype=np.float64)
+
+
+def normal_interval(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``P(lo < X < hi)`` for a standard normal X, elementwise (``lo <= hi``), computed from
+    the nearer tail with ``erfc`` so that far intervals keep their relative precision."""
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    # Mirror intervals on the negative side: P(lo < X < hi) = P(-hi < X < -lo).
+    flip = hi < 0
+    a = np.where(flip, -hi, lo)
+    b = np.where(flip, -lo, hi)
+    upper = np.frompyfunc(lambda v: 0.5 * math.erfc(float(v) / math.sqrt(2.0)), 1, 1)
+    qa = np.asarray(upper(a), dtype=np.float64)   # P(X > a)
+    qb = np.asarray(upper(b), dtype=np.float64)
+    # With a >= 0 both tails are small and exact; straddling 0 the result is O(1) anyway.
+    return qa - qb
+
+
+def logsumexp(a: np.ndarray, axis: int | tuple[int, ...]) -> np.ndarray:
+    """``log(sum(exp(a)))`` along ``axis`` without overflow; all ``-inf`` gives ``-inf``."""
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return np.squeeze(out, axis=axis)
+
+
+@nb.njit(cache=True)
+def _clear_points(grid, x0, y0, s, xs, ys, radius, out):
+    """out[i] = True when the disc (xs[i], ys[i], radius) touches no occupied/outside cell."""
+    h, w = grid.shape
+    k = int(math.ceil(radius / s)) + 1
+    r2 = radius * radius
+    for i in range(xs.shape[0]):
+        px, py = xs[i], ys[i]
+        c = int(math.floor((px - x0) / s))
+        r = int(math.floor((py - y0) / s))
+        ok = True
+        for rr in range(r - k, r + k + 1):
+            for cc in range(c - k, c + k + 1):
+                if 0 <= rr < h and 0 <= cc < w and grid[rr, cc] == 0:
+                    continue
+                xa = x0 + cc * s
+                ya = y0 + rr * s
+                dx = max(xa - px, 0.0, px - (xa + s))
+                dy = max(ya - py, 0.0, py - (ya + s))
+                if dx * dx + dy * dy < r2:
+                    ok = False
+                    break
+            if not ok:
+                break
+        out[i] = ok
+    return out
+
+
+class Lattice:
+    """``n × n`` position samples per cell over a map; see the module docstring.
+
+    Attributes: ``n``, ``shape`` = (H·n, W·n), ``valid`` (bool, that shape), ``xy``
+    ``(P, 2)`` world coordinates (m) of the valid points in row-major order, ``flat``
+    ``(P,)`` their flat indices into ``shape``, ``cells`` ``(P,)`` flat index of their map
+    cell, ``spacing`` = s / n metres.
+    """
+
+    def __init__(self, occupancy_map: OccupancyMap, n: int = 1, clearance: float = 0.0) -> None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"subcell must be a positive integer (points per cell axis), got {n!r}")
+        if not math.isfinite(clearance) or clearance < 0:
+            raise ValueError(f"clearance must be a finite number of metres >= 0, got {clearance!r}")
+        self.map = occupancy_map
+        self.n = int(n)
+        h, w = occupancy_map.shape
+        s = occupancy_map.cell_size
+        x0, y0 = occupancy_map.origin
+        self.spacing = s / self.n
+        self.shape = (h * self.n, w * self.n)
+        ii, jj = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
+        free = np.repeat(np.repeat(occupancy_map.free_mask, self.n, axis=0), self.n, axis=1)
+        xs = x0 + (jj + 0.5) * self.spacing
+        ys = y0 + (ii + 0.5) * self.spacing
+        valid = free.copy()
+        if clearance > 0:
+            ok = np.empty(valid.size, dtype=np.bool_)
+            _clear_points(np.ascontiguousarray(occupancy_map.grid), x0, y0, s, xs.ravel().copy(),
+                          ys.ravel().copy(), float(clearance), ok)
+            valid &= ok.reshape(self.shape)
+            # A free cell whose every sample is too close to a wall keeps its centre point:
+            # the model must never rule out a free cell on geometry alone.
+            has = valid.reshape(h, self.n, w, self.n).any(axis=(1, 3))
+            lonely = occupancy_map.free_mask & ~has
+            if lonely.any():
+                mid = self.n // 2
+                rows, cols = np.nonzero(lonely)
+                valid[rows * self.n + mid, cols * self.n + mid] = True
+        self.valid = valid
+        self.flat = np.flatnonzero(valid.ravel())
+        self.xy = np.stack([xs.ravel()[self.flat], ys.ravel()[self.flat]], axis=-1)
+        pi, pj = np.divmod(self.flat, self.shape[1])
+        self.cells = (pi // self.n) * w + (pj // self.n)
+
+    @property
+    def n_points(self) -> int:
+        return int(self.flat.size)
+
+    def to_cells(self, field: np.ndarray) -> np.ndarray:
+        """Sum a ``(..., H·n, W·n)`` field over the points of each cell -> ``(..., H, W)``."""
+        h, w = self.map.shape
+        n = self.n
+        lead = field.shape[:-2]
+        return field.reshape(lead + (h, n, w, n)).sum(axis=(-3, -1))
+
+    def scatter(self, values: np.ndarray, fill: float = 0.0) -> np.ndarray:
+        """``(..., P)`` per-valid-point values -> ``(..., H·n, W·n)`` with ``fill`` elsewhere."""
+        lead = values.shape[:-1]
+        out = np.full(lead + (self.shape[0] * self.shape[1],), fill, dtype=np.float64)
+        out[..., self.flat] = values
+        return out.reshape(lead + self.shape)

@@ -1,0 +1,150 @@
+"""Motion update of the Markov filter: move a ``(K, Hn, Wn)`` belief by odometry.
+
+The belief lives on the lattice of :class:`.model.Lattice` (spacing ``a = s / n`` m) × K
+headings ``theta_k = 2 pi k / K``. Odometry ``(dx, dy, dtheta)`` is the motion in the
+*previous* robot frame (DESIGN §5), so
+
+1. **translate** every heading layer ``k`` by the displacement rotated into the world
+   frame for that heading, ``R(theta_k) (dx, dy) / a`` lattice units, with a Gaussian blur
+   whose covariance sums (i) the odometry noise (isotropic, ``trans_per_m`` × distance),
+   (ii) the heading's spread inside its bin (lateral, ``distance * (2 pi / K) / sqrt(12)``)
+   and (iii) the discretization of a fractional shift (``f (1 - f)`` per axis: what linear
+   interpolation would spread). Mass that lands on an invalid point (a wall, outside) is
+   dropped: odometry from a collision-resolved simulator never moves the robot into a
+   wall, so those hypotheses are refuted.
+2. **rotate** the headings by ``dtheta / (2 pi / K)`` layers (circular), blurred the same
+   way with ``rot_per_rad * |dtheta| + rot_per_m * distance`` and the discretization term.
+3. mix in a small uniform floor (done by the caller), so the filter can recover from a
+   kidnapping.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+
+__all__ = ["MotionModel", "translate_layers", "rotate_headings"]
+
+
+@nb.njit(cache=True, nogil=True)
+def _translate(bel, valid, base_r, base_c, kernels, half, out):
+    """out[k, i + base_r[k] + a, j + base_c[k] + b] += bel[k, i, j] * kernels[k, a + half, b + half]."""
+    K, H, W = bel.shape
+    L = 2 * half + 1
+    for k in range(K):
+        br = base_r[k]
+        bc = base_c[k]
+        for i in range(H):
+            for j in range(W):
+                m = bel[k, i, j]
+                if m == 0.0:
+                    continue
+                for a in range(L):
+                    ti = i + br + a - half
+                    if ti < 0 or ti >= H:
+                        continue
+                    for b in range(L):
+                        tj = j + bc + b - half
+                        if tj < 0 or tj >= W:
+                            continue
+                        out[k, ti, tj] += m * kernels[k, a, b]
+    for k in range(K):
+        for i in range(H):
+            for j in range(W):
+                if not valid[i, j]:
+                    out[k, i, j] = 0.0
+    return out
+
+
+def _gauss2(frac_r: float, frac_c: float, cov: np.ndarray, half: int) -> np.ndarray:
+    """Normalized Gaussian weights on integer offsets in ``[-half, half]^2`` around
+    ``(frac_r, frac_c)`` (lattice units) with 2x2 covariance ``cov`` (row, col)."""
+    o = np.arange(-half, half + 1, dtype=np.float64)
+    dr = o[:, None] - frac_r
+    dc = o[None, :] - frac_c
+    inv = np.linalg.inv(cov)
+    q = inv[0, 0] * dr * dr + 2 * inv[0, 1] * dr * dc + inv[1, 1] * dc * dc
+    w = np.exp(-0.5 * (q - q.min()))
+    return w / w.sum()
+
+
+def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """Move layer k of ``bel`` ``(K, H, W)`` by ``shift_rc[k]`` = (rows, cols) lattice units
+    with a Gaussian blur of covariance ``covs[k]`` (2x2, lattice units², the fractional
+    discretization term is added here); zero on ``~valid``. Not renormalized."""
+    K = bel.shape[0]
+    base = np.floor(shift_rc).astype(np.int64)
+    frac = shift_rc - base
+    full = covs.copy()
+    full[:, 0, 0] += frac[:, 0] * (1 - frac[:, 0]) + 1e-4
+    full[:, 1, 1] += frac[:, 1] * (1 - frac[:, 1]) + 1e-4
+    sd = math.sqrt(float(np.max(np.linalg.eigvalsh(full))))
+    half = int(math.ceil(4.0 * sd)) + 1
+    kernels = np.stack([_gauss2(frac[k, 0], frac[k, 1], full[k], half) for k in range(K)])
+    out = np.zeros_like(bel)
+    return _translate(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(),
+                      kernels, half, out)
+
+
+def rotate_headings(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
+    """Circularly shift the heading axis (0) of ``bel`` by ``shift`` layers (float) with a
+    Gaussian blur of variance ``var`` (layers²) plus the fractional discretization term."""
+    K = bel.shape[0]
+    base = math.floor(shift)
+    f = shift - base
+    v = var + f * (1 - f) + 1e-4
+    half = min(int(math.ceil(4.0 * math.sqrt(v))) + 1, K)
+    o = np.arange(-half, half + 1)
+    w = np.exp(-0.5 * (o - f) ** 2 / v)
+    w /= w.sum()
+    out = np.zeros_like(bel)
+    for oi, wi in zip(o, w):  # a few circular rolls of the whole array, not a per-cell loop
+        if wi > 1e-12:
+            out += wi * np.roll(bel, base + int(oi), axis=0)
+    return out
+
+
+@dataclass(frozen=True)
+class MotionModel:
+    """Odometry noise the filter assumes (std per unit motion, like
+    :class:`beliefloc_gym.OdometryNoise`, deliberately a bit wider than the simulator's
+    defaults: an overconfident motion model loses the robot, a wide one only blurs).
+
+    ``trans_per_m`` (m per m travelled, each axis), ``rot_per_rad`` (rad per rad turned),
+    ``rot_per_m`` (rad per m travelled), ``floor_trans`` (m) and ``floor_rot`` (rad): extra
+    noise on every step that moves.
+    """
+
+    trans_per_m: float = 0.1
+    rot_per_rad: float = 0.1
+    rot_per_m: float = 0.02
+    floor_trans: float = 0.0
+    floor_rot: float = 0.0
+
+    def apply(self, bel: np.ndarray, valid: np.ndarray, spacing: float, odometry: np.ndarray) -> np.ndarray:
+        """The motion update of ``bel`` ``(K, Hn, Wn)`` (lattice ``spacing`` m) by
+        ``odometry`` (dx, dy, dtheta); returns the unnormalized moved belief."""
+        K = bel.shape[0]
+        dx, dy, dth = (float(v) for v in odometry)
+        dist = math.hypot(dx, dy)
+        moved = dist > 0 or dth != 0
+        if dist > 0:
+            th = 2.0 * math.pi * np.arange(K) / K
+            wx = np.cos(th) * dx - np.sin(th) * dy                      # world displacement (m)
+            wy = np.sin(th) * dx + np.cos(th) * dy
+            shift = np.stack([wy, wx], axis=-1) / spacing               # (rows, cols)
+            s_iso = (self.trans_per_m * dist + self.floor_trans) / spacing
+            s_lat = dist * (2.0 * math.pi / K) / math.sqrt(12.0) / spacing
+            ux, uy = wx / dist, wy / dist                               # motion direction
+            # lateral unit vector (row, col) = (ux, -uy) for direction (row, col) = (uy, ux)
+            lat = np.stack([ux, -uy], axis=-1)
+            covs = s_iso ** 2 * np.eye(2)[None] + s_lat ** 2 * lat[:, :, None] * lat[:, None, :]
+            bel = translate_layers(bel, valid, shift, covs)
+        if moved:
+            s_rot = self.rot_per_rad * abs(dth) + self.rot_per_m * dist + self.floor_rot
+            step = 2.0 * math.pi / K
+            bel = rotate_headings(bel, dth / step, (s_rot / step) ** 2)
+        return bel

@@ -1,0 +1,432 @@
+"""Markov localizer: brute-force references, input errors, motion model, tracking."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import localizers
+from beliefloc_gym import LidarSpec, OccupancyMap, builtin_map
+from beliefloc_gym.lidar import GridRaycaster
+from beliefloc_gym.lidar.grid_cast import cast_ray
+from localizers.markov import MarkovLocalizer
+from localizers.markov.motion import MotionModel, rotate_headings, translate_layers
+from localizers.markov.paper import compass_ranges, paper_sections
+
+# A small map with walls inside: 6 rows (y) x 7 cols (x), 1 m cells.
+GRID = np.array([
+    [1, 1, 1, 1, 1, 1, 1],
+    [1, 0, 0, 0, 1, 0, 1],
+    [1, 0, 1, 0, 0, 0, 1],
+    [1, 0, 0, 0, 1, 0, 1],
+    [1, 0, 0, 0, 0, 0, 1],
+    [1, 1, 1, 1, 1, 1, 1],
+], dtype=np.uint8)
+SMALL = OccupancyMap(GRID, cell_size=1.0, origin=(0.5, -1.0), name="small")
+SPEC = LidarSpec(bins=72, max_range=2.5)
+
+
+def _phi(x: float) -> float:
+    return 0.5 * math.erfc(-x / math.sqrt(2.0))
+
+
+def _interval(lo: float, hi: float) -> float:
+    """P(lo < X < hi), standard normal, from the nearer tail (same maths as Phi(hi) - Phi(lo))."""
+    if hi < 0:
+        lo, hi = -hi, -lo
+    return 0.5 * math.erfc(lo / math.sqrt(2.0)) - 0.5 * math.erfc(hi / math.sqrt(2.0))
+
+
+def _scan(m: OccupancyMap, spec: LidarSpec, pose) -> np.ndarray:
+    r = GridRaycaster(m).cast_poses(np.array([pose]), spec.bin_centers(), spec.max_range)[0]
+    return np.where(np.isfinite(r), r, -1.0).astype(np.float32)
+
+
+def _free_pose(m: OccupancyMap, rng: np.random.Generator):
+    rows, cols = np.nonzero(m.free_mask)
+    i = rng.integers(rows.size)
+    x0, y0 = m.origin
+    s = m.cell_size
+    return (x0 + (cols[i] + rng.uniform(0.1, 0.9)) * s, y0 + (rows[i] + rng.uniform(0.1, 0.9)) * s,
+            rng.uniform(-math.pi, math.pi))
+
+
+# ---------------------------------------------------------------------- brute force: paper
+def _walk(grid, r, c, k, s, max_range):
+    """The original grid walk, one cell at a time (paper appendix / DESIGN §6)."""
+    dr, dc = [(0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1)][k]
+    h, w = grid.shape
+    i = 1
+    while 0 <= r + i * dr < h and 0 <= c + i * dc < w and grid[r + i * dr, c + i * dc] == 0:
+        i += 1
+    d = i * s - s / 2
+    if dr and dc:
+        d *= math.sqrt(2.0)
+    return -1.0 if d > max_range else d
+
+
+def brute_paper(m, spec, scan, sigma, bw, original=False):
+    """Appendix IX.2 literally: section by section, beam by beam, every state, normalize
+    after each beam, shift the headings by one (counter-clockwise) after each section."""
+    grid = m.grid
+    h, w = grid.shape
+    bel = np.zeros((8, h, w))
+    bel[:, grid == 0] = 1.0
+    bel /= bel.sum()
+    for j in range(8):
+        for b in range(spec.bins):
+            centre = -math.pi + (b + 0.5) * spec.bin_width
+            rel = (centre - j * math.pi / 4 + math.pi / 8 + 1e-12) % (2 * math.pi)
+            if rel >= math.pi / 4:
+                continue
+            z = float(scan[b])
+            for k in range(8):
+                for r in range(h):
+                    for c in range(w):
+                        if grid[r, c]:
+                            continue
+                        d = abs(z - _walk(grid, r, c, k, m.cell_size, spec.max_range))
+                        centre_d = math.floor(d) if original else bw * math.floor(d / bw)
+                        p = _interval((centre_d - bw / 2) / sigma, (centre_d + bw / 2) / sigma)
+                        bel[k, r, c] *= max(p, 1e-300)
+            bel /= bel.sum()
+        bel = np.roll(bel, 1, axis=0)  # Bel(theta) <- Bel(theta - 1), our CCW sense
+    return bel
+
+
+@pytest.mark.parametrize("original", [False, True])
+@pytest.mark.parametrize("sigma,bw", [(30.0, None), (0.7, 0.4)])
+def test_paper_mode_matches_brute_force(original, sigma, bw):
+    rng = np.random.default_rng(1)
+    loc = MarkovLocalizer("paper", sigma=sigma, bin_width=bw, original_binning=original)
+    loc.reset(SMALL, SPEC)
+    bw_used = loc.model.bin_width
+    for _ in range(2):
+        scan = _scan(SMALL, SPEC, _free_pose(SMALL, rng))
+        marginal = loc.update(scan)
+        ref = brute_paper(SMALL, SPEC, scan, sigma, bw_used, original)
+        free = SMALL.free_mask
+        np.testing.assert_allclose(np.log(loc.belief_full[:, free]), np.log(ref[:, free]), atol=1e-9, rtol=0)
+        np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
+
+
+def test_paper_defaults_follow_the_report():
+    m = builtin_map("paper-10x10")
+    loc = MarkovLocalizer("paper")
+    loc.reset(m, LidarSpec())
+    assert loc.K == 8 and loc.model.sigma == 30.0
+    assert loc.model.bin_width == pytest.approx(math.hypot(130, 130) / 21)
+    assert [s.size for s in paper_sections(LidarSpec())] == [90] * 8
+    assert paper_sections(LidarSpec())[0][0] == 315  # section 0 = +-22.5° around straight ahead
+    rh = compass_ranges(m, 10.0)
+    assert set(np.unique(rh[:, m.free_mask]).round(6)) <= {-1.0, 5.0, round(5 * math.sqrt(2), 6)}
+
+
+def test_paper_rotation_sense_finds_the_heading():
+    """A sharp paper model (small sigma and bins) recovers a compass heading at a cell
+    centre; with the clockwise shift of the original code (section j meeting direction
+    k - j) it cannot, because our scan bins run counter-clockwise."""
+    m = builtin_map("paper-10x10")
+    spec = LidarSpec(max_range=30.0)
+
+    def hit_rate(wrong_sense: bool) -> float:
+        loc = MarkovLocalizer("paper", sigma=0.5, bin_width=0.5)
+        loc.reset(m, spec)
+        if wrong_sense:
+            loc.model._dir = (np.arange(8)[:, None] - np.arange(8)[None, :]) % 8
+        rows, cols = np.nonzero(m.free_mask)
+        hits = n = 0
+        for i in range(0, rows.size, 7):
+            x, y = m.center_of(rows[i], cols[i])
+            for k in range(8):
+                loc.update(_scan(m, spec, (x, y, k * math.pi / 4)))
+                state = np.unravel_index(np.argmax(loc.belief_full), loc.belief_full.shape)
+                hits += state == (k, rows[i], cols[i])
+                n += 1
+        return hits / n
+
+    assert hit_rate(False) >= 0.45
+    assert hit_rate(True) <= 0.15
+
+
+# ---------------------------------------------------------------------- brute force: beam
+def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance=0.0):
+    """The beam model straight from its equations, one state and one beam at a time."""
+    grid = np.ascontiguousarray(m.grid)
+    h, w = grid.shape
+    s = m.cell_size
+    x0, y0 = m.origin
+    R, r0, q = spec.max_range, spec.min_range, spec.dropout
+    r_ext = R + 5 * sigma
+    Q = math.floor(R / res + 0.5)
+    u = eps * 0.5 / (R - r0)
+    points = []
+    for i in range(h * n):
+        for j in range(w * n):
+            r, c = i // n, j // n
+            if grid[r, c]:
+                continue
+            px, py = x0 + (j + 0.5) * s / n, y0 + (i + 0.5) * s / n
+            if clearance > 0:
+                near = False
+                for rr in range(h):
+                    for cc in range(w):
+                        if grid[rr, cc]:
+                            dx = max(x0 + cc * s - px, 0.0, px - (x0 + (cc + 1) * s))
+                            dy = max(y0 + rr * s - py, 0.0, py - (y0 + (rr + 1) * s))
+                            near |= dx * dx + dy * dy < clearance ** 2
+                if near:
+                    continue
+            points.append((r, c, px, py))
+    counts = {}
+    for r, c, _, _ in points:
+        counts[(r, c)] = counts.get((r, c), 0) + 1
+    step = spec.bins // beams
+    logpost = np.full((K, len(points)), -np.inf)
+    for p, (r, c, px, py) in enumerate(points):
+        for k in range(K):
+            terms = []
+            for jj in range(J):
+                theta = 2 * math.pi / K * (k + (jj - J // 2) / J)
+                ll = 0.0
+                for b in range(0, spec.bins, step):
+                    a = theta - math.pi + (b + 0.5) * spec.bin_width
+                    zhat = cast_ray(grid, x0, y0, s, px, py, math.cos(a), math.sin(a), r_ext)
+                    lz = round(zhat / res) if math.isfinite(zhat) else None
+                    z = float(scan[b])
+                    if z >= 0:
+                        qz = min(round(z / res), Q)
+                        if lz is None:
+                            prob = u
+                        else:
+                            d = (qz - lz) * res
+                            prob = ((1 - eps) * (1 - q) * math.exp(-0.5 * (d / sigma) ** 2)
+                                    / (sigma * math.sqrt(2 * math.pi)) + u)
+                    else:
+                        if lz is None:
+                            prob = (1 - eps) + eps * 0.5
+                        else:
+                            zh = lz * res
+                            p_in = (1 - q) * (_phi((R - zh) / sigma) - _phi((r0 - zh) / sigma))
+                            prob = (1 - eps) * (1 - p_in) + eps * 0.5
+                    ll += math.log(prob)
+                terms.append(tau * ll)
+            mx = max(terms)
+            lse = mx + math.log(sum(math.exp(t - mx) for t in terms)) - math.log(J)
+            logpost[k, p] = lse + math.log(1.0 / counts[(r, c)] / K)
+    mx = logpost.max()
+    post = np.exp(logpost - mx)
+    post /= post.sum()
+    full = np.zeros((K, h, w))
+    for p, (r, c, _, _) in enumerate(points):
+        full[:, r, c] += post[:, p]
+    return full
+
+
+BEAM_CASES = [
+    dict(K=4, J=3, n=2, beams=36, sigma=0.3, eps=0.05, tau=0.5, clearance=0.0),
+    dict(K=8, J=1, n=1, beams=72, sigma=0.15, eps=0.02, tau=1.0, clearance=0.0),
+    dict(K=3, J=2, n=3, beams=24, sigma=0.4, eps=0.1, tau=0.3, clearance=0.2),
+]
+
+
+@pytest.mark.parametrize("case", BEAM_CASES)
+def test_beam_mode_matches_brute_force(case):
+    rng = np.random.default_rng(7)
+    spec = LidarSpec(bins=72, max_range=2.5, min_range=0.1, dropout=0.02)
+    loc = MarkovLocalizer("beam", headings=case["K"], heading_samples=case["J"], subcell=case["n"],
+                          beams=case["beams"], sigma=case["sigma"], p_rand=case["eps"],
+                          beam_weight=case["tau"], clearance=case["clearance"])
+    loc.reset(SMALL, spec)
+    assert loc.model.shift_mode
+    for _ in range(2):
+        scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
+        scan[rng.integers(0, 72, 5)] = -1.0              # spurious dropouts
+        scan[3] = 0.05                                   # a return below min_range
+        marginal = loc.update(scan)
+        ref = brute_beam(SMALL, spec, scan, K=case["K"], J=case["J"], n=case["n"], beams=case["beams"],
+                         sigma=case["sigma"], eps=case["eps"], tau=case["tau"], res=0.01,
+                         clearance=case["clearance"])
+        free = SMALL.free_mask
+        np.testing.assert_allclose(np.log(loc.belief_full[:, free]), np.log(ref[:, free]), atol=1e-9, rtol=0)
+        np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
+
+
+def test_beam_general_headings_cast_per_heading():
+    """Heading samples off the bin grid fall back to one expected scan per heading."""
+    spec = LidarSpec(bins=72, max_range=2.5)
+    rng = np.random.default_rng(3)
+    loc = MarkovLocalizer("beam", headings=5, heading_samples=1, subcell=1, beams=None, sigma=0.3)
+    loc.reset(SMALL, spec)
+    assert not loc.model.shift_mode
+    scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
+    marginal = loc.update(scan)
+    ref = brute_beam(SMALL, spec, scan, K=5, J=1, n=1, beams=72, sigma=0.3, eps=0.05,
+                     tau=1.0, res=0.01)
+    free = SMALL.free_mask
+    np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
+
+
+def test_beam_finds_an_exact_lattice_pose():
+    m = builtin_map("paper-50x50")
+    spec = LidarSpec()
+    loc = localizers.make("markov", headings=72, subcell=1, beams=None)
+    loc.reset(m, spec)
+    rng = np.random.default_rng(0)
+    rows, cols = np.nonzero(m.free_mask)
+    ok = 0
+    for i in rng.choice(rows.size, 10, replace=False):
+        x, y = m.center_of(rows[i], cols[i])
+        k = int(rng.integers(72))
+        loc.update(_scan(m, spec, (x, y, 2 * math.pi * k / 72)))
+        full = loc.belief_full
+        # The true state is (nearly) the most likely one: the map repeats itself, so ties
+        # happen, and a twin without walls just beyond max range explains -1 slightly better.
+        ok += full[k, rows[i], cols[i]] >= 0.9 * full.max()
+    assert ok == 10
+
+
+def test_empty_scan_cache_is_exact():
+    loc = MarkovLocalizer("beam", headings=4, subcell=2, beams=36, sigma=0.3)
+    loc.reset(SMALL, SPEC)
+    empty = np.full(72, -1.0)
+    a = loc.update(empty)
+    b = loc.update(empty)
+    np.testing.assert_array_equal(a, b)
+    fresh = MarkovLocalizer("beam", headings=4, subcell=2, beams=36, sigma=0.3)
+    fresh.reset(SMALL, SPEC)
+    np.testing.assert_allclose(fresh.update(empty), a, atol=1e-15)
+
+
+# ---------------------------------------------------------------------- errors
+def test_bad_inputs_give_clear_errors():
+    loc = localizers.make("markov", mode="beam", headings=4, subcell=1)
+    with pytest.raises(RuntimeError, match="before reset"):
+        loc.update(np.zeros(72))
+    loc.reset(SMALL, SPEC)
+    with pytest.raises(ValueError, match=r"shape \(72,\)"):
+        loc.update(np.zeros(71))
+    bad = np.zeros(72)
+    bad[5] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        loc.update(bad)
+    bad[5] = np.inf
+    with pytest.raises(ValueError, match="NaN or inf"):
+        loc.update(bad)
+    with pytest.raises(ValueError, match="odometry must have shape"):
+        loc.update(np.full(72, -1.0), odometry=(1.0, 2.0))
+    with pytest.raises(ValueError, match="odometry contains NaN"):
+        loc.update(np.full(72, -1.0), odometry=(1.0, np.nan, 0.0))
+    paper = localizers.make("markov", mode="paper")
+    with pytest.raises(RuntimeError, match="before reset"):
+        paper.update(np.zeros(720))
+
+
+def test_bad_options_give_clear_errors():
+    with pytest.raises(ValueError, match="mode must be"):
+        localizers.make("markov", mode="particles")
+    with pytest.raises(ValueError, match="exactly 8 headings"):
+        localizers.make("markov", mode="paper", headings=16)
+    with pytest.raises(TypeError, match="beam-mode option"):
+        localizers.make("markov", mode="paper", subcell=2)
+    with pytest.raises(TypeError, match="unexpected option 'bogus'"):
+        localizers.make("markov", bogus=1)
+    loc = localizers.make("markov", beams=7)
+    with pytest.raises(ValueError, match="divisor of the bin count"):
+        loc.reset(SMALL, SPEC)
+
+
+def test_registry_errors():
+    assert "markov" in localizers.available()
+    with pytest.raises(ValueError, match="unknown localizer 'markovv'"):
+        localizers.make("markovv")
+    localizers.register("broken-markov", "localizers.markov.does_not_exist:Nope", overwrite=True)
+    with pytest.raises(ImportError, match="broken-markov"):
+        localizers.make("broken-markov")
+
+
+# ---------------------------------------------------------------------- motion
+def test_translate_moves_mass_by_the_rotated_displacement():
+    K, H, W = 8, 21, 21
+    bel = np.zeros((K, H, W))
+    valid = np.ones((H, W), bool)
+    for k in range(K):
+        bel[k, 10, 10] = 1.0
+    mm = MotionModel(0.0, 0.0, 0.0)
+    out = mm.apply(bel, valid, 1.0, np.array([4.0, 0.0, 0.0]))
+    for k in range(K):  # heading k moves 4 lattice units along theta_k (row = y, col = x)
+        th = 2 * math.pi * k / K
+        r, c = np.unravel_index(np.argmax(out[k]), (H, W))
+        assert abs(r - (10 + 4 * math.sin(th))) <= 0.5 + 1e-9 and abs(c - (10 + 4 * math.cos(th))) <= 0.5 + 1e-9
+    np.testing.assert_allclose(out.sum(axis=(1, 2)), 1.0, atol=1e-12)   # nothing hit a wall
+    walls = valid.copy()
+    walls[:, 13:] = False
+    out = mm.apply(bel, walls, 1.0, np.array([4.0, 0.0, 0.0]))
+    assert out[0].sum() < 1e-6 and out[2].sum() > 0.99                  # east runs into the wall
+
+
+def test_rotate_headings_exact_and_blurred():
+    bel = np.zeros((8, 3, 3))
+    bel[1, 1, 1] = 1.0
+    out = rotate_headings(bel, 1.0, 0.0)
+    assert out[2, 1, 1] > 0.999
+    out = rotate_headings(bel, -2.0, 0.0)
+    assert out[7, 1, 1] > 0.999                                          # circular
+    out = rotate_headings(bel, 0.5, 0.0)
+    assert out[1, 1, 1] == pytest.approx(out[2, 1, 1], rel=1e-9) and out.sum() == pytest.approx(1.0)
+
+
+def test_translate_layers_handles_fractional_shifts():
+    bel = np.zeros((1, 9, 9))
+    bel[0, 4, 4] = 1.0
+    out = translate_layers(bel, np.ones((9, 9), bool), np.array([[0.0, 0.5]]), np.zeros((1, 2, 2)))
+    assert out[0, 4, 4] == pytest.approx(out[0, 4, 5], rel=1e-6)
+    assert out.sum() == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------------- tracking
+def _run_walk(loc, env, steps, kidnap_at=None, seed=0):
+    obs, info = env.reset(seed=seed)
+    loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
+    far = []
+    for t in range(steps):
+        belief = loc.update(obs["scan"], obs["odometry"])
+        am = np.array(np.unravel_index(np.argmax(belief), belief.shape))
+        far.append(int(np.abs(am - np.array(info["cell"])).max()))
+        if kidnap_at is not None and t + 1 == kidnap_at:
+            env.unwrapped.kidnap()
+        obs, _, _, _, info = env.step(belief)
+    return np.array(far)
+
+
+def test_tracking_converges_and_recovers_after_kidnap():
+    env = gym.make("GridLidarLoc-v0", motion="random_walk")
+    good = 0
+    for seed in range(3):
+        loc = localizers.make("markov", headings=36, subcell=3)
+        far = _run_walk(loc, env, 36, kidnap_at=18, seed=seed)
+        # within one cell for the last steps of both halves
+        good += (far[12:18] <= 1).mean() >= 0.8 and (far[30:] <= 1).mean() >= 0.8
+    assert good >= 2
+
+
+def test_tracking_without_motion_is_one_shot_repeated():
+    loc = localizers.make("markov", headings=4, subcell=1, beams=36, sigma=0.3)
+    loc.reset(SMALL, SPEC)
+    scan = _scan(SMALL, SPEC, (2.0, 0.7, 0.3))
+    one = loc.update(scan)
+    loc.reset(SMALL, SPEC)
+    again = loc.update(scan, odometry=(0.0, 0.0, 0.0))
+    np.testing.assert_allclose(again, one, atol=1e-12)
+
+
+def test_env_three_lines():
+    env = gym.make("GridLidarLoc-v0")
+    obs, info = env.reset(seed=3)
+    loc = localizers.make("markov", mode="paper")
+    loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
+    obs, reward, *_ , info = env.step(loc.update(obs["scan"]))
+    assert np.isfinite(reward) and "cell_error" in info
