@@ -13,6 +13,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("beliefloc_gym.commands.demo", "run a short GridLidarLoc-v0 episode and write PNG frames"),
     "evaluate": ("beliefloc_gym.commands.evaluate", "score localizers on a map (oneshot / trajectory / dataset)"),
+    "reproduce": ("beliefloc_gym.commands.reproduce", "reproduce the paper's comparison and write report.md"),
     "collect": ("beliefloc_gym.commands.collect", "collect a (scan, pose, cell) dataset on a map or a generated map family"),
     "train": ("beliefloc_gym.commands.train", "train a neural localizer (paper network or the generalizing network)"),
 }
