@@ -167,7 +167,7 @@ class BeamModel:
     parallel: split the likelihood kernel over numba's threads (worth it on idle cores).
     """
 
-    def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, headings: int = 36,
+    def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, headings: int = 48,
                  heading_samples: int | str = "auto", subcell: int | str = "auto", clearance: float = 0.0,
                  sigma: float | None = None, p_rand: float = 0.05, beam_weight: float | None = None,
                  beams: int | str | None = "auto", range_resolution: float = 0.01,

@@ -1,15 +1,35 @@
 """`MarkovLocalizer`: a grid Bayes filter over (position, heading), two perception models.
 
-    loc = localizers.make("markov", mode="beam", headings=8)   # or mode="paper"
+    loc = localizers.make("markov", mode="beam")                # or mode="paper"
     prior = loc.reset(occupancy_map, lidar_spec)
     belief = loc.update(scan)                  # one-shot: prior x likelihood of this scan
     belief = loc.update(scan, odometry)        # tracking: motion update, then perception
+
+    # in GridLidarLoc-v0
+    loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
+    obs, reward, terminated, truncated, info = env.step(loc.update(obs["scan"], obs["odometry"]))
 
 State: the points of a :class:`.model.Lattice` (``subcell`` × ``subcell`` per free cell;
 the cell centres in ``paper`` mode) × K headings ``theta_k = 2 pi k / K``. The prior gives
 every free cell the same mass (spread evenly over its valid points and headings), as the
 environments draw poses. The reported belief is the ``(H, W)`` marginal; ``belief_full``
 is the ``(K, H, W)`` marginal over the sub-cell points.
+
+Design of the ``beam`` default (see :mod:`.beam`; chosen on validation seed 7):
+
+* **sub-cell pose**: handled by the lattice itself (6 × 6 points per 10 m cell at 10 m
+  range, ``auto_subcell``: spacing <= max range / 6) *and* a range std that grows with
+  the lattice spacing and the heading step (``auto_sigma``); the one-shot cell belief is
+  the sum over its points, i.e. the likelihood integrated over the cell;
+* **heading**: K = 48 states (7.5°), each averaging ``heading_samples`` headings inside
+  its bin (``auto``: at least 36 samples in all, so K = 8 gets 5 per state);
+* **beams**: every 8th of 720 (90 beams, 4°), each beam's likelihood raised to 0.8
+  (as if 72 beams were independent): the budget goes to positions, where it buys more;
+* **likelihood**: Gaussian hit censored at min/max range (consistent with -1) + uniform,
+  in log space, exact table look-ups (1 cm quantization), one cast per point;
+* **motion**: per heading layer, translation by the odometry rotated into that heading,
+  Gaussian blur (odometry noise + the heading bin's lateral spread + the fractional-shift
+  discretization), heading rotation with blur, then a 1e-3 uniform floor (kidnapping).
 """
 
 from __future__ import annotations
@@ -61,7 +81,7 @@ class MarkovLocalizer(Localizer):
                 raise TypeError(f"markov mode {mode!r} got an unexpected option {key!r}{hint}; "
                                 f"valid: {sorted(own + ('headings', 'sigma', 'motion', 'floor'))}")
         if headings is None:
-            headings = 36 if mode == "beam" else 8
+            headings = 48 if mode == "beam" else 8
         if mode == "paper" and headings != 8:
             raise ValueError(f"paper mode has exactly 8 headings (N, NE, ..., NW), got headings={headings!r}")
         if isinstance(headings, bool) or not isinstance(headings, (int, np.integer)) or headings < 1:

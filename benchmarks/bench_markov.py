@@ -1,0 +1,167 @@
+"""Speed of the Markov localizer (issue 3 performance targets), with in-run baselines.
+
+    python benchmarks/bench_markov.py            # ~1 minute
+    python benchmarks/bench_markov.py --quick    # fewer repetitions
+
+Prints, for ``paper-50x50`` (56 x 56 cells, 720 beams):
+
+* beam-mode perception update, 8 headings and 72 headings (targets: <= 20 ms, <= 200 ms);
+* expected-scan precomputation for 8 headings (target: <= 1 s);
+* paper mode against a straightforward per-beam loop of the same algorithm, measured
+  here (target: >= 100x), on ``paper-10x10`` and ``paper-50x50``;
+* the motion update and the default one-shot configuration on ``paper-10x10``.
+
+Timings are medians over scans that have returns (an all -1 scan is cached). The CPU
+may be shared: the baselines are measured in the same run, so the ratios are the
+numbers to read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import numpy as np
+
+from beliefloc_gym import LidarSpec, builtin_map
+from beliefloc_gym.evaluation import oneshot_episode
+from localizers.markov import BeamModel, MarkovLocalizer, PaperModel
+from localizers.markov.model import normal_interval
+
+
+def _median_ms(fn, args_list, reps: int) -> float:
+    fn(args_list[0])                                  # warm-up (numba compilation, caches)
+    times = []
+    for _ in range(reps):
+        for a in args_list:
+            t0 = time.perf_counter()
+            fn(a)
+            times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def _scans(name: str, n: int, seed: int = 99) -> list[np.ndarray]:
+    ep = oneshot_episode(name, n=4 * n, seed=seed)
+    keep = [s for s in ep.scans if np.any(s >= 0)]
+    return keep[:n]
+
+
+# ---------------------------------------------------------------------- paper baselines
+def paper_loop_table(model: PaperModel, scan: np.ndarray) -> np.ndarray:
+    """The appendix as written: beam by beam, each a perception update of every state
+    (numpy over states), normalized, a heading shift after each section. Uses the model's
+    log-probability table for the binned Gaussian (a conservative baseline)."""
+    bel = np.zeros((8,) + model.map.shape)
+    bel[:, model.free] = 1.0
+    bel /= bel.sum()
+    rhat = model.rhat                                  # (8, H, W): direction d per layer d
+    for sec in model.sections:
+        for b in sec:
+            p = np.exp(model.log_p[model.keys(scan[b] - rhat)])
+            bel *= p
+            bel /= bel.sum()
+        bel = np.roll(bel, 1, axis=0)
+    return bel
+
+
+def paper_loop_erf(model: PaperModel, scan: np.ndarray) -> np.ndarray:
+    """Like :func:`paper_loop_table` but evaluating the binned Gaussian per state with the
+    normal CDF every time, as the original code did (it called ``scipy.stats.norm``)."""
+    bel = np.zeros((8,) + model.map.shape)
+    bel[:, model.free] = 1.0
+    bel /= bel.sum()
+    rhat = model.rhat
+    bw, sg = model.bin_width, model.sigma
+    for sec in model.sections:
+        for b in sec:
+            d = np.abs(scan[b] - rhat)
+            c = np.floor(d) if model.original_binning else bw * np.floor(d / bw)
+            bel *= normal_interval((c - bw / 2) / sg, (c + bw / 2) / sg)
+            bel /= bel.sum()
+        bel = np.roll(bel, 1, axis=0)
+    return bel
+
+
+def bench_paper(name: str, reps: int, n_scans: int) -> None:
+    m = builtin_map(name)
+    spec = LidarSpec()
+    scans = _scans(name, n_scans)
+    loc = MarkovLocalizer("paper")
+    loc.reset(m, spec)
+    fast = _median_ms(lambda s: loc.update(s), scans, reps)
+    table = _median_ms(lambda s: paper_loop_table(loc.model, s.astype(np.float64)), scans, 1)
+    erf = _median_ms(lambda s: paper_loop_erf(loc.model, s.astype(np.float64)), scans[:2], 1)
+    loc.update(scans[0])
+    ref = paper_loop_table(loc.model, scans[0].astype(np.float64))
+    free = m.free_mask
+    err = float(np.max(np.abs(np.log(loc.belief_full[:, free]) - np.log(ref[:, free]))))
+    print(f"paper mode, {name:12s}: vectorized {fast:8.3f} ms | per-beam loop (table) {table:8.1f} ms "
+          f"= {table / fast:6.0f}x | per-beam loop (normal CDF per state) {erf:8.1f} ms = {erf / fast:7.0f}x "
+          f"| max |log-belief diff| {err:.1e}")
+
+
+# ---------------------------------------------------------------------- beam
+def bench_beam(reps: int, n_scans: int) -> None:
+    m = builtin_map("paper-50x50")
+    spec = LidarSpec()
+    scans = _scans("paper-50x50", n_scans)
+    BeamModel(m, spec, headings=8, heading_samples=1, subcell=1, beams=None)   # compile / warm caches
+    t0 = time.perf_counter()
+    pre = BeamModel(m, spec, headings=8, heading_samples=1, subcell=1, beams=None)
+    t_pre = time.perf_counter() - t0
+    print(f"beam precompute, paper-50x50, {pre.lattice.n_points} points x 720 rays (K=8): "
+          f"{1e3 * t_pre:.0f} ms (target <= 1000 ms)")
+    for K, target in ((8, 20.0), (72, 200.0)):
+        for parallel in (False, True):
+            loc = MarkovLocalizer("beam", headings=K, heading_samples=1, subcell=1, beams=None,
+                                  parallel=parallel)
+            loc.reset(m, spec)
+            ms = _median_ms(lambda s: loc.update(s), scans, reps)
+            terms = loc.model.terms_per_update
+            print(f"beam update, paper-50x50, K={K:2d}, 720 beams, {'parallel' if parallel else 'serial  '}: "
+                  f"{ms:7.2f} ms  ({terms / 1e6:5.1f} M look-ups, {terms / ms / 1e6:5.2f} G/s; target <= {target:.0f} ms)")
+    # tracking step: motion + perception, default configuration
+    loc = MarkovLocalizer("beam")
+    loc.reset(m, spec)
+    loc.update(scans[0], (0.0, 0.0, 0.0))
+    odo = np.array([0.9, 0.1, 0.2])
+    ms_track = _median_ms(lambda s: loc.update(s, odo), scans, reps)
+    ms_motion = _median_ms(lambda s: loc._predict(loc._bel, odo), scans[:3], reps)
+    print(f"tracking step, paper-50x50, default (K={loc.K}, subcell {loc.lattice.n}, {loc.model.n_beams} beams): "
+          f"{ms_track:.1f} ms (motion update {ms_motion:.1f} ms)")
+
+
+def bench_oneshot_default(reps: int, n_scans: int) -> None:
+    m = builtin_map("paper-10x10")
+    spec = LidarSpec()
+    scans = _scans("paper-10x10", n_scans)
+    default = MarkovLocalizer("beam")
+    default.reset(m, spec)
+    ms_default = _median_ms(lambda s: default.update(s), scans, reps)
+    dense = MarkovLocalizer("beam", headings=72, heading_samples=5, subcell=6, beams=None)
+    dense.reset(m, spec)
+    ms_dense = _median_ms(lambda s: dense.update(s), scans[:3], 1)
+    td, tr = default.model.terms_per_update, dense.model.terms_per_update
+    print(f"one-shot paper-10x10: default beam {ms_default:.2f} ms ({td / 1e6:.1f} M look-ups) vs dense "
+          f"reference {ms_dense:.0f} ms ({tr / 1e6:.0f} M): time 1/{ms_dense / ms_default:.0f}, "
+          f"look-ups 1/{tr / td:.0f} (target <= 1/50)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    args = ap.parse_args(argv)
+    reps, n_scans = (1, 4) if args.quick else (3, 8)
+    import numba
+
+    print(f"numba {numba.__version__}, {numba.get_num_threads()} threads")
+    bench_beam(reps, n_scans)
+    bench_paper("paper-10x10", reps, n_scans)
+    bench_paper("paper-50x50", reps, n_scans)
+    bench_oneshot_default(reps, n_scans)
+
+
+if __name__ == "__main__":
+    main()

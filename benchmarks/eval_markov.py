@@ -1,0 +1,180 @@
+"""Accuracy of the Markov localizer (issue 3): one-shot tables, dense reference, tracking.
+
+    python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~10 min)
+    python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
+    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~20 min)
+    python benchmarks/eval_markov.py all --out DIR        # everything
+    python benchmarks/eval_markov.py oneshot --n 200      # quick look
+
+Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
+The held-out poses are ``oneshot_episode(map, n=2000, seed=2024)`` (see
+:mod:`localizers.markov.evaluate`); the parameters of the beam model's defaults were
+chosen on seed 7, never on these.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import localizers
+from beliefloc_gym import LidarSpec, builtin_map
+from beliefloc_gym.evaluation import oneshot_episode
+from localizers.markov import MarkovLocalizer
+from localizers.markov.evaluate import oneshot_study, plot_tracking, tracking_study
+
+SEED = 2024
+COLUMNS = ("mean_cell_error", "median_cell_error", "top1", "top5", "mean_log_likelihood", "ms_per_update",
+           "ms_nonempty", "terms")
+
+
+def lse_arena():
+    """The real ROS map coarsened to 0.25 m cells (any occupied source cell -> occupied)."""
+    return builtin_map("lse-arena").resample(0.25)
+
+
+MAPS: dict[str, tuple[Any, LidarSpec]] = {
+    "paper-10x10": ("paper-10x10", LidarSpec()),
+    "paper-50x50": ("paper-50x50", LidarSpec()),
+    "lse-arena@0.25": (None, LidarSpec(max_range=3.0)),      # map built lazily
+}
+
+
+def oneshot_localizers(name: str) -> dict[str, Any]:
+    plain = dict(heading_samples=1, subcell=1, beams=None)    # K headings, cell centres, all beams
+    locs: dict[str, Any] = {
+        "uniform": localizers.make("uniform"),
+        "paper": MarkovLocalizer("paper"),
+        "paper (original binning)": MarkovLocalizer("paper", original_binning=True),
+    }
+    for K in (8, 16, 36, 72):
+        locs[f"beam K={K}, plain"] = MarkovLocalizer("beam", headings=K, **plain)
+    for K in (8, 16, 36, 48, 72):
+        locs[f"beam K={K}" + (" (default)" if K == 48 else "")] = MarkovLocalizer("beam", headings=K)
+    return locs
+
+
+def dense_reference(beam_weight: float | None = 0.1, subcell: int = 6, headings: int = 72,
+                    heading_samples: int = 5) -> MarkovLocalizer:
+    """The same beam model on a fine lattice: ``subcell``² points per cell × ``headings *
+    heading_samples`` headings (360 = 1°) × all 720 beams; ``beam_weight`` 0.1 = the default's
+    72 effective beams."""
+    return MarkovLocalizer("beam", headings=headings, heading_samples=heading_samples, subcell=subcell,
+                           beams=None, beam_weight=beam_weight)
+
+
+def _table(rows: dict[str, dict[str, float]], title: str) -> str:
+    head = "| localizer | mean cell err | median | top-1 | top-5 | mean log-lik | ms/update | ms (scans with returns) | look-ups/update |"
+    out = [f"### {title}", "", head, "|" + "---|" * 9]
+    for label, r in rows.items():
+        terms = r.get("terms")
+        out.append(f"| {label} | {r['mean_cell_error']:.3f} | {r['median_cell_error']:.2f} | {r['top1']:.3f} | "
+                   f"{r['top5']:.3f} | {r['mean_log_likelihood']:.3f} | {r['ms_per_update']:.2f} | "
+                   f"{r['ms_nonempty']:.2f} | {'' if terms is None else f'{terms / 1e6:.1f} M'} |")
+    return "\n".join(out) + "\n"
+
+
+def _save(out: Path, name: str, data: dict, md: str) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float))
+    (out / f"{name}.md").write_text(md)
+    print(md, flush=True)
+
+
+def run_oneshot(out: Path, n: int, maps: list[str]) -> None:
+    for name in maps:
+        src, spec = MAPS[name]
+        m = lse_arena() if src is None else builtin_map(src)
+        ep = oneshot_episode(m, n=n, seed=SEED, lidar=spec)
+        empty = float(np.mean(np.all(ep.scans < 0, axis=1)))
+        _, rows = oneshot_study(oneshot_localizers(name), episode=ep, progress=False)
+        md = _table(rows, f"One-shot, {name} ({m.shape[0]}x{m.shape[1]} cells of {m.cell_size} m, "
+                          f"max range {spec.max_range} m), {n} poses, seed {SEED}; "
+                          f"{100 * empty:.0f} % of scans have no return")
+        _save(out, f"oneshot_{name}", {"map": name, "n": n, "seed": SEED, "empty_fraction": empty, "rows": rows}, md)
+
+
+def run_dense(out: Path, n: int, n_fine: int) -> None:
+    ep = oneshot_episode("paper-10x10", n=n, seed=SEED)
+    locs = {
+        "uniform": localizers.make("uniform"),
+        "paper": MarkovLocalizer("paper"),
+        "beam K=8": MarkovLocalizer("beam", headings=8),
+        "beam K=48 (default)": MarkovLocalizer("beam"),
+        "dense 6x6 pts x 360 headings, 720 beams, weight 0.1": dense_reference(0.1),
+        "dense 6x6 x 360, weight 1 (untempered)": dense_reference(1.0),
+    }
+    _, rows = oneshot_study(locs, episode=ep, progress=False)
+    md = _table(rows, f"paper-10x10 against the dense reference, {n} poses, seed {SEED}")
+    data: dict[str, Any] = {"n": n, "rows": rows}
+    if n_fine > 0:
+        # Convergence of the reference: a finer lattice on the first n_fine poses.
+        sub = oneshot_episode("paper-10x10", n=n_fine, seed=SEED)
+        fine = {
+            "beam K=48 (default)": MarkovLocalizer("beam"),
+            "dense 6x6 x 360, weight 0.1": dense_reference(0.1),
+            "dense 8x8 x 720, weight 0.1": dense_reference(0.1, subcell=8, headings=72, heading_samples=10),
+        }
+        _, rows_fine = oneshot_study(fine, episode=sub, progress=False)
+        md += "\n" + _table(rows_fine, f"Convergence of the dense reference: first {n_fine} of the same poses")
+        data["fine"] = {"n": n_fine, "rows": rows_fine}
+    _save(out, "dense_paper-10x10", data, md)
+
+
+def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
+    cfg = {"paper-10x10": (80, 40), "paper-50x50": (60, 30)}
+    md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
+          "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
+          "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
+          "|" + "---|" * 12]
+    data: dict[str, Any] = {}
+    for name in maps:
+        steps, kidnap = cfg[name]
+        results = []
+        for label, make in (("beam K=48 (default)", lambda: MarkovLocalizer("beam")),
+                            ("beam K=72", lambda: MarkovLocalizer("beam", headings=72)),
+                            ("paper", lambda: MarkovLocalizer("paper"))):
+            eps_ = episodes if label != "paper" else max(1, episodes // 4)
+            res = tracking_study(make, name, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
+                                 progress=False)
+            results.append(res)
+            summ = res.summary()
+            data[f"{name}/{label}"] = {"summary": summ, "far": res.far.tolist()}
+            for phase in res.phases:
+                md.append(f"| {name} | {label} | {eps_} | {phase} | {summ[f'{phase}_converged_median']:.0f} | "
+                          f"{summ[f'{phase}_converged_within_5']:.3f} | {summ[f'{phase}_converged_within_10']:.3f} | "
+                          f"{summ[f'{phase}_converged_within_20']:.3f} | {summ[f'{phase}_strict_within_10']:.3f} | "
+                          f"{summ[f'{phase}_strict_within_20']:.3f} | {summ[f'{phase}_argmax_accuracy_last5']:.3f} | "
+                          f"{res.ms_per_step:.1f} |")
+            print(md[-2] if len(res.phases) > 1 else "", md[-1], flush=True)
+        out.mkdir(parents=True, exist_ok=True)
+        plot_tracking(results, str(out / f"tracking_{name}.png"), title=name)
+    text = "\n".join(md) + "\n"
+    _save(out, "tracking", data, text)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all"])
+    ap.add_argument("--out", default="benchmarks/results/markov")
+    ap.add_argument("--n", type=int, default=2000, help="one-shot poses")
+    ap.add_argument("--n-fine", type=int, default=200, help="poses for the finer dense check (0: skip)")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--maps", nargs="*", default=None)
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    if args.what in ("oneshot", "all"):
+        run_oneshot(out, args.n, args.maps or list(MAPS))
+    if args.what in ("dense", "all"):
+        run_dense(out, args.n, args.n_fine)
+    if args.what in ("tracking", "all"):
+        run_tracking(out, args.episodes, args.maps or ["paper-10x10", "paper-50x50"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,189 @@
+"""Measurements of issue 3, reusable for any localizer (the neural one included).
+
+* :func:`oneshot_study` — every localizer on the same held-out teleport poses
+  (:func:`beliefloc_gym.evaluation.oneshot_episode`: ``GridLidarLoc-v0`` reset with
+  ``seed`` = 2024, then ``n - 1`` steps, so any later study that uses the same call sees
+  exactly the same 2,000 poses and scans).
+* :func:`tracking_study` — seeded ``random_walk`` episodes with a silent kidnapping in the
+  middle; for each phase (before / after the kidnapping) the number of scans until the
+  filter is *localized*.
+* :func:`plot_tracking` — the curves "fraction of episodes localized vs step" as a PNG.
+
+"Localized" (per phase, steps counted from 1 = the phase's first scan): the argmax cell is
+the true cell at step t and from then on to the end of the phase it is never more than one
+cell away (Chebyshev). The tolerance is for cell boundaries: a robot 10 cm from a boundary
+is in either cell for any estimator that is not exact, so ``strict`` (argmax equal to the
+true cell at *every* later step) is reported too but mostly measures how often the robot
+passes close to a boundary.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
+
+__all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
+           "argmax_distance", "nonempty_ms"]
+
+
+def nonempty_ms(run: Any, episode: Episode) -> float:
+    """Mean update time (ms) over the scans with at least one return (a localizer may
+    cache the all -1 scan; those updates would make it look faster than it is)."""
+    mask = np.any(episode.scans >= 0, axis=1)
+    if not mask.any():
+        return float("nan")
+    return 1e3 * float(np.mean(run.update_seconds[mask]))
+
+
+def oneshot_study(localizers: "Mapping[str, Any] | Iterable[Any]", map: Any = "paper-10x10", n: int = 2000,
+                  seed: int = 2024, lidar: Any = None, progress: bool = True,
+                  episode: Episode | None = None) -> tuple[Episode, dict[str, dict[str, float]]]:
+    """Run ``localizers`` (label -> localizer, or spec strings such as
+    ``"markov[mode=paper]"``) one-shot on the held-out poses; returns the episode and a
+    summary per label (mean/median cell error, top-1/5, mean log-likelihood, ms/update,
+    ``ms_nonempty``, and ``terms`` = table look-ups per update where the localizer tells)."""
+    ep = episode if episode is not None else oneshot_episode(map, n=n, seed=seed, lidar=lidar)
+    if not isinstance(localizers, Mapping):
+        localizers = dict(build_localizer(s) for s in localizers)
+    runs = run_all(localizers, ep, progress=progress)
+    out: dict[str, dict[str, float]] = {}
+    for label, run in runs.items():
+        loc = localizers[label]
+        summ = run.summary()
+        summ["ms_nonempty"] = nonempty_ms(run, ep)
+        model = getattr(loc, "model", None)
+        if model is not None and hasattr(model, "terms_per_update"):
+            summ["terms"] = float(model.terms_per_update)
+        out[label] = summ
+    return ep, out
+
+
+def argmax_distance(belief: np.ndarray, cell: Sequence[int], rtol: float = 1e-6) -> int:
+    """Chebyshev distance (cells) from ``cell`` to the most probable cell; with (near)
+    ties, to the *farthest* of the tied cells: a filter torn between the true place and
+    a twin elsewhere in a self-similar map is not localized."""
+    b = np.asarray(belief)
+    top = np.argwhere(b >= (1.0 - rtol) * b.max())
+    return int(np.abs(top - np.asarray(cell)).max())
+
+
+def localization_steps(far: np.ndarray, start: int, stop: int) -> tuple[float, float]:
+    """(converged, strict) scans until localized within ``far[start:stop]`` (Chebyshev
+    distance in cells between argmax and true cell per step); ``inf`` when never."""
+    seg = np.asarray(far[start:stop])
+    ok = seg == 0
+    near = seg <= 1
+    bad = np.flatnonzero(~ok)
+    strict = 0 if bad.size == 0 else int(bad[-1]) + 1
+    strict_steps = float(strict + 1) if strict < seg.size else np.inf
+    badn = np.flatnonzero(~near)
+    first = 0 if badn.size == 0 else int(badn[-1]) + 1
+    hits = np.flatnonzero(ok[first:])
+    conv_steps = float(first + hits[0] + 1) if hits.size else np.inf
+    return conv_steps, strict_steps
+
+
+@dataclass
+class TrackingResult:
+    """Per-episode results of :func:`tracking_study`.
+
+    ``far``: (E, T) Chebyshev distance (cells) argmax -> true cell; ``steps``: per phase
+    name, (E,) scans until localized (``inf`` = never) for ``"converged"`` and ``"strict"``.
+    """
+
+    label: str
+    far: np.ndarray
+    phases: dict[str, tuple[int, int]]
+    steps: dict[str, dict[str, np.ndarray]]
+    ms_per_step: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def fraction_within(self, phase: str, n: int, kind: str = "converged") -> float:
+        return float(np.mean(self.steps[phase][kind] <= n))
+
+    def curve(self, phase: str, kind: str = "converged") -> np.ndarray:
+        """Fraction of episodes localized within 1, 2, ... scans of the phase."""
+        a, b = self.phases[phase]
+        s = self.steps[phase][kind]
+        return np.array([np.mean(s <= k) for k in range(1, b - a + 1)])
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"episodes": int(self.far.shape[0]), "ms_per_step": self.ms_per_step}
+        for phase in self.phases:
+            for kind in ("converged", "strict"):
+                s = self.steps[phase][kind]
+                out[f"{phase}_{kind}_median"] = float(np.median(s))
+                for n in (5, 10, 20):
+                    out[f"{phase}_{kind}_within_{n}"] = float(np.mean(s <= n))
+            a, b = self.phases[phase]
+            out[f"{phase}_argmax_accuracy_last5"] = float(np.mean(self.far[:, max(a, b - 5):b] == 0))
+        return out
+
+
+def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: int = 200, steps: int = 80,
+                   kidnap_at: int | None = 40, seed0: int = 10_000, lidar: Any = None, label: str = "",
+                   progress: bool = True, **env_kwargs: Any) -> TrackingResult:
+    """``episodes`` seeded random walks (seeds ``seed0 + i``) of ``steps`` scans with
+    odometry noise (the env default); ``kidnap_at`` silently teleports the robot before
+    that scan. ``make()`` builds a fresh localizer per episode; it is fed
+    ``update(scan, odometry)`` every step (zero odometry on the first scan and after the
+    kidnapping, as the env reports)."""
+    from tqdm import tqdm
+
+    far = np.zeros((episodes, steps), dtype=np.int64)
+    total = 0.0
+    for e in tqdm(range(episodes), desc=label or "tracking", disable=not progress, leave=False):
+        ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
+        loc = make()
+        loc.reset(ep.map, ep.spec)
+        for t in range(steps):
+            t0 = time.perf_counter()
+            belief = loc.update(ep.scans[t], ep.odometry[t])
+            total += time.perf_counter() - t0
+            far[e, t] = argmax_distance(belief, ep.cells[t])
+    phases = {"start": (0, steps)} if kidnap_at is None else {"start": (0, kidnap_at),
+                                                             "kidnap": (kidnap_at, steps)}
+    res_steps: dict[str, dict[str, np.ndarray]] = {}
+    for name, (a, b) in phases.items():
+        pairs = np.array([localization_steps(far[e], a, b) for e in range(episodes)])
+        res_steps[name] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
+    return TrackingResult(label=label, far=far, phases=phases, steps=res_steps,
+                          ms_per_step=1e3 * total / (episodes * steps),
+                          meta={"map": str(map), "episodes": episodes, "steps": steps,
+                                "kidnap_at": kidnap_at, "seed0": seed0})
+
+
+def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
+    """Fraction of episodes localized vs scans, per phase (solid: converged, dashed:
+    strict), one colour per result; saved as a PNG at ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    phases = list(results[0].phases)
+    fig, axes = plt.subplots(1, len(phases), figsize=(5.2 * len(phases), 3.8), squeeze=False)
+    for ax, phase in zip(axes[0], phases):
+        for i, res in enumerate(results):
+            c = f"C{i}"
+            conv = res.curve(phase, "converged")
+            x = np.arange(1, conv.size + 1)
+            ax.plot(x, conv, color=c, label=f"{res.label}")
+            ax.plot(x, res.curve(phase, "strict"), color=c, ls="--", lw=0.9)
+        ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
+        ax.set_ylabel("fraction of episodes localized")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{title} — {phase}" if title else phase)
+    axes[0][0].legend(fontsize=8, loc="lower right")
+    fig.text(0.01, 0.01, "solid: argmax = true cell, then never > 1 cell off; dashed: always exact",
+             fontsize=7)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
