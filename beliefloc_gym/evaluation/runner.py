@@ -86,10 +86,13 @@ def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], s
 
 
 def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None, tracking: bool = False,
-                  keep: Iterable[int] = (), progress: bool = True, chunk: int = 256) -> LocalizerRun:
+                  keep: Iterable[int] = (), progress: bool = True, chunk: int = 256,
+                  warmup: bool = True) -> LocalizerRun:
     """Feed ``episode`` to ``localizer`` and score each belief against the true cell.
     ``keep`` lists step indices whose beliefs are kept (for figures). Beliefs are scored in
-    vectorized chunks of ``chunk`` so the harness stays out of the localizer's way."""
+    vectorized chunks of ``chunk`` so the harness stays out of the localizer's way.
+    ``warmup`` runs one untimed update first (JIT compilation, lazy initialisation), then
+    resets the localizer, so the timings are steady-state costs."""
     from tqdm import tqdm
 
     label = label or getattr(localizer, "name", type(localizer).__name__)
@@ -98,6 +101,9 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
     out = {k: np.empty(n) for k in LocalizerRun.PER_STEP}
     beliefs: dict[int, np.ndarray] = {}
     buf = np.empty((min(chunk, n),) + episode.map.shape)
+    if warmup and n:
+        localizer.reset(episode.map, episode.spec)
+        localizer.update(episode.scans[0])
     t_start = time.perf_counter()
     localizer.reset(episode.map, episode.spec)
     clock = time.perf_counter
