@@ -285,11 +285,26 @@ def test_shipped_checkpoints(p10):
     assert cell_error(b, ds.cells).mean() < 3.6          # better than uniform (about 3.6)
     gen = localizers.make("neural", checkpoint="general")
     assert gen.arch == "polar" and gen.cell_size == 2.0
-    m = builtin_map("paper-50x50")
+    from beliefloc_gym.metrics import log_likelihood
+
+    m = builtin_map("paper-50x50")                       # never seen in training
     gen.reset(m, SPEC)
     d50 = collect_samples(m, 100, seed=99)
-    uni = np.broadcast_to(m.free_mask / m.n_free, (100,) + m.shape)
-    assert cell_error(gen.update_batch(d50.scans), d50.cells).mean() < 0.5 * cell_error(uni, d50.cells).mean()
+    ll = log_likelihood(gen.update_batch(d50.scans), d50.cells, 1e-12).mean()
+    assert ll > -np.log(m.n_free) + 2.5                  # uniform: -log(2075) = -7.6
+    from beliefloc_gym.metrics import top_k
+
+    errs, uerrs, top1 = [], [], []
+    rng = np.random.default_rng(12345)
+    for _ in range(4):                                   # held-out generated maps
+        g = MapFamily(size=(20, 30)).sample(rng)
+        gen.reset(g, SPEC)
+        dg = collect_samples(g, 50, seed=rng)
+        b = gen.update_batch(dg.scans)
+        errs.append(cell_error(b, dg.cells).mean())
+        top1.append(top_k(b, dg.cells, 1).mean())
+        uerrs.append(cell_error(np.broadcast_to(g.free_mask / g.n_free, b.shape), dg.cells).mean())
+    assert np.mean(errs) < 0.75 * np.mean(uerrs) and np.mean(top1) > 0.3, (errs, uerrs, top1)
     for name in ("paper-10x10", "general"):
         cfg = load_checkpoint(name)["config"]
         assert "command" in cfg["training"] and cfg["weights_dtype"] == "float16"

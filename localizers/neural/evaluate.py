@@ -57,6 +57,31 @@ def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, se
             "summary": summary}
 
 
+PAPER_SPECS = {
+    "paper-10x10": ["uniform", "markov[mode=beam]", "markov[mode=beam,headings=16]", "neural",
+                    "neural[checkpoint=general]"],
+    "paper-50x50": ["uniform", "markov[mode=beam]", "markov[mode=beam,headings=72]",
+                    "neural[checkpoint=paper-50x50]", "neural[checkpoint=general]"],
+}
+
+
+def paper_tables(specs: dict[str, list[str]] | None = None, n: int = 2000, seed: int = 2024,
+                 progress: bool = True) -> dict:
+    """One-shot on the held-out teleport poses of the paper maps (``oneshot_episode(map,
+    n=2000, seed=2024)``, the Markov issue's protocol); returns summaries per map."""
+    from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_all
+
+    out = {}
+    for map_name, sp in (specs or PAPER_SPECS).items():
+        ep = oneshot_episode(map_name, n=n, seed=seed)
+        runs = run_all(dict(build_localizer(s) for s in sp), ep, progress=progress)
+        out[map_name] = {"meta": {"n": n, "seed": seed},
+                         "summary": {lab: {k: r.summary()[k] for k in ("n", "mean_cell_error", "top1",
+                                                                        "mean_log_likelihood", "ms_per_update")}
+                                     for lab, r in runs.items()}}
+    return out
+
+
 def markdown(res: dict) -> str:
     rows = ["| localizer | n | mean cell error | top-1 | mean log-lik | ms/update |", "|---|---|---|---|---|---|"]
     for lab, s in res["summary"].items():
@@ -67,7 +92,10 @@ def markdown(res: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m localizers.neural.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("-l", "--localizer", action="append", required=True)
+    p.add_argument("-l", "--localizer", action="append", default=None)
+    p.add_argument("--paper", action="store_true",
+                   help="instead: the paper maps' 2,000 held-out poses (seed 2024) with the default localizers")
+    p.add_argument("--n", type=int, default=2000, help="--paper: poses per map")
     p.add_argument("--maps", type=int, default=120)
     p.add_argument("--poses", type=int, default=20)
     p.add_argument("--seed", type=int, default=777)
@@ -81,6 +109,19 @@ def main(argv: list[str] | None = None) -> int:
         import torch
 
         torch.set_num_threads(a.threads)
+    if a.paper:
+        res = paper_tables(n=a.n)
+        text = "\n\n".join(f"### {k} (one-shot, {v['meta']['n']} poses, seed {v['meta']['seed']})\n\n" + markdown(v)
+                           for k, v in res.items())
+        print(text)
+        if a.out:
+            out = Path(a.out)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "paper.json").write_text(json.dumps(res, indent=1) + "\n")
+            (out / "paper.md").write_text(text + "\n")
+        return 0
+    if not a.localizer:
+        p.error("give -l/--localizer (repeatable) or --paper")
     lo, _, hi = a.family_size.partition(":")
     fam = {"kinds": ["rooms", "clutter", "maze"], "size": [int(lo), int(hi or lo)], "cell_size": a.cell_size}
     res = evaluate_heldout(a.localizer, n_maps=a.maps, poses=a.poses, seed=a.seed, family=fam, exclude=a.exclude)
