@@ -238,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     paper_rows = {"markov[mode=paper]": PAPER_TABLE1["Markov (paper baseline)"], "neural": PAPER_TABLE1["NN (paper)"]}
     for label, s in t_sum.items():
         pv = paper_rows.get(label)
-        report.append(f"| `{label}` | {pv if pv is not None else '—'} | {s['mean_cell_error']:.2f} | "
+        report.append(f"| `{label}` | {'—' if pv is None else f'{pv:.2f}'} | {s['mean_cell_error']:.2f} | "
                       f"{s['top1']:.3f} | {s['ms_per_update']:.3f} |")
     report += [
         "",
@@ -284,8 +284,10 @@ def run(args: argparse.Namespace) -> int:
             report.append(f"| `{label}` | {mname} | {s['ms_per_update']:.3f} | {s['updates_per_second']:,.0f} |")
     if markov8 in o_sum and "neural" in o_sum:
         ratio = o_sum[markov8]["ms_per_update"] / max(o_sum["neural"]["ms_per_update"], 1e-12)
-        report += ["", f"On paper-10x10 the network's update is {ratio:.1f}x the speed of `{markov8}` "
-                       "(the paper: \"much faster\")."]
+        verdict = f"{ratio:.1f}x faster than" if ratio >= 1 else f"{1 / ratio:.1f}x slower than"
+        report += ["", f"On paper-10x10 one network update (batch 1) is {verdict} one `{markov8}` update "
+                       "(the paper: \"much faster\"); batched inference is faster still "
+                       "(`python benchmarks/bench_neural.py`)."]
     atomic_write_text(out / "report.md", "\n".join(report) + "\n")
     log(f"report: {(out / 'report.md').resolve()}")
     print(markdown_table(o_sum))

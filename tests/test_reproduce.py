@@ -1,0 +1,39 @@
+"""`beliefloc reproduce`, reduced: runs end to end, writes the report, and is reproducible."""
+
+import json
+
+import pytest
+
+from beliefloc_gym.cli import main
+
+
+def _per_step(folder, stage):
+    data = json.loads((folder / f"{stage}.json").read_text())["results"]
+    return {k: v["per_step"]["cell_error"] for k, v in data.items()}
+
+
+def test_reduced_reproduce_writes_report_and_is_reproducible(tmp_path):
+    args = ["reproduce", "--quick", "--scale", "0.01", "--quiet", "--seed", "3"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    a = tmp_path / "a"
+    report = (a / "report.md").read_text()
+    for needle in ("Table 1", "5.20", "5.37", "paper-50x50", "Speed", "fig9_error_over_time.png"):
+        assert needle in report
+    for png in ("fig9_error_over_time.png", "fig7_8_beliefs.png", "headings.png", "beliefs_50x50.png",
+                "tracking_50x50.png"):
+        assert (a / png).stat().st_size > 1000
+    assert main(args + ["--out", str(tmp_path / "b")]) == 0
+    for stage in ("p10_trajectory", "p10_oneshot", "p50_oneshot", "p50_tracking"):
+        assert _per_step(a, stage) == _per_step(tmp_path / "b", stage)
+
+
+def test_reproduce_resume_keeps_finished_stages(tmp_path, capsys):
+    out = str(tmp_path / "r")
+    args = ["reproduce", "--quick", "--scale", "0.01", "--quiet", "--out", out]
+    assert main(args) == 0
+    first = _per_step(tmp_path / "r", "p10_oneshot")
+    capsys.readouterr()
+    assert main(args + ["--resume"]) == 0
+    out_text = capsys.readouterr().out
+    assert "p10_oneshot: uniform reused" in out_text and "p50_tracking: tracking reused" in out_text
+    assert _per_step(tmp_path / "r", "p10_oneshot") == first
