@@ -22,7 +22,7 @@ import pymunk
 
 from .maps.occupancy import OccupancyMap
 
-__all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "relative_motion"]
+__all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "relative_motion", "clear_points"]
 
 Pose = tuple[float, float, float]
 
@@ -103,6 +103,15 @@ def _collides(grid, x0, y0, s, px, py, radius):
             if dx * dx + dy * dy < r2:
                 return True
     return False
+
+
+@nb.njit(cache=True)
+def clear_points(grid, x0, y0, s, xs, ys, radius, out):
+    """``out[i]`` = True when the disc (xs[i], ys[i], radius) overlaps no occupied or
+    outside cell (the vectorized form of :meth:`World.collides`)."""
+    for i in range(xs.shape[0]):
+        out[i] = not _collides(grid, x0, y0, s, xs[i], ys[i], radius)
+    return out
 
 
 @nb.njit(cache=True)

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
 from beliefloc_gym.maps import OccupancyMap
+from beliefloc_gym.world import clear_points
 
 __all__ = ["Lattice", "normal_cdf", "normal_interval", "logsumexp"]
 
@@ -57,34 +57,6 @@ def logsumexp(a: np.ndarray, axis: int | tuple[int, ...]) -> np.ndarray:
     return np.squeeze(out, axis=axis)
 
 
-@nb.njit(cache=True)
-def _clear_points(grid, x0, y0, s, xs, ys, radius, out):
-    """out[i] = True when the disc (xs[i], ys[i], radius) touches no occupied/outside cell."""
-    h, w = grid.shape
-    k = int(math.ceil(radius / s)) + 1
-    r2 = radius * radius
-    for i in range(xs.shape[0]):
-        px, py = xs[i], ys[i]
-        c = int(math.floor((px - x0) / s))
-        r = int(math.floor((py - y0) / s))
-        ok = True
-        for rr in range(r - k, r + k + 1):
-            for cc in range(c - k, c + k + 1):
-                if 0 <= rr < h and 0 <= cc < w and grid[rr, cc] == 0:
-                    continue
-                xa = x0 + cc * s
-                ya = y0 + rr * s
-                dx = max(xa - px, 0.0, px - (xa + s))
-                dy = max(ya - py, 0.0, py - (ya + s))
-                if dx * dx + dy * dy < r2:
-                    ok = False
-                    break
-            if not ok:
-                break
-        out[i] = ok
-    return out
-
-
 class Lattice:
     """``n × n`` position samples per cell over a map; see the module docstring.
 
@@ -113,7 +85,7 @@ class Lattice:
         valid = free.copy()
         if clearance > 0:
             ok = np.empty(valid.size, dtype=np.bool_)
-            _clear_points(np.ascontiguousarray(occupancy_map.grid), x0, y0, s, xs.ravel().copy(),
+            clear_points(np.ascontiguousarray(occupancy_map.grid), x0, y0, s, xs.ravel().copy(),
                           ys.ravel().copy(), float(clearance), ok)
             valid &= ok.reshape(self.shape)
             # A free cell whose every sample is too close to a wall keeps its centre point:
