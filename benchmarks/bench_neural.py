@@ -20,6 +20,10 @@ import shutil
 import tempfile
 import time
 
+# numba's OpenMP layer (markov beam) and torch's OpenMP runtime both spin-wait for work by
+# default; on a 2-core machine each steals the other's core and both get 10-100x slower.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import numpy as np
 
 
@@ -58,8 +62,7 @@ def bench_localizer(name: str, kwargs: dict, map_name: str, n_single: int, n_bat
     t1 = _median_time(lambda: loc.update(scans[next(it) % len(scans)]), n_single)
     out = {"ms_batch1": 1e3 * t1}
     if hasattr(loc, "batch_size") and type(loc).update_batch is not localizers.Localizer.update_batch:
-        loc.batch_size = batch
-        loc.update_batch(scans[:batch])
+        loc.update_batch(scans[:batch])  # the localizer's own default chunking
         tb = _best(lambda: loc.update_batch(scans[:n_batch]), 3)
         out["scans_per_s_batched"] = n_batch / tb
     return out
@@ -91,7 +94,10 @@ def main() -> int:
     import torch
 
     if a.threads:
+        import numba
+
         torch.set_num_threads(a.threads)
+        numba.set_num_threads(min(a.threads, numba.config.NUMBA_NUM_THREADS))  # markov beam: same cores
     n_single, n_batch = (300, 4096) if a.quick else (2000, 20000)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU cores: {os.cpu_count()}")
     cases = [("paper-10x10", "neural", {"checkpoint": "paper-10x10", "device": "cpu"}),

@@ -158,9 +158,30 @@ def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
     _save(out, "tracking", data, text)
 
 
+def replot(out: Path) -> None:
+    """Redraw the tracking figures from ``tracking.json`` (no re-running)."""
+    from localizers.markov.evaluate import TrackingResult, localization_steps
+
+    cfg = {"paper-10x10": (80, 40), "paper-50x50": (60, 30)}
+    data = json.loads((out / "tracking.json").read_text())
+    by_map: dict[str, list[TrackingResult]] = {}
+    for key, val in data.items():
+        name, label = key.split("/", 1)
+        steps, kidnap = cfg[name]
+        far = np.array(val["far"])
+        phases = {"start": (0, kidnap), "kidnap": (kidnap, steps)}
+        st = {}
+        for ph, (a, b) in phases.items():
+            pairs = np.array([localization_steps(f, a, b) for f in far])
+            st[ph] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
+        by_map.setdefault(name, []).append(TrackingResult(label, far, phases, st, val["summary"]["ms_per_step"]))
+    for name, results in by_map.items():
+        plot_tracking(results, str(out / f"tracking_{name}.png"), title=name)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all"])
+    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all", "replot"])
     ap.add_argument("--out", default="benchmarks/results/markov")
     ap.add_argument("--n", type=int, default=2000, help="one-shot poses")
     ap.add_argument("--n-fine", type=int, default=200, help="poses for the finer dense check (0: skip)")
@@ -168,6 +189,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--maps", nargs="*", default=None)
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.what == "replot":
+        replot(out)
     if args.what in ("oneshot", "all"):
         run_oneshot(out, args.n, args.maps or list(MAPS))
     if args.what in ("dense", "all"):

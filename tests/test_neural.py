@@ -132,8 +132,10 @@ def test_map_input_is_the_true_map(paper_ckpt, p10, p10_data):
     with pytest.warns(UserWarning, match="differs from the map"):
         loc.reset(other, SPEC)
     b2 = loc.update_batch(scans)
-    assert not np.allclose(b1[:, other.free_mask], b2[:, other.free_mask] / b2.sum((1, 2), keepdims=True)[:, 0])
-    assert np.abs(b1 - b2).max() > 1e-4
+    both = p10.free_mask & other.free_mask
+    r1 = b1[:, both] / b1[:, both].sum(1, keepdims=True)    # compare on the cells free in both maps
+    r2 = b2[:, both] / b2[:, both].sum(1, keepdims=True)
+    assert np.abs(r1 - r2).max() > 1e-5                      # exactly 0 if the map were ignored
     # transposing or flipping the map (a scrambled input) also changes the output
     sym = OccupancyMap(p10.grid[::-1].copy(), cell_size=10.0)
     with warnings.catch_warnings():

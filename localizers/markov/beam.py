@@ -313,8 +313,13 @@ class BeamModel:
         if empty and self._empty_ll is not None:
             # A scan without any return is common (open space) and always the same.
             return self._empty_ll.copy()
-        ll = mix_heading_samples(self.raw_loglik(scan), self.beam_weight, self.K, self.J,
-                                 np.empty((self.K, self.lattice.n_points)))
+        raw = self.raw_loglik(scan)
+        if self.J == 1:
+            ll = np.ascontiguousarray(raw.T)
+            ll *= self.beam_weight
+        else:
+            ll = mix_heading_samples(raw, self.beam_weight, self.K, self.J,
+                                     np.empty((self.K, self.lattice.n_points)))
         if empty:
             self._empty_ll = ll.copy()
         return ll

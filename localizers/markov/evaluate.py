@@ -159,8 +159,9 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
 
 
 def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
-    """Fraction of episodes localized vs scans, per phase (solid: converged, dashed:
-    strict), one colour per result; saved as a PNG at ``path``."""
+    """Fraction of episodes localized vs scans, per phase (solid: localized, i.e.
+    converged, within that many scans; dashed: argmax exactly the true cell at that scan),
+    one colour per result; saved as a PNG at ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -174,15 +175,16 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
             conv = res.curve(phase, "converged")
             x = np.arange(1, conv.size + 1)
             ax.plot(x, conv, color=c, label=f"{res.label}")
-            ax.plot(x, res.curve(phase, "strict"), color=c, ls="--", lw=0.9)
+            a, b = res.phases[phase]
+            ax.plot(x, np.mean(res.far[:, a:b] == 0, axis=0), color=c, ls="--", lw=0.9)
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
         ax.set_ylabel("fraction of episodes localized")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
         ax.set_title(f"{title} — {phase}" if title else phase)
     axes[0][0].legend(fontsize=8, loc="lower right")
-    fig.text(0.01, 0.01, "solid: argmax = true cell, then never > 1 cell off; dashed: always exact",
-             fontsize=7)
+    fig.text(0.01, 0.01, "solid: localized within n scans (argmax = true cell, then never > 1 cell off); "
+             "dashed: argmax = true cell at scan n", fontsize=7)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -123,18 +123,18 @@ class MarkovLocalizer(Localizer):
         w = 1.0 / counts[lat.cells]
         self._prior_pts = w / (w.sum() * self.K)                       # (P,) per heading
         self._prior = np.broadcast_to(self._prior_pts, (self.K, lat.n_points)).copy()
+        self._log_prior = np.log(self._prior)
         self._bel = self._prior.copy()
         return self._marginal(self._bel)
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
         assert self.model is not None and self.lattice is not None and self._bel is not None
-        if odometry is None:
-            bel = self._prior
-        else:
-            bel = self._predict(self._bel, odometry)
         ll = self.loglik(scan)
-        with np.errstate(divide="ignore"):
-            logb = np.log(bel) + ll
+        if odometry is None:
+            logb = ll + self._log_prior
+        else:
+            with np.errstate(divide="ignore"):
+                logb = ll + np.log(self._predict(self._bel, odometry))
         top = logb.max()
         if not math.isfinite(top):  # every state ruled out: nothing is known any more
             self._bel = self._prior.copy()

@@ -51,13 +51,14 @@ class NeuralLocalizer(Localizer):
     ----------
     checkpoint: ``"paper-10x10"`` (default), ``"general"``, another shipped name or a path.
     device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
-    batch_size: scans per forward pass in :meth:`update_batch`.
+    batch_size: scans per forward pass in :meth:`update_batch` (default 1024 for the paper
+        network, 32 for the generalizing one, whose (scans x headings x cells) scores are large).
     """
 
     name = "neural"
 
     def __init__(self, checkpoint: str | os.PathLike = "paper-10x10", device: str | None = None,
-                 batch_size: int = 1024) -> None:
+                 batch_size: int | None = None) -> None:
         super().__init__()
         obj = load_checkpoint(checkpoint)
         self.checkpoint_path = obj["path"]
@@ -65,7 +66,7 @@ class NeuralLocalizer(Localizer):
         self.arch = self.config["architecture"]["kind"]
         self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model.to(self.device)
-        self.batch_size = int(batch_size)
+        self.batch_size = int(batch_size if batch_size is not None else (1024 if self.arch == "paper" else 32))
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.trained_spec = LidarSpec.from_dict(self.config["lidar"])
