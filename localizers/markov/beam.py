@@ -56,7 +56,7 @@ def _kernel_body(q0, scan_of, phase_of, offset_of, base, table, out, p):
         acc = 0.0
         for i in range(base.shape[0]):
             acc += table[base[i] - row[i + o]]
-        out[p, h] = acc
+        out[h, p] = acc
 
 
 _body = nb.njit(cache=True, nogil=True, inline="always")(_kernel_body)
@@ -64,7 +64,7 @@ _body = nb.njit(cache=True, nogil=True, inline="always")(_kernel_body)
 
 @nb.njit(cache=True, nogil=True)
 def beam_loglik_kernel(q0, scan_of, phase_of, offset_of, base, table, out):
-    """out[p, h] = sum_i table[base[i] - q0[p, scan_of[h], phase_of[h], i + offset_of[h]]].
+    """out[h, p] = sum_i table[base[i] - q0[p, scan_of[h], phase_of[h], i + offset_of[h]]].
 
     q0: (P, S, stride, 2*nb) int16 expected-range levels of the used beams: expected scan
     ``s`` of point ``p`` decimated by the beam stride, one row per phase, stored twice so
@@ -87,14 +87,14 @@ def beam_loglik_kernel_parallel(q0, scan_of, phase_of, offset_of, base, table, o
 
 @nb.njit(cache=True, nogil=True)
 def mix_heading_samples(raw, weight, K, J, out):
-    """out[k, p] = log(mean_j exp(weight * raw[p, k*J + j])): the tempered likelihood of
+    """out[k, p] = log(mean_j exp(weight * raw[k*J + j, p])): the tempered likelihood of
     heading state k, averaged over its J heading samples (a stable log-sum-exp)."""
     logj = math.log(J)
-    for p in range(raw.shape[0]):
+    for p in range(raw.shape[1]):
         for k in range(K):
             m = -math.inf
             for j in range(J):
-                v = weight * raw[p, k * J + j]
+                v = weight * raw[k * J + j, p]
                 if v > m:
                     m = v
             if m == -math.inf:
@@ -102,7 +102,7 @@ def mix_heading_samples(raw, weight, K, J, out):
                 continue
             acc = 0.0
             for j in range(J):
-                acc += math.exp(weight * raw[p, k * J + j] - m)
+                acc += math.exp(weight * raw[k * J + j, p] - m)
             out[k, p] = m + math.log(acc) - logj
     return out
 
@@ -301,9 +301,9 @@ class BeamModel:
         return lv.astype(np.int64)
 
     def raw_loglik(self, scan: np.ndarray) -> np.ndarray:
-        """``(P, K*J)`` untempered ``sum_b log p(z_b | point, heading sample)``."""
+        """``(K*J, P)`` untempered ``sum_b log p(z_b | point, heading sample)``."""
         base = self.offset + self.measured_levels(scan)
-        out = np.empty((self.lattice.n_points, self.K * self.J))
+        out = np.empty((self.K * self.J, self.lattice.n_points))
         self._kernel(self.q0, self.scan_of, self.phase_of, self.offset_of, base, self.table, out)
         return out
 
@@ -315,7 +315,7 @@ class BeamModel:
             return self._empty_ll.copy()
         raw = self.raw_loglik(scan)
         if self.J == 1:
-            ll = np.ascontiguousarray(raw.T)
+            ll = raw
             ll *= self.beam_weight
         else:
             ll = mix_heading_samples(raw, self.beam_weight, self.K, self.J,

@@ -129,18 +129,20 @@ class MarkovLocalizer(Localizer):
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
         assert self.model is not None and self.lattice is not None and self._bel is not None
-        ll = self.loglik(scan)
+        logb = self.loglik(scan)          # a fresh array: updated in place below
         if odometry is None:
-            logb = ll + self._log_prior
+            logb += self._log_prior
         else:
             with np.errstate(divide="ignore"):
-                logb = ll + np.log(self._predict(self._bel, odometry))
+                logb += np.log(self._predict(self._bel, odometry))
         top = logb.max()
         if not math.isfinite(top):  # every state ruled out: nothing is known any more
             self._bel = self._prior.copy()
         else:
-            post = np.exp(logb - top)
-            self._bel = post / post.sum()
+            logb -= top
+            np.exp(logb, out=logb)
+            logb /= logb.sum()
+            self._bel = logb
         return self._marginal(self._bel)
 
     @property

@@ -146,6 +146,19 @@ class PaperModel:
         self.log_p = np.log(np.maximum(p, 1e-300))
         # Section j meets direction (k + j) mod 8 in heading state k.
         self._dir = (np.arange(self.K)[:, None] + np.arange(8)[None, :]) % 8   # (K, j)
+        sizes = {sec.size for sec in self.sections}
+        # Equal sections (any bin count divisible by 8): one fancy-index sum for all of them.
+        self._sec_idx = np.stack(self.sections) if len(sizes) == 1 else None
+        self._gather: np.ndarray | None = None
+
+    def _gather_index(self) -> np.ndarray:
+        """(K, 8, F) flat indices into the (8, U) section table: state (k, cell) takes
+        entry (j, value of rhat(cell, (k + j) mod 8)) for every section j."""
+        if self._gather is None:
+            U = self.values.size
+            j = np.arange(8)[None, :, None]
+            self._gather = j * U + self.value_idx[self._dir][:, :, :]            # (K, 8, F)
+        return self._gather
 
     def keys(self, diff: np.ndarray) -> np.ndarray:
         """Integer bin key of absolute differences (m)."""
@@ -157,10 +170,10 @@ class PaperModel:
         """``(8, F)`` log-likelihood of heading states × free cells (row-major order)."""
         z = np.asarray(scan, dtype=np.float64)
         # T[j, u]: sum over the beams of section j of log p(z_b | rhat = values[u]).
-        T = np.stack([self.log_p[self.keys(z[sec][:, None] - self.values[None, :])].sum(axis=0)
-                      for sec in self.sections])                          # (8, U)
-        F = self.value_idx.shape[1]
-        ll = np.zeros((self.K, F))
-        for j in range(8):  # 8 gathers of (K, F): states are vectorized
-            ll += T[j][self.value_idx[self._dir[:, j]]]
-        return ll
+        per_beam = self.log_p[self.keys(z[:, None] - self.values[None, :])]       # (bins, U)
+        if self._sec_idx is not None:
+            T = per_beam[self._sec_idx].sum(axis=1)                               # (8, U)
+        else:
+            T = np.stack([per_beam[sec].sum(axis=0) for sec in self.sections])
+        # ll[k, f] = sum_j T[j, value(rhat(f, (k + j) mod 8))]: one gather for all states.
+        return T.ravel()[self._gather_index()].sum(axis=1)
