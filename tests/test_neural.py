@@ -312,6 +312,19 @@ def test_shipped_checkpoints(p10):
         assert "command" in cfg["training"] and cfg["weights_dtype"] == "float16"
 
 
+@pytest.mark.skipif(not shipped_names(), reason="weights not shipped yet")
+def test_shipped_manifest_is_up_to_date():
+    from localizers.neural.manifest import build_manifest, main, manifest_text, _manifest_path
+
+    man = build_manifest()
+    assert sorted(man) == shipped_names()
+    for name, e in man.items():
+        assert e["file"] == f"{name}.pt" and e["bytes"] > 0 and e["command"] and e["validation"]["epoch"] >= 1
+    assert _manifest_path().read_text(encoding="utf-8") == manifest_text(man), \
+        "weights/manifest.json is stale: run python -m localizers.neural.manifest"
+    assert main(["--check"]) == 0
+
+
 def test_cli_train(tmp_path, p10):
     from beliefloc_gym.cli import main
 
