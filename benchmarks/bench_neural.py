@@ -3,8 +3,9 @@
     python benchmarks/bench_neural.py [--quick] [--threads N]
 
 Prints, for each shipped checkpoint on its map:
-* batch-1 latency of ``update`` (the full Localizer call: validation, forward, normalization),
-* batched throughput of ``update_batch``,
+* batch-1 latency of ``update`` (the full Localizer call: validation, forward, normalization;
+  on the localizer's default ``threads=1``),
+* batched throughput of ``update_batch`` (on torch's thread setting, ``--threads``),
 * the ratio to ``markov`` mode ``beam`` ``update`` on the same map, measured in the same run
   (these machines are noisy: compare ratios, not absolute numbers across runs);
 and the collection rate on ``paper-50x50`` with all cores.
@@ -99,7 +100,8 @@ def main() -> int:
         torch.set_num_threads(a.threads)
         numba.set_num_threads(min(a.threads, numba.config.NUMBA_NUM_THREADS))  # markov beam: same cores
     n_single, n_batch = (300, 4096) if a.quick else (2000, 20000)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU cores: {os.cpu_count()}")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU cores: {os.cpu_count()}; "
+          "neural update (batch 1) on its default threads=1, update_batch on torch's setting")
     cases = [("paper-10x10", "neural", {"checkpoint": "paper-10x10", "device": "cpu"}),
              ("paper-50x50", "neural", {"checkpoint": "paper-50x50", "device": "cpu"}),
              ("paper-50x50", "neural", {"checkpoint": "general", "device": "cpu"})]

@@ -183,6 +183,50 @@ def test_beliefs_are_valid_and_batch_matches_single(paper_ckpt, p10, p10_data):
     np.testing.assert_allclose(loc.update(scans[0], odometry=(1.0, 0.0, 0.1)), batch[0], rtol=1e-5, atol=1e-8)
 
 
+def test_threads_option_applies_to_forward_passes_and_is_restored(paper_ckpt, p10, p10_data):
+    from localizers.neural.localizer import torch_threads
+
+    torch.set_num_threads(2)                                 # "torch's setting" for this test
+    seen = []
+    loc = NeuralLocalizer(paper_ckpt)                        # default: threads=1, batch_threads=None
+    assert (loc.threads, loc.batch_threads) == (1, None)
+    loc.model.register_forward_hook(lambda mod, inp, out: seen.append(torch.get_num_threads()))
+    loc.reset(p10, SPEC)
+    scans = p10_data.scans[:8]
+    single = loc.update(scans[0])
+    assert seen[-1] == 1 and torch.get_num_threads() == 2    # one thread inside update, restored after
+    batch = loc.update_batch(scans)
+    assert seen[-1] == 2 and torch.get_num_threads() == 2    # update_batch: torch's setting
+    np.testing.assert_allclose(single, batch[0], rtol=1e-5, atol=1e-9)
+    loc2 = NeuralLocalizer(paper_ckpt, threads=None, batch_threads=1)
+    loc2.model.register_forward_hook(lambda mod, inp, out: seen.append(torch.get_num_threads()))
+    loc2.reset(p10, SPEC)
+    loc2.update(scans[0])
+    assert seen[-1] == 2                                     # None: left alone
+    loc2.update_batch(scans)
+    assert seen[-1] == 1 and torch.get_num_threads() == 2
+    # restored on errors too
+    with pytest.raises(RuntimeError, match="boom"):
+        with torch_threads(1):
+            assert torch.get_num_threads() == 1
+            raise RuntimeError("boom")
+    assert torch.get_num_threads() == 2
+    with pytest.raises(ValueError, match="scans"):
+        loc.update_batch(np.zeros((2, 5)))
+    assert torch.get_num_threads() == 2
+    # bad values: clear errors, at construction
+    for bad, exc in ((0, ValueError), (-2, ValueError), (1.5, TypeError), ("2", TypeError), (True, TypeError)):
+        with pytest.raises(exc, match="threads must be"):
+            NeuralLocalizer(paper_ckpt, threads=bad)
+        with pytest.raises(exc, match="batch_threads must be"):
+            NeuralLocalizer(paper_ckpt, batch_threads=bad)
+    with pytest.raises(ValueError, match="threads must be"):
+        with torch_threads(0):
+            pass
+    assert torch.get_num_threads() == 2
+    assert localizers.make("neural", checkpoint=str(paper_ckpt), threads=None).threads is None
+
+
 def test_training_resumes_exactly(tmp_path, p10_data):
     opts = TrainOptions(epochs=4, batch_size=64, progress=False, seed=2)
     straight = train_paper(p10_data, tmp_path / "a.pt", loss="mse", opts=opts)

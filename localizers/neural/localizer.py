@@ -7,13 +7,22 @@
 
 The network is *one-shot*: each belief comes from its scan alone; odometry is accepted
 (for the API) and ignored. Runs on CPU by default and on CUDA when it is available.
+
+**Threads.** A batch-1 forward pass is a few small matrix products: splitting them over
+torch's intra-op threads gains nothing and, on a busy machine (another process, or numba's
+threads of the Markov filter in the same evaluation), the threads wait for each other and
+``update`` gets up to a hundred times slower (measured: 36 ms instead of 0.2 ms). So ``update`` runs its forward pass on ``threads=1`` torch
+thread by default, and ``update_batch``/``reset`` on torch's setting (``batch_threads=None``).
+The setting is changed only around the localizer's own forward passes and restored after
+them (cost: about 0.2 µs a call); ``None`` leaves torch's setting alone.
 """
 
 from __future__ import annotations
 
 import os
 import warnings
-from typing import Any
+from contextlib import contextmanager
+from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -25,7 +34,34 @@ from ..base import Localizer
 from .checkpoint import load_checkpoint, load_model
 from .features import normalize_scans, polar_map_features, scan_sector_features
 
-__all__ = ["NeuralLocalizer"]
+__all__ = ["NeuralLocalizer", "torch_threads"]
+
+
+def _check_threads(value: Any, name: str) -> int | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be a positive int or None (leave torch's setting alone), "
+                        f"got {type(value).__name__} {value!r}")
+    if value < 1:
+        raise ValueError(f"{name} must be >= 1 or None (leave torch's setting alone), got {value}")
+    return int(value)
+
+
+@contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads and restore the previous setting
+    afterwards (also on errors); ``None`` leaves the setting alone."""
+    n = _check_threads(n, "threads")
+    old = torch.get_num_threads()
+    if n is None or n == old:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 def _check_scans(scans: Any, spec: LidarSpec) -> np.ndarray:
@@ -53,13 +89,19 @@ class NeuralLocalizer(Localizer):
     device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
     batch_size: scans per forward pass in :meth:`update_batch` (default 1024 for the paper
         network, 32 for the generalizing one, whose (scans x headings x cells) scores are large).
+    threads: torch intra-op threads for the forward pass of :meth:`update` (one scan);
+        default 1, ``None`` = torch's setting (see the module docstring).
+    batch_threads: the same for :meth:`update_batch` and :meth:`reset`; default ``None``.
     """
 
     name = "neural"
 
     def __init__(self, checkpoint: str | os.PathLike = "paper-10x10", device: str | None = None,
-                 batch_size: int | None = None) -> None:
+                 batch_size: int | None = None, threads: int | None = 1,
+                 batch_threads: int | None = None) -> None:
         super().__init__()
+        self.threads = _check_threads(threads, "threads")
+        self.batch_threads = _check_threads(batch_threads, "batch_threads")
         obj = load_checkpoint(checkpoint)
         self.checkpoint_path = obj["path"]
         self.model, self.config = load_model(obj)
@@ -75,7 +117,8 @@ class NeuralLocalizer(Localizer):
         self._refine = 1
 
     def __repr__(self) -> str:
-        return f"NeuralLocalizer(arch={self.arch!r}, checkpoint={self.checkpoint_path!r}, device={str(self.device)!r})"
+        return (f"NeuralLocalizer(arch={self.arch!r}, checkpoint={self.checkpoint_path!r}, "
+                f"device={str(self.device)!r}, threads={self.threads!r}, batch_threads={self.batch_threads!r})")
 
     # ------------------------------------------------------------------ reset
     def _check_spec(self, spec: LidarSpec) -> None:
@@ -87,6 +130,10 @@ class NeuralLocalizer(Localizer):
 
     def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
         self._check_spec(spec)
+        with torch_threads(self.batch_threads):
+            return self._prepare_map(occupancy_map, spec)
+
+    def _prepare_map(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
         m = occupancy_map
         if self.arch == "paper":
             a = self.config["architecture"]
@@ -162,14 +209,18 @@ class NeuralLocalizer(Localizer):
         return torch.logsumexp(full.reshape(n, h, k, w, k), dim=(2, 4))
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
-        return np.exp(self.log_belief_batch(scan[None])[0].astype(np.float64))
+        with torch_threads(self.threads):
+            lp = self.log_belief_batch(scan[None])[0]
+        return np.exp(lp.astype(np.float64))
 
     def update_batch(self, scans: np.ndarray) -> np.ndarray:
         """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)`` float64 (batched)."""
         if self.map is None or self.spec is None:
             raise RuntimeError("NeuralLocalizer.update_batch called before reset(occupancy_map, lidar_spec)")
         arr = _check_scans(scans, self.spec)
-        b = np.exp(self.log_belief_batch(arr).astype(np.float64))
+        with torch_threads(self.batch_threads):
+            lp = self.log_belief_batch(arr)
+        b = np.exp(lp.astype(np.float64))
         b /= b.sum(axis=(1, 2), keepdims=True)
         self.belief = b[-1] if len(b) else self.belief
         return b
