@@ -141,10 +141,11 @@ def auto_subcell(cell_size: float, max_range: float) -> int:
     return max(1, math.ceil(cell_size / (max_range / 6.0) - 1e-9))
 
 
-def auto_beams(bins: int, target: int = 90) -> int:
-    """The largest divisor of ``bins`` that is at most ``target`` (every 8th of 720 bins):
+def auto_beams(bins: int, target: int = 60) -> int:
+    """The largest divisor of ``bins`` that is at most ``target`` (every 12th of 720 bins):
     neighbouring 0.5° beams carry nearly the same information, so the budget is better
-    spent on a finer lattice."""
+    spent on a finer lattice (on validation seed 7, 60, 72 and 90 beams gave the same
+    one-shot accuracy within noise on both paper maps; 60 is the cheapest)."""
     return max(d for d in _divisors(bins) if d <= target)
 
 
@@ -162,7 +163,7 @@ class BeamModel:
     beam_weight: exponent of each beam's likelihood (``< 1`` tempers the product of
         correlated beams); ``None`` = ``min(1, 72 / beams)``, as if 72 beams were independent.
     beams: number of beams used (every ``bins/beams``-th bin); ``None`` = all; ``"auto"`` =
-        :func:`auto_beams` (90 of 720).
+        :func:`auto_beams` (60 of 720).
     range_resolution: quantization step of ranges (m).
     parallel: split the likelihood kernel over numba's threads (worth it on idle cores).
     """

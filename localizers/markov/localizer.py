@@ -23,8 +23,9 @@ Design of the ``beam`` default (see :mod:`.beam`; chosen on validation seed 7):
   the sum over its points, i.e. the likelihood integrated over the cell;
 * **heading**: K = 48 states (7.5°), each averaging ``heading_samples`` headings inside
   its bin (``auto``: at least 36 samples in all, so K = 8 gets 5 per state);
-* **beams**: every 8th of 720 (90 beams, 4°), each beam's likelihood raised to 0.8
-  (as if 72 beams were independent): the budget goes to positions, where it buys more;
+* **beams**: every 12th of 720 (60 beams, 6°), each an independent factor (the
+  likelihood of ``b`` beams is tempered to ``min(1, 72 / b)`` per beam, so more beams never
+  count as more than 72 independent ones): the budget goes to positions, where it buys more;
 * **likelihood**: Gaussian hit censored at min/max range (consistent with -1) + uniform,
   in log space, exact table look-ups (1 cm quantization), one cast per point;
 * **motion**: per heading layer, translation by the odometry rotated into that heading,
