@@ -26,7 +26,8 @@ import localizers
 from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
-from localizers.markov.evaluate import oneshot_study, plot_tracking, tracking_study
+from beliefloc_gym.atomic import atomic_write_text
+from localizers.markov.evaluate import oneshot_study, plot_tracking, return_ceiling, tracking_study
 
 SEED = 2024
 COLUMNS = ("mean_cell_error", "median_cell_error", "top1", "top5", "mean_log_likelihood", "ms_per_update",
@@ -81,8 +82,8 @@ def _table(rows: dict[str, dict[str, float]], title: str) -> str:
 
 def _save(out: Path, name: str, data: dict, md: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(data, indent=1, default=float))
-    (out / f"{name}.md").write_text(md)
+    atomic_write_text(out / f"{name}.json", json.dumps(data, indent=1, default=float))
+    atomic_write_text(out / f"{name}.md", md)
     print(md, flush=True)
 
 
@@ -126,22 +127,33 @@ def run_dense(out: Path, n: int, n_fine: int) -> None:
     _save(out, "dense_paper-10x10", data, md)
 
 
+# map label -> (map, LidarSpec or None for the default, steps, kidnap_at)
+TRACKING = {
+    "paper-10x10": ("paper-10x10", None, 80, 40),
+    "paper-50x50": ("paper-50x50", None, 60, 30),
+    # The same map with a 30 m LiDAR: shows what the 10 m range, not the filter, limits.
+    "paper-50x50, 30 m LiDAR": ("paper-50x50", LidarSpec(max_range=30.0), 60, 30),
+}
+
+
 def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
-    cfg = {"paper-10x10": (80, 40), "paper-50x50": (60, 30)}
     md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
           "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
           "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
           "|" + "---|" * 12]
     data: dict[str, Any] = {}
     for name in maps:
-        steps, kidnap = cfg[name]
+        src, spec, steps, kidnap = TRACKING[name]
         results = []
-        for label, make in (("beam K=48 (default)", lambda: MarkovLocalizer("beam")),
-                            ("beam K=72", lambda: MarkovLocalizer("beam", headings=72)),
-                            ("paper", lambda: MarkovLocalizer("paper"))):
+        configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"))]
+        if spec is None:
+            configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72)),
+                        ("paper", lambda: MarkovLocalizer("paper"))]
+        for label, make in configs:
             eps_ = episodes if label != "paper" else max(1, episodes // 4)
-            res = tracking_study(make, name, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
-                                 progress=False)
+            res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
+                                 lidar=spec, progress=False)
+            res.meta["map_label"] = name
             results.append(res)
             summ = res.summary()
             data[f"{name}/{label}"] = {"summary": summ, "far": res.far.tolist()}
@@ -152,8 +164,17 @@ def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
                           f"{summ[f'{phase}_strict_within_20']:.3f} | {summ[f'{phase}_argmax_accuracy_last5']:.3f} | "
                           f"{res.ms_per_step:.1f} |")
             print(md[-2] if len(res.phases) > 1 else "", md[-1], flush=True)
+        # Bound for any localizer: a phase cannot be localized before its first return.
+        first = return_ceiling(src, episodes=episodes, steps=steps, kidnap_at=kidnap, lidar=spec)
+        data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in first.items()}
+        for phase, f in first.items():
+            md.append(f"| {name} | *bound for any localizer: a return seen by scan n* | {episodes} | {phase} | "
+                      f"{np.median(f):.0f} | {np.mean(f <= 5):.3f} | {np.mean(f <= 10):.3f} | {np.mean(f <= 20):.3f} "
+                      f"| | | | |")
+        print(md[-2], md[-1], sep="\n", flush=True)
         out.mkdir(parents=True, exist_ok=True)
-        plot_tracking(results, str(out / f"tracking_{name}.png"), title=name)
+        slug = name.replace(", ", "_").replace(" ", "")
+        plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name)
     text = "\n".join(md) + "\n"
     _save(out, "tracking", data, text)
 
@@ -162,12 +183,13 @@ def replot(out: Path) -> None:
     """Redraw the tracking figures from ``tracking.json`` (no re-running)."""
     from localizers.markov.evaluate import TrackingResult, localization_steps
 
-    cfg = {"paper-10x10": (80, 40), "paper-50x50": (60, 30)}
     data = json.loads((out / "tracking.json").read_text())
     by_map: dict[str, list[TrackingResult]] = {}
     for key, val in data.items():
         name, label = key.split("/", 1)
-        steps, kidnap = cfg[name]
+        if label == "ceiling":
+            continue
+        _, _, steps, kidnap = TRACKING[name]
         far = np.array(val["far"])
         phases = {"start": (0, kidnap), "kidnap": (kidnap, steps)}
         st = {}
@@ -176,7 +198,8 @@ def replot(out: Path) -> None:
             st[ph] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
         by_map.setdefault(name, []).append(TrackingResult(label, far, phases, st, val["summary"]["ms_per_step"]))
     for name, results in by_map.items():
-        plot_tracking(results, str(out / f"tracking_{name}.png"), title=name)
+        slug = name.replace(", ", "_").replace(" ", "")
+        plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -196,7 +219,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.what in ("dense", "all"):
         run_dense(out, args.n, args.n_fine)
     if args.what in ("tracking", "all"):
-        run_tracking(out, args.episodes, args.maps or ["paper-10x10", "paper-50x50"])
+        run_tracking(out, args.episodes, args.maps or list(TRACKING))
 
 
 if __name__ == "__main__":

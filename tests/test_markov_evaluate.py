@@ -5,8 +5,10 @@ import pytest
 
 import localizers
 from localizers.markov import MarkovLocalizer
+from beliefloc_gym import LidarSpec
+from beliefloc_gym.evaluation import trajectory_episode
 from localizers.markov.evaluate import (argmax_distance, localization_steps, oneshot_study, plot_tracking,
-                                        tracking_study)
+                                        return_ceiling, tracking_study)
 
 
 def test_localization_steps_definitions():
@@ -44,3 +46,19 @@ def test_tracking_study_and_plot(tmp_path):
     assert res.curve("kidnap").shape == (4,)
     path = plot_tracking([res], str(tmp_path / "t.png"), title="tiny")
     assert (tmp_path / "t.png").stat().st_size > 1000 and path.endswith("t.png")
+
+
+def test_return_ceiling_is_the_first_scan_with_a_return():
+    # A 10 m box with a 12 m LiDAR sees a wall on every scan.
+    first = return_ceiling("paper-10x10", episodes=3, steps=6, kidnap_at=3, lidar=LidarSpec(max_range=200.0))
+    assert set(first) == {"start", "kidnap"}
+    assert np.all(first["start"] == 1) and np.all(first["kidnap"] == 1)
+    # With a 1 mm LiDAR nothing is ever seen: no localizer could be localized.
+    none = return_ceiling("paper-10x10", episodes=2, steps=4, kidnap_at=None, lidar=LidarSpec(max_range=0.001))
+    assert set(none) == {"start"} and np.all(np.isinf(none["start"]))
+    # By hand on the same episodes as tracking_study.
+    first = return_ceiling("paper-50x50", episodes=2, steps=12, kidnap_at=None)
+    for e in range(2):
+        ep = trajectory_episode("paper-50x50", n=12, seed=10_000 + e)
+        hit = np.flatnonzero(np.any(ep.scans >= 0, axis=1))
+        assert first["start"][e] == (hit[0] + 1 if hit.size else np.inf)

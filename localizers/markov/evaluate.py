@@ -7,6 +7,8 @@
 * :func:`tracking_study` — seeded ``random_walk`` episodes with a silent kidnapping in the
   middle; for each phase (before / after the kidnapping) the number of scans until the
   filter is *localized*.
+* :func:`return_ceiling` — what *any* localizer could reach on the same episodes: the
+  fraction whose phase has a scan with at least one return within its first n scans.
 * :func:`plot_tracking` — the curves "fraction of episodes localized vs step" as a PNG.
 
 "Localized" (per phase, steps counted from 1 = the phase's first scan): the argmax cell is
@@ -28,7 +30,7 @@ import numpy as np
 from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
-           "argmax_distance", "nonempty_ms"]
+           "argmax_distance", "nonempty_ms", "return_ceiling"]
 
 
 def nonempty_ms(run: Any, episode: Episode) -> float:
@@ -156,6 +158,27 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
                           ms_per_step=1e3 * total / (episodes * steps),
                           meta={"map": str(map), "episodes": episodes, "steps": steps,
                                 "kidnap_at": kidnap_at, "seed0": seed0})
+
+
+def return_ceiling(map: Any = "paper-50x50", episodes: int = 200, steps: int = 60, kidnap_at: int | None = 30,
+                   seed0: int = 10_000, lidar: Any = None, **env_kwargs: Any) -> dict[str, np.ndarray]:
+    """Upper bound on :func:`tracking_study` for every localizer, from the scans alone.
+
+    Per phase, ``(E,)`` the first scan (1-based) with at least one return (``inf``: none).
+    Until then every scan of the phase reads "nothing within max range", which many poses
+    of an open map satisfy equally, so no localizer that does not guess can be localized
+    earlier: ``mean(first <= n)`` bounds the fraction localized within ``n`` scans.
+    Same episodes (seeds, kidnapping) as :func:`tracking_study` with the same arguments."""
+    firsts: dict[str, list[float]] = {}
+    for e in range(episodes):
+        ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
+        has = np.any(ep.scans >= 0, axis=1)
+        phases = {"start": (0, steps)} if kidnap_at is None else {"start": (0, kidnap_at),
+                                                                 "kidnap": (kidnap_at, steps)}
+        for name, (a, b) in phases.items():
+            hit = np.flatnonzero(has[a:b])
+            firsts.setdefault(name, []).append(float(hit[0] + 1) if hit.size else np.inf)
+    return {name: np.asarray(v) for name, v in firsts.items()}
 
 
 def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
