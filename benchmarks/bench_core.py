@@ -23,16 +23,7 @@ import beliefloc_gym  # noqa: F401
 from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.lidar import GridRaycaster, PymunkRaycaster
 from beliefloc_gym.world import World
-
-
-def _best(fn, repeats: int) -> float:
-    """Best wall time of ``repeats`` calls (the least-disturbed run)."""
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+from _timing import best_time as _best
 
 
 def bench_rays(map_name: str, n_poses: int, repeats: int) -> dict[str, float]:

@@ -25,25 +25,7 @@ import time
 # default; on a 2-core machine each steals the other's core and both get 10-100x slower.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import numpy as np
-
-
-def _median_time(fn, n: int) -> float:
-    ts = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
-
-
-def _best(fn, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+from _timing import best_time as _best, median_time as _median_time
 
 
 def bench_localizer(name: str, kwargs: dict, map_name: str, n_single: int, n_batch: int, batch: int) -> dict:

@@ -18,27 +18,37 @@ import numpy as np
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
-__all__ = ["Localizer", "check_scan", "check_odometry", "normalize_belief"]
+__all__ = ["Localizer", "check_scan", "check_scans", "check_odometry", "normalize_belief"]
 
 
-def check_scan(scan: Any, spec: LidarSpec) -> np.ndarray:
-    """A scan as a float64 ``(bins,)`` array, or a clear error (wrong length, NaN/inf,
-    values that are neither -1 nor a range in [0, max_range] m)."""
+def _check_scan_array(scan: Any, spec: LidarSpec, batch: bool) -> np.ndarray:
+    noun, shape = ("scans", f"(N, {spec.bins})") if batch else ("scan", f"({spec.bins},)")
     try:
         arr = np.asarray(scan, dtype=np.float64)
     except (TypeError, ValueError):
-        raise TypeError(f"scan must be a numeric array of shape ({spec.bins},), got {type(scan).__name__}") from None
-    if arr.shape != (spec.bins,):
-        raise ValueError(f"scan must have shape ({spec.bins},) (LidarSpec.bins), got {arr.shape}")
+        raise TypeError(f"{noun} must be a numeric array of shape {shape}, got {type(scan).__name__}") from None
+    if (arr.ndim != 2 or arr.shape[1] != spec.bins) if batch else arr.shape != (spec.bins,):
+        raise ValueError(f"{noun} must have shape {shape} (LidarSpec.bins), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError("scan contains NaN or inf; use -1 for bins without a return")
-    bad = (arr != -1.0) & ((arr < 0.0) | (arr > spec.max_range * (1 + 1e-6)))
+        raise ValueError(f"{noun} {'contain' if batch else 'contains'} NaN or inf; use -1 for bins without a return")
+    bad = spec.invalid_values(arr)
     if np.any(bad):
         raise ValueError(
             f"scan values must be -1 (no return) or ranges in [0, {spec.max_range}] m; "
             f"found {arr[bad][:3].tolist()}"
         )
     return arr
+
+
+def check_scan(scan: Any, spec: LidarSpec) -> np.ndarray:
+    """A scan as a float64 ``(bins,)`` array, or a clear error (wrong length, NaN/inf,
+    values that are neither -1 nor a range in [0, max_range] m)."""
+    return _check_scan_array(scan, spec, batch=False)
+
+
+def check_scans(scans: Any, spec: LidarSpec) -> np.ndarray:
+    """A batch of scans as a float64 ``(N, bins)`` array, with :func:`check_scan`'s checks."""
+    return _check_scan_array(scans, spec, batch=True)
 
 
 def check_odometry(odometry: Any) -> np.ndarray | None:

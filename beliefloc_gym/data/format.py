@@ -1,6 +1,6 @@
 """The on-disk dataset format: ``.npz`` shards of (scan, pose, cell) samples and their maps.
 
-A **shard** is one ``.npz`` file (written atomically: temp file + ``os.replace``) holding
+A **shard** is one ``.npz`` file (written atomically, :mod:`beliefloc_gym.atomic`) holding
 
 | key         | shape / dtype        | meaning                                                   |
 |-------------|----------------------|-----------------------------------------------------------|
@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from ..atomic import atomic_write, atomic_write_text  # atomic_write_text: re-exported
 from ..lidar import LidarSpec
 from ..maps import OccupancyMap
 
@@ -48,38 +47,6 @@ _KEYS = ("scans", "poses", "cells", "map_index", "grids", "origins", "cell_size"
 
 
 # ---------------------------------------------------------------------------- writing
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temp file in the same folder + os.replace)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, _MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        _unlink(tmp)
-        raise
-
-
-def _umask() -> int:
-    old = os.umask(0)
-    os.umask(old)
-    return old
-
-
-_MODE = 0o666 & ~_umask()  # what open() would give a new file (mkstemp gives 0600)
-
-
-def _unlink(p: str | Path) -> None:
-    try:
-        os.unlink(p)
-    except FileNotFoundError:
-        pass
-
-
 def save_shard(path: str | Path, *, scans: np.ndarray, poses: np.ndarray, cells: np.ndarray,
                grids: np.ndarray, map_index: np.ndarray | None = None,
                origins: np.ndarray | None = None, cell_size: float, spec: LidarSpec,
@@ -107,18 +74,7 @@ def save_shard(path: str | Path, *, scans: np.ndarray, poses: np.ndarray, cells:
         "meta": np.asarray(json.dumps(m, sort_keys=True)),
     }
     validate_arrays(arrays, spec, where=str(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            (np.savez_compressed if compress else np.savez)(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, _MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        _unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: (np.savez_compressed if compress else np.savez)(f, **arrays))
 
 
 def write_manifest(folder: str | Path, shards: Sequence[str], counts: Sequence[int],
@@ -169,7 +125,7 @@ def validate_arrays(a: dict[str, np.ndarray], spec: LidarSpec | None = None, *,
     if not np.all(np.isfinite(scans)):
         k = int(np.flatnonzero(~np.isfinite(scans).all(axis=1))[0])
         raise bad(f"scans contain NaN or inf (first in sample {k}); use -1 for no return")
-    off = (scans != -1.0) & ((scans < 0.0) | (scans > file_spec.max_range * (1 + 1e-6)))
+    off = file_spec.invalid_values(scans)
     if np.any(off):
         raise bad(f"scan values must be -1 or ranges in [0, {file_spec.max_range}] m; "
                   f"found {scans[off][:3].tolist()}")

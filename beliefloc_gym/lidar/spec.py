@@ -107,6 +107,13 @@ class LidarSpec:
         k = np.floor((np.asarray(angles, dtype=np.float64) + math.pi) / self.bin_width)
         return np.mod(k, self.bins).astype(np.int64)
 
+    def invalid_values(self, scans: np.ndarray) -> np.ndarray:
+        """Boolean mask of scan values that are neither ``NO_RETURN`` nor a range in
+        ``[0, max_range]`` m (relative slack 1e-6 for float32 rounding); NaN is not flagged
+        here (check finiteness first). The one definition every scan validator uses."""
+        a = np.asarray(scans)
+        return (a != NO_RETURN) & ((a < 0.0) | (a > self.max_range * (1 + 1e-6)))
+
     # ------------------------------------------------------------------ (de)serialization
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

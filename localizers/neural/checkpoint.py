@@ -17,12 +17,13 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import tempfile
 from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
 import torch
+
+from beliefloc_gym.atomic import atomic_write
 
 from .models import build_model
 
@@ -90,20 +91,7 @@ def save_checkpoint(path: str | os.PathLike, model: torch.nn.Module, config: Map
     obj: dict[str, Any] = {"format": FORMAT, "version": VERSION, "config": cfg, "state_dict": sd}
     if train_state is not None:
         obj["train_state"] = dict(train_state)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def load_checkpoint(checkpoint: str | os.PathLike) -> dict[str, Any]:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from beliefloc_gym.atomic import atomic_write_json, atomic_write_text
+
 __all__ = ["evaluate_heldout", "main"]
 
 
@@ -115,10 +117,8 @@ def main(argv: list[str] | None = None) -> int:
                            for k, v in res.items())
         print(text)
         if a.out:
-            out = Path(a.out)
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "paper.json").write_text(json.dumps(res, indent=1) + "\n")
-            (out / "paper.md").write_text(text + "\n")
+            atomic_write_json(Path(a.out) / "paper.json", res, indent=1)
+            atomic_write_text(Path(a.out) / "paper.md", text + "\n")
         return 0
     if not a.localizer:
         p.error("give -l/--localizer (repeatable) or --paper")
@@ -128,10 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(res["meta"]))
     print(markdown(res))
     if a.out:
-        out = Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(res, indent=1) + "\n")
-        (out / "results.md").write_text(markdown(res) + "\n")
+        atomic_write_json(Path(a.out) / "results.json", res, indent=1)
+        atomic_write_text(Path(a.out) / "results.md", markdown(res) + "\n")
     return 0
 
 

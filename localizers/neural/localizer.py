@@ -30,7 +30,7 @@ import torch
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
-from ..base import Localizer
+from ..base import Localizer, check_scans
 from .checkpoint import load_checkpoint, load_model
 from .features import normalize_scans, polar_map_features, scan_sector_features
 
@@ -62,22 +62,6 @@ def torch_threads(n: int | None) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(old)
-
-
-def _check_scans(scans: Any, spec: LidarSpec) -> np.ndarray:
-    try:
-        arr = np.asarray(scans, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"scans must be a numeric (N, {spec.bins}) array, got {type(scans).__name__}") from None
-    if arr.ndim != 2 or arr.shape[1] != spec.bins:
-        raise ValueError(f"scans must have shape (N, {spec.bins}) (LidarSpec.bins), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError("scans contain NaN or inf; use -1 for bins without a return")
-    bad = (arr != -1.0) & ((arr < 0.0) | (arr > spec.max_range * (1 + 1e-6)))
-    if np.any(bad):
-        raise ValueError(f"scan values must be -1 (no return) or ranges in [0, {spec.max_range}] m; "
-                         f"found {arr[bad][:3].tolist()}")
-    return arr
 
 
 class NeuralLocalizer(Localizer):
@@ -217,7 +201,7 @@ class NeuralLocalizer(Localizer):
         """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)`` float64 (batched)."""
         if self.map is None or self.spec is None:
             raise RuntimeError("NeuralLocalizer.update_batch called before reset(occupancy_map, lidar_spec)")
-        arr = _check_scans(scans, self.spec)
+        arr = check_scans(scans, self.spec)
         with torch_threads(self.batch_threads):
             lp = self.log_belief_batch(arr)
         b = np.exp(lp.astype(np.float64))
