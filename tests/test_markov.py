@@ -14,7 +14,7 @@ from beliefloc_gym.lidar import GridRaycaster
 from beliefloc_gym.lidar.grid_cast import cast_ray
 from localizers.markov import MarkovLocalizer
 from localizers.markov.motion import MotionModel, rotate_headings, translate_layers
-from localizers.markov.paper import compass_ranges, paper_sections
+from localizers.markov.paper import PaperModel, compass_ranges, paper_sections
 
 # A small map with walls inside: 6 rows (y) x 7 cols (x), 1 m cells.
 GRID = np.array([
@@ -111,6 +111,19 @@ def test_paper_mode_matches_brute_force(original, sigma, bw):
         free = SMALL.free_mask
         np.testing.assert_allclose(np.log(loc.belief_full[:, free]), np.log(ref[:, free]), atol=1e-9, rtol=0)
         np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("original", [False, True])
+@pytest.mark.parametrize("name", ["paper-10x10", "paper-50x50"])
+def test_paper_kernel_matches_numpy(name, original):
+    """The compiled paper-mode likelihood equals the numpy formulation (same bins, same sums)."""
+    m = builtin_map(name)
+    model = PaperModel(m, LidarSpec(), original_binning=original)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        scan = _scan(m, LidarSpec(), _free_pose(m, rng))
+        scan[rng.random(scan.size) < 0.2] = -1.0
+        np.testing.assert_allclose(model.loglik(scan), model.loglik_numpy(scan), rtol=0, atol=1e-9)
 
 
 def test_paper_defaults_follow_the_report():

@@ -40,12 +40,16 @@ What the report does, and how it maps onto this package:
 The vectorization: within a section every beam meets the same ``rhat``, and there are
 only a handful of distinct ``rhat`` values on a map, so the section sums are computed
 once per distinct value (``(8 sections, U values)``) and gathered for every state.
+:func:`paper_loglik_kernel` does both in one compiled pass (the per-call cost of a dozen
+numpy operations dominated on these small tables); :meth:`PaperModel.loglik_numpy` is the
+same computation in numpy, kept as the readable version and checked against it.
 """
 
 from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 
 from beliefloc_gym.lidar import LidarSpec
@@ -84,6 +88,29 @@ def compass_ranges(occupancy_map: OccupancyMap, max_range: float) -> np.ndarray:
         if dr != 0 and dc != 0:
             dist = math.sqrt(2.0) * dist
         out[k, rows, cols] = np.where(dist > max_range, -1.0, dist)
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def paper_loglik_kernel(z, sec_of, values, div, log_p, value_idx, direction, out):
+    """out[k, f] = sum_j T[j, value_idx[direction[k, j], f]] (direction = (k + j) mod 8) with
+    T[j, u] = sum_{b in section j} log_p[floor(|z_b - values[u]| / div)];
+    ``sec_of[b]`` is the section of bin b (-1: in none)."""
+    U = values.size
+    T = np.zeros((8, U))
+    for b in range(z.size):
+        j = sec_of[b]
+        if j < 0:
+            continue
+        for u in range(U):
+            T[j, u] += log_p[int(math.floor(abs(z[b] - values[u]) / div))]
+    F = value_idx.shape[1]
+    for k in range(direction.shape[0]):
+        for f in range(F):
+            acc = 0.0
+            for j in range(8):
+                acc += T[j, value_idx[direction[k, j], f]]
+            out[k, f] = acc
     return out
 
 
@@ -150,6 +177,11 @@ class PaperModel:
         # Equal sections (any bin count divisible by 8): one fancy-index sum for all of them.
         self._sec_idx = np.stack(self.sections) if len(sizes) == 1 else None
         self._gather: np.ndarray | None = None
+        self._sec_of = np.full(spec.bins, -1, dtype=np.int64)
+        for j, sec in enumerate(self.sections):
+            self._sec_of[sec] = j
+        self._div = 1.0 if self.original_binning else self.bin_width
+        self._value_idx = np.ascontiguousarray(self.value_idx, dtype=np.int64)
 
     def _gather_index(self) -> np.ndarray:
         """(K, 8, F) flat indices into the (8, U) section table: state (k, cell) takes
@@ -168,6 +200,13 @@ class PaperModel:
 
     def loglik(self, scan: np.ndarray) -> np.ndarray:
         """``(8, F)`` log-likelihood of heading states × free cells (row-major order)."""
+        z = np.ascontiguousarray(scan, dtype=np.float64)
+        out = np.empty((self.K, self._value_idx.shape[1]))
+        return paper_loglik_kernel(z, self._sec_of, self.values, self._div, self.log_p, self._value_idx,
+                                   np.ascontiguousarray(self._dir, dtype=np.int64), out)
+
+    def loglik_numpy(self, scan: np.ndarray) -> np.ndarray:
+        """:meth:`loglik` in numpy (the reference for the compiled kernel)."""
         z = np.asarray(scan, dtype=np.float64)
         # T[j, u]: sum over the beams of section j of log p(z_b | rhat = values[u]).
         per_beam = self.log_p[self.keys(z[:, None] - self.values[None, :])]       # (bins, U)
