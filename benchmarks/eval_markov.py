@@ -136,7 +136,10 @@ TRACKING = {
 }
 
 
-def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
+def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None) -> None:
+    """Tracking tables and curves; saved after every map (``tracking.json``/``.md`` in
+    ``out``), so an interrupted run keeps what it finished. ``only``: localizer labels
+    to run (default: all; the bound for any localizer is always computed)."""
     md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
           "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
           "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
@@ -150,6 +153,8 @@ def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72)),
                         ("paper", lambda: MarkovLocalizer("paper"))]
         for label, make in configs:
+            if only and label not in only:
+                continue
             eps_ = episodes if label != "paper" else max(1, episodes // 4)
             res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
                                  lidar=spec, progress=False)
@@ -174,9 +179,9 @@ def run_tracking(out: Path, episodes: int, maps: list[str]) -> None:
         print(md[-2], md[-1], sep="\n", flush=True)
         out.mkdir(parents=True, exist_ok=True)
         slug = name.replace(", ", "_").replace(" ", "")
-        plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name)
-    text = "\n".join(md) + "\n"
-    _save(out, "tracking", data, text)
+        if results:
+            plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name)
+        _save(out, "tracking", data, "\n".join(md) + "\n")
 
 
 def replot(out: Path) -> None:
@@ -210,6 +215,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--n-fine", type=int, default=200, help="poses for the finer dense check (0: skip)")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--maps", nargs="*", default=None)
+    ap.add_argument("--only", nargs="*", default=None, help="tracking: localizer labels to run")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.what == "replot":
@@ -219,7 +225,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.what in ("dense", "all"):
         run_dense(out, args.n, args.n_fine)
     if args.what in ("tracking", "all"):
-        run_tracking(out, args.episodes, args.maps or list(TRACKING))
+        run_tracking(out, args.episodes, args.maps or list(TRACKING), args.only)
 
 
 if __name__ == "__main__":
