@@ -180,7 +180,7 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
         out.mkdir(parents=True, exist_ok=True)
         slug = name.replace(", ", "_").replace(" ", "")
         if results:
-            plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name)
+            plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name, bound=first)
         _save(out, "tracking", data, "\n".join(md) + "\n")
 
 
@@ -190,9 +190,11 @@ def replot(out: Path) -> None:
 
     data = json.loads((out / "tracking.json").read_text())
     by_map: dict[str, list[TrackingResult]] = {}
+    bounds: dict[str, dict[str, np.ndarray]] = {}
     for key, val in data.items():
         name, label = key.split("/", 1)
         if label == "ceiling":
+            bounds[name] = {ph: np.asarray(v, dtype=float) for ph, v in val.items()}
             continue
         _, _, steps, kidnap = TRACKING[name]
         far = np.array(val["far"])
@@ -204,7 +206,7 @@ def replot(out: Path) -> None:
         by_map.setdefault(name, []).append(TrackingResult(label, far, phases, st, val["summary"]["ms_per_step"]))
     for name, results in by_map.items():
         slug = name.replace(", ", "_").replace(" ", "")
-        plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name)
+        plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name, bound=bounds.get(name))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -46,6 +46,9 @@ def test_tracking_study_and_plot(tmp_path):
     assert res.curve("kidnap").shape == (4,)
     path = plot_tracking([res], str(tmp_path / "t.png"), title="tiny")
     assert (tmp_path / "t.png").stat().st_size > 1000 and path.endswith("t.png")
+    bound = return_ceiling("paper-10x10", episodes=2, steps=8, kidnap_at=4)
+    plot_tracking([res], str(tmp_path / "b.png"), bound=bound)
+    assert (tmp_path / "b.png").stat().st_size > 1000
 
 
 def test_return_ceiling_is_the_first_scan_with_a_return():

@@ -181,10 +181,13 @@ def return_ceiling(map: Any = "paper-50x50", episodes: int = 200, steps: int = 6
     return {name: np.asarray(v) for name, v in firsts.items()}
 
 
-def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
+def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "",
+                  bound: Mapping[str, np.ndarray] | None = None) -> str:
     """Fraction of episodes localized vs scans, per phase (solid: localized, i.e.
     converged, within that many scans; dashed: argmax exactly the true cell at that scan),
-    one colour per result; saved as a PNG at ``path``."""
+    one colour per result; ``bound`` (phase -> first scan with a return, from
+    :func:`return_ceiling`) adds the bound for any localizer (black, dotted); saved as a
+    PNG at ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -200,6 +203,11 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
             ax.plot(x, conv, color=c, label=f"{res.label}")
             a, b = res.phases[phase]
             ax.plot(x, np.mean(res.far[:, a:b] == 0, axis=0), color=c, ls="--", lw=0.9)
+        if bound is not None and phase in bound:
+            first = np.asarray(bound[phase])
+            n = np.arange(1, res.phases[phase][1] - res.phases[phase][0] + 1)
+            ax.plot(n, [np.mean(first <= k) for k in n], color="k", ls=":", lw=1.2,
+                    label="bound for any localizer (a return seen)")
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
         ax.set_ylabel("fraction of episodes localized")
         ax.set_ylim(0, 1.02)
