@@ -160,7 +160,7 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
                                 "kidnap_at": kidnap_at, "seed0": seed0})
 
 
-def return_ceiling(map: Any = "paper-50x50", episodes: int = 200, steps: int = 60, kidnap_at: int | None = 30,
+def return_ceiling(map: Any = "paper-10x10", episodes: int = 200, steps: int = 80, kidnap_at: int | None = 40,
                    seed0: int = 10_000, lidar: Any = None, **env_kwargs: Any) -> dict[str, np.ndarray]:
     """Upper bound on :func:`tracking_study` for every localizer, from the scans alone.
 
