@@ -113,6 +113,15 @@ def test_paper_mode_matches_brute_force(original, sigma, bw):
         np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
 
 
+def numpy_paper_loglik(model: PaperModel, scan: np.ndarray) -> np.ndarray:
+    """Paper mode's two steps in numpy: T[j, u] = sum over section j's beams of
+    log p(z_b | rhat = values[u]); ll[k, f] = sum_j T[j, value of rhat(f, (k + j) mod 8)]."""
+    per_beam = model.log_p[model.keys(np.asarray(scan, dtype=np.float64)[:, None] - model.values[None, :])]
+    T = np.stack([per_beam[sec].sum(axis=0) for sec in model.sections])        # (8, U)
+    j = np.arange(8)[None, :, None]
+    return T[j, model.value_idx[model._dir]].sum(axis=1)                         # (K, F)
+
+
 @pytest.mark.parametrize("original", [False, True])
 @pytest.mark.parametrize("name", ["paper-10x10", "paper-50x50"])
 def test_paper_kernel_matches_numpy(name, original):
@@ -123,7 +132,7 @@ def test_paper_kernel_matches_numpy(name, original):
     for _ in range(4):
         scan = _scan(m, LidarSpec(), _free_pose(m, rng))
         scan[rng.random(scan.size) < 0.2] = -1.0
-        np.testing.assert_allclose(model.loglik(scan), model.loglik_numpy(scan), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(model.loglik(scan), numpy_paper_loglik(model, scan), rtol=0, atol=1e-9)
 
 
 def test_paper_defaults_follow_the_report():

@@ -157,9 +157,7 @@ class MarkovLocalizer(Localizer):
     def loglik(self, scan: np.ndarray) -> np.ndarray:
         """``(K, P)`` log-likelihood of ``scan`` for every heading × valid lattice point."""
         assert self.model is not None
-        if self.mode == "beam":
-            return self.model.loglik(scan)
-        return self.model.loglik(scan)  # paper: lattice points are the free cells, row-major
+        return self.model.loglik(scan)  # paper: the lattice points are the free cells, row-major
 
     def _predict(self, bel: np.ndarray, odometry: np.ndarray) -> np.ndarray:
         """Motion update of the compact ``(K, P)`` belief, then the uniform floor."""

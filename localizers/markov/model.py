@@ -41,9 +41,8 @@ def normal_interval(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     flip = hi < 0
     a = np.where(flip, -hi, lo)
     b = np.where(flip, -lo, hi)
-    upper = np.frompyfunc(lambda v: 0.5 * math.erfc(float(v) / math.sqrt(2.0)), 1, 1)
-    qa = np.asarray(upper(a), dtype=np.float64)   # P(X > a)
-    qb = np.asarray(upper(b), dtype=np.float64)
+    qa = normal_cdf(-a)                           # P(X > a)
+    qb = normal_cdf(-b)
     # With a >= 0 both tails are small and exact; straddling 0 the result is O(1) anyway.
     return qa - qb
 

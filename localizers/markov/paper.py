@@ -41,8 +41,8 @@ The vectorization: within a section every beam meets the same ``rhat``, and ther
 only a handful of distinct ``rhat`` values on a map, so the section sums are computed
 once per distinct value (``(8 sections, U values)``) and gathered for every state.
 :func:`paper_loglik_kernel` does both in one compiled pass (the per-call cost of a dozen
-numpy operations dominated on these small tables); :meth:`PaperModel.loglik_numpy` is the
-same computation in numpy, kept as the readable version and checked against it.
+numpy operations dominated on these small tables); the tests check it against a loop over
+states and beams and against the same two steps written in numpy.
 """
 
 from __future__ import annotations
@@ -161,58 +161,30 @@ class PaperModel:
         self.free = occupancy_map.free_mask
         vals = self.rhat[:, self.free]                                   # (8, F)
         self.values, inv = np.unique(vals, return_inverse=True)         # distinct rhat (m)
-        self.value_idx = inv.reshape(vals.shape)                         # (8, F)
+        self.value_idx = np.ascontiguousarray(inv.reshape(vals.shape), dtype=np.int64)   # (8, F)
+        # Bin keys are floor(|d| / div): the appendix's floor(d / bw), or the code's floor(d) slip.
+        self._div = 1.0 if self.original_binning else self.bin_width
         # log p as a function of the integer bin key; |z - rhat| <= max_range + 1.
         top = spec.max_range + 1.0 + 1.0
-        n_keys = int(math.floor(top if self.original_binning else top / self.bin_width)) + 2
-        keys = np.arange(n_keys, dtype=np.float64)
-        centre = keys if self.original_binning else keys * self.bin_width
+        n_keys = int(math.floor(top / self._div)) + 2
+        centre = np.arange(n_keys, dtype=np.float64) * self._div
         bw, sg = self.bin_width, self.sigma
         p = normal_interval((centre - bw / 2) / sg, (centre + bw / 2) / sg)
         # Only a sigma far below the paper's underflows; floor it so no state is ruled out.
         self.log_p = np.log(np.maximum(p, 1e-300))
         # Section j meets direction (k + j) mod 8 in heading state k.
-        self._dir = (np.arange(self.K)[:, None] + np.arange(8)[None, :]) % 8   # (K, j)
-        sizes = {sec.size for sec in self.sections}
-        # Equal sections (any bin count divisible by 8): one fancy-index sum for all of them.
-        self._sec_idx = np.stack(self.sections) if len(sizes) == 1 else None
-        self._gather: np.ndarray | None = None
-        self._sec_of = np.full(spec.bins, -1, dtype=np.int64)
+        self._dir = (np.arange(self.K)[:, None] + np.arange(8)[None, :]) % 8   # (K, j) int64
+        self._sec_of = np.full(spec.bins, -1, dtype=np.int64)                   # section of each bin
         for j, sec in enumerate(self.sections):
             self._sec_of[sec] = j
-        self._div = 1.0 if self.original_binning else self.bin_width
-        self._value_idx = np.ascontiguousarray(self.value_idx, dtype=np.int64)
-
-    def _gather_index(self) -> np.ndarray:
-        """(K, 8, F) flat indices into the (8, U) section table: state (k, cell) takes
-        entry (j, value of rhat(cell, (k + j) mod 8)) for every section j."""
-        if self._gather is None:
-            U = self.values.size
-            j = np.arange(8)[None, :, None]
-            self._gather = j * U + self.value_idx[self._dir][:, :, :]            # (K, 8, F)
-        return self._gather
 
     def keys(self, diff: np.ndarray) -> np.ndarray:
         """Integer bin key of absolute differences (m)."""
-        d = np.abs(diff)
-        k = np.floor(d) if self.original_binning else np.floor(d / self.bin_width)
-        return k.astype(np.int64)
+        return np.floor(np.abs(diff) / self._div).astype(np.int64)
 
     def loglik(self, scan: np.ndarray) -> np.ndarray:
         """``(8, F)`` log-likelihood of heading states × free cells (row-major order)."""
         z = np.ascontiguousarray(scan, dtype=np.float64)
-        out = np.empty((self.K, self._value_idx.shape[1]))
-        return paper_loglik_kernel(z, self._sec_of, self.values, self._div, self.log_p, self._value_idx,
-                                   np.ascontiguousarray(self._dir, dtype=np.int64), out)
-
-    def loglik_numpy(self, scan: np.ndarray) -> np.ndarray:
-        """:meth:`loglik` in numpy (the reference for the compiled kernel)."""
-        z = np.asarray(scan, dtype=np.float64)
-        # T[j, u]: sum over the beams of section j of log p(z_b | rhat = values[u]).
-        per_beam = self.log_p[self.keys(z[:, None] - self.values[None, :])]       # (bins, U)
-        if self._sec_idx is not None:
-            T = per_beam[self._sec_idx].sum(axis=1)                               # (8, U)
-        else:
-            T = np.stack([per_beam[sec].sum(axis=0) for sec in self.sections])
-        # ll[k, f] = sum_j T[j, value(rhat(f, (k + j) mod 8))]: one gather for all states.
-        return T.ravel()[self._gather_index()].sum(axis=1)
+        out = np.empty((self.K, self.value_idx.shape[1]))
+        return paper_loglik_kernel(z, self._sec_of, self.values, self._div, self.log_p, self.value_idx,
+                                   self._dir, out)
