@@ -27,7 +27,8 @@ from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym.atomic import atomic_write_text
-from localizers.markov.evaluate import oneshot_study, plot_tracking, return_ceiling, tracking_study
+from localizers.markov.evaluate import (TrackingResult, oneshot_study, plot_tracking, tracking_phases,
+                                        tracking_study)
 
 SEED = 2024
 COLUMNS = ("mean_cell_error", "median_cell_error", "top1", "top5", "mean_log_likelihood", "ms_per_update",
@@ -80,11 +81,11 @@ def _table(rows: dict[str, dict[str, float]], title: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def _save(out: Path, name: str, data: dict, md: str) -> None:
-    out.mkdir(parents=True, exist_ok=True)
+def _save(out: Path, name: str, data: dict, md: str, echo: bool = True) -> None:
     atomic_write_text(out / f"{name}.json", json.dumps(data, indent=1, default=float))
     atomic_write_text(out / f"{name}.md", md)
-    print(md, flush=True)
+    if echo:
+        print(md, flush=True)
 
 
 def run_oneshot(out: Path, n: int, maps: list[str]) -> None:
@@ -139,7 +140,8 @@ TRACKING = {
 def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None) -> None:
     """Tracking tables and curves; saved after every map (``tracking.json``/``.md`` in
     ``out``), so an interrupted run keeps what it finished. ``only``: localizer labels
-    to run (default: all; the bound for any localizer is always computed)."""
+    to run (default: all). The bound for any localizer comes from the first localizer's
+    episodes (the default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
     md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
           "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
           "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
@@ -158,7 +160,6 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
             eps_ = episodes if label != "paper" else max(1, episodes // 4)
             res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
                                  lidar=spec, progress=False)
-            res.meta["map_label"] = name
             results.append(res)
             summ = res.summary()
             data[f"{name}/{label}"] = {"summary": summ, "far": res.far.tolist()}
@@ -169,44 +170,39 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
                           f"{summ[f'{phase}_strict_within_20']:.3f} | {summ[f'{phase}_argmax_accuracy_last5']:.3f} | "
                           f"{res.ms_per_step:.1f} |")
             print(md[-2] if len(res.phases) > 1 else "", md[-1], flush=True)
+        if not results:
+            continue
         # Bound for any localizer: a phase cannot be localized before its first return.
-        first = return_ceiling(src, episodes=episodes, steps=steps, kidnap_at=kidnap, lidar=spec)
+        first = results[0].first_return
         data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in first.items()}
         for phase, f in first.items():
-            md.append(f"| {name} | *bound for any localizer: a return seen by scan n* | {episodes} | {phase} | "
+            md.append(f"| {name} | *bound for any localizer: a return seen by scan n* | {f.size} | {phase} | "
                       f"{np.median(f):.0f} | {np.mean(f <= 5):.3f} | {np.mean(f <= 10):.3f} | {np.mean(f <= 20):.3f} "
                       f"| | | | |")
         print(md[-2], md[-1], sep="\n", flush=True)
-        out.mkdir(parents=True, exist_ok=True)
-        slug = name.replace(", ", "_").replace(" ", "")
-        if results:
-            plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name, bound=first)
-        _save(out, "tracking", data, "\n".join(md) + "\n")
+        plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
+        _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
+
+
+def _slug(name: str) -> str:
+    return name.replace(", ", "_").replace(" ", "")
 
 
 def replot(out: Path) -> None:
     """Redraw the tracking figures from ``tracking.json`` (no re-running)."""
-    from localizers.markov.evaluate import TrackingResult, localization_steps
-
     data = json.loads((out / "tracking.json").read_text())
     by_map: dict[str, list[TrackingResult]] = {}
-    bounds: dict[str, dict[str, np.ndarray]] = {}
     for key, val in data.items():
         name, label = key.split("/", 1)
         if label == "ceiling":
-            bounds[name] = {ph: np.asarray(v, dtype=float) for ph, v in val.items()}
             continue
         _, _, steps, kidnap = TRACKING[name]
-        far = np.array(val["far"])
-        phases = {"start": (0, kidnap), "kidnap": (kidnap, steps)}
-        st = {}
-        for ph, (a, b) in phases.items():
-            pairs = np.array([localization_steps(f, a, b) for f in far])
-            st[ph] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
-        by_map.setdefault(name, []).append(TrackingResult(label, far, phases, st, val["summary"]["ms_per_step"]))
+        bound = data.get(f"{name}/ceiling")
+        by_map.setdefault(name, []).append(TrackingResult.from_far(
+            label, np.array(val["far"]), tracking_phases(steps, kidnap), val["summary"]["ms_per_step"],
+            first_return=None if bound is None else {ph: np.asarray(v, dtype=float) for ph, v in bound.items()}))
     for name, results in by_map.items():
-        slug = name.replace(", ", "_").replace(" ", "")
-        plot_tracking(results, str(out / f"tracking_{slug}.png"), title=name, bound=bounds.get(name))
+        plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,8 +7,8 @@ import localizers
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym import LidarSpec
 from beliefloc_gym.evaluation import trajectory_episode
-from localizers.markov.evaluate import (argmax_distance, localization_steps, oneshot_study, plot_tracking,
-                                        return_ceiling, tracking_study)
+from localizers.markov.evaluate import (TrackingResult, argmax_distance, first_returns, localization_steps,
+                                        oneshot_study, plot_tracking, tracking_phases, tracking_study)
 
 
 def test_localization_steps_definitions():
@@ -46,22 +46,34 @@ def test_tracking_study_and_plot(tmp_path):
     assert res.curve("kidnap").shape == (4,)
     path = plot_tracking([res], str(tmp_path / "t.png"), title="tiny")
     assert (tmp_path / "t.png").stat().st_size > 1000 and path.endswith("t.png")
-    bound = return_ceiling("paper-10x10", episodes=2, steps=8, kidnap_at=4)
-    plot_tracking([res], str(tmp_path / "b.png"), bound=bound)
-    assert (tmp_path / "b.png").stat().st_size > 1000
+    assert set(res.first_return) == {"start", "kidnap"} and res.first_return["start"].shape == (2,)
+    again = TrackingResult.from_far("tiny", res.far, res.phases, res.ms_per_step)
+    for ph in res.phases:
+        np.testing.assert_array_equal(again.steps[ph]["converged"], res.steps[ph]["converged"])
 
 
-def test_return_ceiling_is_the_first_scan_with_a_return():
-    # A 10 m box with a 12 m LiDAR sees a wall on every scan.
-    first = return_ceiling("paper-10x10", episodes=3, steps=6, kidnap_at=3, lidar=LidarSpec(max_range=200.0))
-    assert set(first) == {"start", "kidnap"}
-    assert np.all(first["start"] == 1) and np.all(first["kidnap"] == 1)
-    # With a 1 mm LiDAR nothing is ever seen: no localizer could be localized.
-    none = return_ceiling("paper-10x10", episodes=2, steps=4, kidnap_at=None, lidar=LidarSpec(max_range=0.001))
-    assert set(none) == {"start"} and np.all(np.isinf(none["start"]))
-    # By hand on the same episodes as tracking_study.
-    first = return_ceiling("paper-50x50", episodes=2, steps=12, kidnap_at=None)
+def test_first_returns_is_the_first_scan_with_a_return():
+    phases = tracking_phases(6, 3)
+    assert phases == {"start": (0, 3), "kidnap": (3, 6)} and tracking_phases(4, None) == {"start": (0, 4)}
+    scans = -np.ones((6, 8))
+    scans[1, 2] = 1.0                                          # start phase: first return at scan 2
+    assert first_returns(scans, phases) == {"start": 2.0, "kidnap": np.inf}
+    scans[5, 0] = 0.5
+    assert first_returns(scans, phases)["kidnap"] == 3.0
+
+
+def test_tracking_bound_matches_the_episodes():
+    # A 200 m LiDAR in a 120 m box sees a wall on every scan; a 1 mm one never sees anything.
+    far = tracking_study(lambda: MarkovLocalizer("paper"), episodes=2, steps=4, kidnap_at=2,
+                         lidar=LidarSpec(max_range=200.0), progress=False)
+    assert all(np.all(v == 1) for v in far.first_return.values())
+    blind = tracking_study(lambda: localizers.make("uniform"), episodes=2, steps=4, kidnap_at=None,
+                           lidar=LidarSpec(max_range=0.001), progress=False)
+    assert np.all(np.isinf(blind.first_return["start"]))
+    # By hand, on the same episodes as tracking_study.
+    res = tracking_study(lambda: localizers.make("uniform"), "paper-50x50", episodes=2, steps=12,
+                         kidnap_at=None, progress=False)
     for e in range(2):
         ep = trajectory_episode("paper-50x50", n=12, seed=10_000 + e)
         hit = np.flatnonzero(np.any(ep.scans >= 0, axis=1))
-        assert first["start"][e] == (hit[0] + 1 if hit.size else np.inf)
+        assert res.first_return["start"][e] == (hit[0] + 1 if hit.size else np.inf)

@@ -7,8 +7,8 @@
 * :func:`tracking_study` — seeded ``random_walk`` episodes with a silent kidnapping in the
   middle; for each phase (before / after the kidnapping) the number of scans until the
   filter is *localized*.
-* :func:`return_ceiling` — what *any* localizer could reach on the same episodes: the
-  fraction whose phase has a scan with at least one return within its first n scans.
+  It also records, per phase, the first scan with a return (``first_return``): what *any*
+  localizer could reach on the same episodes, since none can be localized before it.
 * :func:`plot_tracking` — the curves "fraction of episodes localized vs step" as a PNG.
 
 "Localized" (per phase, steps counted from 1 = the phase's first scan): the argmax cell is
@@ -30,7 +30,7 @@ import numpy as np
 from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
-           "argmax_distance", "nonempty_ms", "return_ceiling"]
+           "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns"]
 
 
 def nonempty_ms(run: Any, episode: Episode) -> float:
@@ -95,7 +95,9 @@ class TrackingResult:
     """Per-episode results of :func:`tracking_study`.
 
     ``far``: (E, T) Chebyshev distance (cells) argmax -> true cell; ``steps``: per phase
-    name, (E,) scans until localized (``inf`` = never) for ``"converged"`` and ``"strict"``.
+    name, (E,) scans until localized (``inf`` = never) for ``"converged"`` and ``"strict"``;
+    ``first_return``: per phase, (E,) the first scan with a return (:func:`first_returns`),
+    the bound for any localizer on these episodes.
     """
 
     label: str
@@ -104,6 +106,17 @@ class TrackingResult:
     steps: dict[str, dict[str, np.ndarray]]
     ms_per_step: float
     meta: dict[str, Any] = field(default_factory=dict)
+    first_return: dict[str, np.ndarray] | None = None
+
+    @classmethod
+    def from_far(cls, label: str, far: np.ndarray, phases: dict[str, tuple[int, int]], ms_per_step: float,
+                 **kwargs: Any) -> "TrackingResult":
+        """Derive the per-phase localization steps from ``far``."""
+        steps: dict[str, dict[str, np.ndarray]] = {}
+        for name, (a, b) in phases.items():
+            pairs = np.array([localization_steps(f, a, b) for f in far]).reshape(-1, 2)
+            steps[name] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
+        return cls(label=label, far=np.asarray(far), phases=phases, steps=steps, ms_per_step=ms_per_step, **kwargs)
 
     def fraction_within(self, phase: str, n: int, kind: str = "converged") -> float:
         return float(np.mean(self.steps[phase][kind] <= n))
@@ -127,6 +140,23 @@ class TrackingResult:
         return out
 
 
+def tracking_phases(steps: int, kidnap_at: int | None) -> dict[str, tuple[int, int]]:
+    """The phases of a tracking episode: ``start`` up to the kidnapping, then ``kidnap``."""
+    return {"start": (0, steps)} if kidnap_at is None else {"start": (0, kidnap_at), "kidnap": (kidnap_at, steps)}
+
+
+def first_returns(scans: np.ndarray, phases: Mapping[str, tuple[int, int]]) -> dict[str, float]:
+    """Per phase, the first scan (1-based) with at least one return (``inf``: none). Until
+    then every scan of the phase reads "nothing within max range", which many poses of an
+    open map satisfy equally, so no localizer that does not guess is localized earlier."""
+    has = np.any(np.asarray(scans) >= 0, axis=1)
+    out = {}
+    for name, (a, b) in phases.items():
+        hit = np.flatnonzero(has[a:b])
+        out[name] = float(hit[0] + 1) if hit.size else np.inf
+    return out
+
+
 def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: int = 200, steps: int = 80,
                    kidnap_at: int | None = 40, seed0: int = 10_000, lidar: Any = None, label: str = "",
                    progress: bool = True, **env_kwargs: Any) -> TrackingResult:
@@ -137,10 +167,14 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     kidnapping, as the env reports)."""
     from tqdm import tqdm
 
+    phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
+    first: dict[str, list[float]] = {name: [] for name in phases}
     total = 0.0
     for e in tqdm(range(episodes), desc=label or "tracking", disable=not progress, leave=False):
         ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
+        for name, f in first_returns(ep.scans, phases).items():
+            first[name].append(f)
         loc = make()
         loc.reset(ep.map, ep.spec)
         for t in range(steps):
@@ -148,51 +182,21 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
             belief = loc.update(ep.scans[t], ep.odometry[t])
             total += time.perf_counter() - t0
             far[e, t] = argmax_distance(belief, ep.cells[t])
-    phases = {"start": (0, steps)} if kidnap_at is None else {"start": (0, kidnap_at),
-                                                             "kidnap": (kidnap_at, steps)}
-    res_steps: dict[str, dict[str, np.ndarray]] = {}
-    for name, (a, b) in phases.items():
-        pairs = np.array([localization_steps(far[e], a, b) for e in range(episodes)])
-        res_steps[name] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
-    return TrackingResult(label=label, far=far, phases=phases, steps=res_steps,
-                          ms_per_step=1e3 * total / (episodes * steps),
-                          meta={"map": str(map), "episodes": episodes, "steps": steps,
-                                "kidnap_at": kidnap_at, "seed0": seed0})
+    return TrackingResult.from_far(label, far, phases, 1e3 * total / (episodes * steps),
+                                   meta={"map": str(map), "episodes": episodes, "steps": steps,
+                                         "kidnap_at": kidnap_at, "seed0": seed0},
+                                   first_return={k: np.asarray(v) for k, v in first.items()})
 
 
-def return_ceiling(map: Any = "paper-10x10", episodes: int = 200, steps: int = 80, kidnap_at: int | None = 40,
-                   seed0: int = 10_000, lidar: Any = None, **env_kwargs: Any) -> dict[str, np.ndarray]:
-    """Upper bound on :func:`tracking_study` for every localizer, from the scans alone.
-
-    Per phase, ``(E,)`` the first scan (1-based) with at least one return (``inf``: none).
-    Until then every scan of the phase reads "nothing within max range", which many poses
-    of an open map satisfy equally, so no localizer that does not guess can be localized
-    earlier: ``mean(first <= n)`` bounds the fraction localized within ``n`` scans.
-    Same episodes (seeds, kidnapping) as :func:`tracking_study` with the same arguments."""
-    firsts: dict[str, list[float]] = {}
-    for e in range(episodes):
-        ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
-        has = np.any(ep.scans >= 0, axis=1)
-        phases = {"start": (0, steps)} if kidnap_at is None else {"start": (0, kidnap_at),
-                                                                 "kidnap": (kidnap_at, steps)}
-        for name, (a, b) in phases.items():
-            hit = np.flatnonzero(has[a:b])
-            firsts.setdefault(name, []).append(float(hit[0] + 1) if hit.size else np.inf)
-    return {name: np.asarray(v) for name, v in firsts.items()}
-
-
-def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "",
-                  bound: Mapping[str, np.ndarray] | None = None) -> str:
+def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
     """Fraction of episodes localized vs scans, per phase (solid: localized, i.e.
     converged, within that many scans; dashed: argmax exactly the true cell at that scan),
-    one colour per result; ``bound`` (phase -> first scan with a return, from
-    :func:`return_ceiling`) adds the bound for any localizer (black, dotted); saved as a
-    PNG at ``path``."""
-    import matplotlib
+    one colour per result, and the bound for any localizer (black, dotted) from the first
+    result's ``first_return`` (all results are meant to share their episodes); saved as a
+    PNG at ``path`` (atomically)."""
+    from beliefloc_gym.evaluation.figures import _plt, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     phases = list(results[0].phases)
     fig, axes = plt.subplots(1, len(phases), figsize=(5.2 * len(phases), 3.8), squeeze=False)
     for ax, phase in zip(axes[0], phases):
@@ -203,10 +207,11 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "",
             ax.plot(x, conv, color=c, label=f"{res.label}")
             a, b = res.phases[phase]
             ax.plot(x, np.mean(res.far[:, a:b] == 0, axis=0), color=c, ls="--", lw=0.9)
+        bound = results[0].first_return
         if bound is not None and phase in bound:
-            first = np.asarray(bound[phase])
-            n = np.arange(1, res.phases[phase][1] - res.phases[phase][0] + 1)
-            ax.plot(n, [np.mean(first <= k) for k in n], color="k", ls=":", lw=1.2,
+            a, b = results[0].phases[phase]
+            n = np.arange(1, b - a + 1)
+            ax.plot(n, [np.mean(bound[phase] <= k) for k in n], color="k", ls=":", lw=1.2,
                     label="bound for any localizer (a return seen)")
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
         ax.set_ylabel("fraction of episodes localized")
@@ -217,6 +222,5 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "",
     fig.text(0.01, 0.01, "solid: localized within n scans (argmax = true cell, then never > 1 cell off); "
              "dashed: argmax = true cell at scan n", fontsize=7)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
     return path
