@@ -452,3 +452,22 @@ def test_env_three_lines():
     loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
     obs, reward, *_ , info = env.step(loc.update(obs["scan"]))
     assert np.isfinite(reward) and "cell_error" in info
+
+
+def test_reset_on_the_same_map_keeps_the_precomputation():
+    """Resetting on an equal map and sensor restarts from the prior without casting the
+    expected scans again; another map or sensor builds a new model."""
+    m = builtin_map("paper-10x10")
+    loc = MarkovLocalizer("beam", headings=8, subcell=2)
+    prior = loc.reset(m, LidarSpec())
+    model = loc.model
+    scan = _scan(m, LidarSpec(), _free_pose(m, np.random.default_rng(0)))
+    first = loc.update(scan)
+    again = loc.reset(builtin_map("paper-10x10"), LidarSpec())
+    assert loc.model is model
+    np.testing.assert_array_equal(again, prior)
+    np.testing.assert_array_equal(loc.update(scan), first)            # the prior really is back
+    loc.reset(m, LidarSpec(max_range=8.0))
+    assert loc.model is not model and loc.model.spec.max_range == 8.0
+    loc.reset(builtin_map("paper-50x50"), LidarSpec())
+    assert loc.model.map.shape == (56, 56)

@@ -108,6 +108,14 @@ class MarkovLocalizer(Localizer):
 
     # ------------------------------------------------------------------ Localizer API
     def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
+        # The expected scans depend only on the map and the sensor: an env loop that resets
+        # the filter every episode on the same map keeps them instead of casting them again.
+        if self.model is None or self.model.spec != spec or self.model.map != occupancy_map:
+            self._build(occupancy_map, spec)
+        self._bel = self._prior.copy()
+        return self._marginal(self._bel)
+
+    def _build(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> None:
         if self.mode == "beam":
             kw = dict(self.model_kwargs, headings=self.K, sigma=self.sigma)
             self.model = BeamModel(occupancy_map, spec, **kw)
@@ -125,8 +133,6 @@ class MarkovLocalizer(Localizer):
         self._prior_pts = w / (w.sum() * self.K)                       # (P,) per heading
         self._prior = np.broadcast_to(self._prior_pts, (self.K, lat.n_points)).copy()
         self._log_prior = np.log(self._prior)
-        self._bel = self._prior.copy()
-        return self._marginal(self._bel)
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
         assert self.model is not None and self.lattice is not None and self._bel is not None
