@@ -1,7 +1,10 @@
 """``beliefloc reproduce``: the paper's comparison, re-run and extended, as a short report.
 
     beliefloc reproduce --quick          # shipped checkpoints, <= 10 min on 2 cores
-    beliefloc reproduce                  # full sizes; retrains the networks first
+    beliefloc reproduce                  # full sizes (2,000 poses per table), same shipped checkpoints
+
+Neither retrains the networks: the commands that made the shipped checkpoints are in
+``localizers/neural/weights/README.md``.
 
 Stages (each saved to ``<out>/<stage>.json`` as soon as it is done; ``--resume`` keeps
 finished stages):
@@ -21,10 +24,11 @@ finished stages):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +57,6 @@ class Plan:
     )
     p50_best: str = "markov[mode=beam,headings=72]"
     tracking_localizer: str = "markov[mode=beam,headings=36]"
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 PLAN_QUICK = Plan(p10_oneshot=1000, p10_trajectory=150, p10_headings_n=500, headings=(8, 16, 36, 72),
@@ -63,7 +66,7 @@ PLAN_FULL = Plan(p10_oneshot=2000, p10_trajectory=300, p10_headings_n=2000, head
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--quick", action="store_true", help="shipped checkpoints and reduced sizes (<= 10 min)")
+    p.add_argument("--quick", action="store_true", help="reduced sizes (<= 10 min)")
     p.add_argument("--out", default="runs/reproduce", help="run folder (default runs/reproduce)")
     p.add_argument("--seed", type=int, default=2024, help="seed of poses and trajectories (default 2024)")
     p.add_argument("--resume", action="store_true", help="keep stages already finished in the run folder")
@@ -75,11 +78,11 @@ def _scaled(plan: Plan, scale: float) -> Plan:
     if scale == 1.0:
         return plan
     s = lambda n: max(4, int(round(n * scale)))  # noqa: E731
-    return Plan(p10_oneshot=s(plan.p10_oneshot), p10_trajectory=s(plan.p10_trajectory),
-                p10_headings_n=s(plan.p10_headings_n), headings=plan.headings[:2],
-                p50_oneshot=s(plan.p50_oneshot), p50_trajectory=s(plan.p50_trajectory),
-                p10_localizers=plan.p10_localizers, p50_localizers=plan.p50_localizers,
-                p50_best="markov[mode=beam,headings=16]", tracking_localizer="markov[mode=beam,headings=8]")
+    return dataclasses.replace(
+        plan, p10_oneshot=s(plan.p10_oneshot), p10_trajectory=s(plan.p10_trajectory),
+        p10_headings_n=s(plan.p10_headings_n), headings=plan.headings[:2], p50_oneshot=s(plan.p50_oneshot),
+        p50_trajectory=s(plan.p50_trajectory), p50_best="markov[mode=beam,headings=16]",
+        tracking_localizer="markov[mode=beam,headings=8]")
 
 
 class _Stages:
@@ -256,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
         "",
         f"## Heading resolution (markov beam, {len(sweep_ep)} poses)",
         "",
-        markdown_table({k: v for k, v in sums.items()}),
+        markdown_table(sums),
         "",
         f"Best K by mean cell error: `{best_k}`.",
         "",
