@@ -380,3 +380,18 @@ def test_cli_train(tmp_path, p10):
     cfg = load_checkpoint(out)["config"]
     assert cfg["training"]["loss"] == "kl" and cfg["weights_dtype"] == "float16"
     assert main(["train", "--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
+
+
+def test_evaluation_helpers_paper_maps_and_heldout_maps():
+    """``python -m localizers.neural.evaluate``: paper-map tables and held-out generated maps."""
+    from localizers.neural.evaluate import evaluate_heldout, paper_tables
+
+    res = paper_tables({"paper-10x10": ["uniform", "neural"]}, n=6, progress=False)
+    rows = res["paper-10x10"]["summary"]
+    assert set(rows) == {"uniform", "neural"} and rows["neural"]["n"] == 6
+    assert rows["uniform"]["mean_log_likelihood"] == pytest.approx(np.log(1 / 83))
+    held = evaluate_heldout(["uniform", "neural[checkpoint=general]"], n_maps=2, poses=3, seed=5,
+                            family={"kinds": ["rooms"], "size": [16, 16], "cell_size": 2.0}, progress=False)
+    assert held["meta"]["n_maps"] == 2 and held["summary"]["uniform"]["n"] == 6
+    assert held["summary"]["neural[checkpoint=general]"]["mean_log_likelihood"] > \
+        held["summary"]["uniform"]["mean_log_likelihood"]

@@ -6,8 +6,8 @@
 Each map is drawn from a :class:`~beliefloc_gym.data.MapFamily` with its own seed, and
 its poses come from ``GridLidarLoc-v0`` in teleport mode (the same harness as
 ``beliefloc evaluate``), so every localizer sees the same scans. ``--exclude DATASET``
-checks that none of the evaluation maps occurs in a training dataset. The paper maps are
-evaluated with ``beliefloc evaluate`` (see ``localizers/neural/weights/README.md``).
+checks that none of the evaluation maps occurs in a training dataset. ``--paper`` instead
+scores the default localizers on the paper maps' held-out poses (:func:`paper_tables`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from beliefloc_gym.atomic import atomic_write_json, atomic_write_text
 
-__all__ = ["evaluate_heldout", "main"]
+__all__ = ["evaluate_heldout", "paper_tables", "main"]
 
 
 def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, seed: int = 777,
@@ -71,16 +71,14 @@ def paper_tables(specs: dict[str, list[str]] | None = None, n: int = 2000, seed:
                  progress: bool = True) -> dict:
     """One-shot on the held-out teleport poses of the paper maps (``oneshot_episode(map,
     n=2000, seed=2024)``, the Markov issue's protocol); returns summaries per map."""
-    from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_all
+    from localizers.markov.evaluate import oneshot_study
 
+    keys = ("n", "mean_cell_error", "top1", "mean_log_likelihood", "ms_per_update")
     out = {}
     for map_name, sp in (specs or PAPER_SPECS).items():
-        ep = oneshot_episode(map_name, n=n, seed=seed)
-        runs = run_all(dict(build_localizer(s) for s in sp), ep, progress=progress)
+        _, rows = oneshot_study(sp, map=map_name, n=n, seed=seed, progress=progress)
         out[map_name] = {"meta": {"n": n, "seed": seed},
-                         "summary": {lab: {k: r.summary()[k] for k in ("n", "mean_cell_error", "top1",
-                                                                        "mean_log_likelihood", "ms_per_update")}
-                                     for lab, r in runs.items()}}
+                         "summary": {lab: {k: r[k] for k in keys} for lab, r in rows.items()}}
     return out
 
 
