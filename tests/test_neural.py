@@ -357,16 +357,11 @@ def test_shipped_checkpoints(p10):
 
 
 @pytest.mark.skipif(not shipped_names(), reason="weights not shipped yet")
-def test_shipped_manifest_is_up_to_date():
-    from localizers.neural.manifest import build_manifest, main, manifest_text, _manifest_path
-
-    man = build_manifest()
-    assert sorted(man) == shipped_names()
-    for name, e in man.items():
-        assert e["file"] == f"{name}.pt" and e["bytes"] > 0 and e["command"] and e["validation"]["epoch"] >= 1
-    assert _manifest_path().read_text(encoding="utf-8") == manifest_text(man), \
-        "weights/manifest.json is stale: run python -m localizers.neural.manifest"
-    assert main(["--check"]) == 0
+def test_shipped_checkpoints_say_how_they_were_made():
+    for name in shipped_names():
+        cfg = load_checkpoint(name)["config"]
+        assert cfg["training"]["command"].startswith("beliefloc collect"), name
+        assert cfg["metrics"]["epoch"] >= 1 and np.isfinite(cfg["metrics"]["val_loss"]), name
 
 
 def test_cli_train(tmp_path, p10):
