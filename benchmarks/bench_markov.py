@@ -19,8 +19,8 @@ numbers to read.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
-import statistics
 import time
 
 import numpy as np
@@ -29,17 +29,15 @@ from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import BeamModel, MarkovLocalizer, PaperModel
 from localizers.markov.model import normal_interval
+from _timing import median_time
 
 
 def _median_ms(fn, args_list, reps: int) -> float:
-    fn(args_list[0])                                  # warm-up (numba compilation, caches)
-    times = []
-    for _ in range(reps):
-        for a in args_list:
-            t0 = time.perf_counter()
-            fn(a)
-            times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    """Median ms of ``fn(a)`` over ``reps`` passes through ``args_list``, after one warm-up
+    call (numba compilation, caches)."""
+    fn(args_list[0])
+    cycle = itertools.cycle(args_list)
+    return 1e3 * median_time(lambda: fn(next(cycle)), reps * len(args_list))
 
 
 def _scans(name: str, n: int, seed: int = 99) -> list[np.ndarray]:
