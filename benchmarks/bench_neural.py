@@ -9,21 +9,24 @@ Prints, for each shipped checkpoint on its map:
 * the ratio to ``markov`` mode ``beam`` ``update`` on the same map, measured in the same run
   (these machines are noisy: compare ratios, not absolute numbers across runs);
 and the collection rate on ``paper-50x50`` with all cores.
-Targets: <= 1 ms/scan at batch 1 and >= 10,000 scans/s batched (paper network on
-paper-10x10); collection >= 2,000 samples/s on paper-50x50 with both cores.
+Each localizer is timed in a fresh process of its own, as a user runs one: numba's and
+torch's OpenMP thread pools in one process spin-wait against each other on 2 cores, and the
+usual cure, ``OMP_WAIT_POLICY=PASSIVE``, costs torch's batched passes up to half their speed
+(``benchmarks/bench_neural_threads.py`` measures the one-process case).
+Targets: <= 1 ms/scan at batch 1 and >= 10,000 scans/s batched, for every shipped
+checkpoint on its map; collection >= 2,000 samples/s on paper-50x50 with both cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
-
-# numba's OpenMP layer (markov beam) and torch's OpenMP runtime both spin-wait for work by
-# default; on a 2-core machine each steals the other's core and both get 10-100x slower.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from _timing import best_time as _best, median_time as _median_time
 
@@ -69,21 +72,43 @@ def bench_collect(n: int, workers: int) -> float:
         shutil.rmtree(d, ignore_errors=True)
 
 
+def _in_own_process(name: str, kwargs: dict, map_name: str, n_single: int, n_batch: int, batch: int,
+                    threads: int | None) -> dict:
+    job = json.dumps([name, kwargs, map_name, n_single, n_batch, batch, threads])
+    out = subprocess.run([sys.executable, __file__, "--one", job], capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(f"{name} {kwargs}: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _one(job: str) -> int:
+    name, kwargs, map_name, n_single, n_batch, batch, threads = json.loads(job)
+    if threads:
+        import numba
+        import torch
+
+        torch.set_num_threads(threads)
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    print(json.dumps(bench_localizer(name, kwargs, map_name, n_single, n_batch, batch)))
+    return 0
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--threads", type=int, default=None, help="torch and numba threads (default: theirs)")
+    p.add_argument("--one", default=None, help=argparse.SUPPRESS)   # internal: time one localizer
     a = p.parse_args()
+    if a.one:
+        return _one(a.one)
     import torch
 
     if a.threads:
-        import numba
-
         torch.set_num_threads(a.threads)
-        numba.set_num_threads(min(a.threads, numba.config.NUMBA_NUM_THREADS))  # markov beam: same cores
     n_single, n_batch = (300, 4096) if a.quick else (2000, 20000)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), CPU cores: {os.cpu_count()}; "
-          "neural update (batch 1) on its default threads=1, update_batch on torch's setting")
+          "neural update (batch 1) on its default threads=1, update_batch on torch's setting; "
+          "each localizer in its own process")
     cases = [("paper-10x10", "neural", {"checkpoint": "paper-10x10", "device": "cpu"}),
              ("paper-50x50", "neural", {"checkpoint": "paper-50x50", "device": "cpu"}),
              ("paper-50x50", "neural", {"checkpoint": "general", "device": "cpu"})]
@@ -95,11 +120,11 @@ def main() -> int:
         if kw["checkpoint"] not in have:
             print(f"(skipping {kw['checkpoint']}: not shipped)")
             continue
-        r = bench_localizer(name, kw, map_name, n_single, n_batch, 1024)
+        r = _in_own_process(name, kw, map_name, n_single, n_batch, 1024, a.threads)
         try:
-            mk = bench_localizer("markov", {"mode": "beam"}, map_name, max(50, n_single // 10), 0, 1)
-        except Exception as exc:  # markov not available
-            print(f"(markov beam unavailable: {type(exc).__name__}: {exc})")
+            mk = _in_own_process("markov", {"mode": "beam"}, map_name, max(50, n_single // 10), 0, 1, a.threads)
+        except RuntimeError as exc:  # markov not available
+            print(f"(markov beam unavailable: {exc})")
             mk = None
         rows.append((map_name, kw["checkpoint"], r, mk))
     print()

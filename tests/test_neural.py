@@ -104,10 +104,13 @@ def test_tiny_training_run_overfits_64_samples(tmp_path, p10):
 
 def test_polar_network_learns(tmp_path):
     """The generalizing network is structured (cells that look alike stay alike), so it
-    cannot memorize; it must still learn quickly on a few maps."""
+    cannot memorize; it must still learn quickly on a few maps. Fine headings (36 sectors) so
+    that the loss can fall far: with the shipped 30 deg headings the scans of these tiny maps
+    stay ambiguous (the shipped network's accuracy is tested on real maps below)."""
     ds = _family_data(n_maps=2, per=32, size=(12, 14), seed=5)
     opts = TrainOptions(epochs=60, batch_size=32, lr=5e-3, val_fraction=0.0, patience=1000, progress=False)
-    res = train_polar(ds, tmp_path / "g.pt", arch={"channels": 8, "hidden": 32}, opts=opts, maps_per_batch=2)
+    res = train_polar(ds, tmp_path / "g.pt", arch={"sectors": 36, "sub": 2, "channels": 8, "hidden": 32},
+                      opts=opts, maps_per_batch=2)
     first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
     assert last < first / 4, (first, last)
 
@@ -255,10 +258,45 @@ def test_polar_features_and_rotation_equivariance(polar_ckpt):
     loc.reset(m, SPEC)
     scans = collect_samples(m, 8, seed=1).scans
     a = loc.update_batch(scans)
-    b = loc.update_batch(np.roll(scans, 20, axis=1))   # robot turned by exactly one sector
+    sectors = loc.config["features"]["sectors"]
+    b = loc.update_batch(np.roll(scans, SPEC.bins // sectors, axis=1))   # robot turned by exactly one sector
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-7)
     x = scan_sector_features(scans, 10.0, 36)
     assert x.shape == (8, 36, 40)
+
+
+def test_polar_fast_probabilities_match_the_logsumexp_reference(polar_ckpt):
+    """Inference sums exp(score) over headings in one pass; the reference is the training
+    path: logsumexp over headings, then a softmax over the free cells."""
+    m = builtin_map("paper-50x50")
+    loc = NeuralLocalizer(polar_ckpt)
+    loc.reset(m, SPEC)
+    scans = collect_samples(m, 40, seed=3).scans
+    scans[5] = -1.0                                      # no return at all: the flattest belief
+    x = torch.as_tensor(scan_sector_features(scans, SPEC.max_range, loc.config["features"]["sectors"]))
+    with torch.no_grad():
+        ref = torch.softmax(loc.model(x, loc._map_emb).double(), dim=1).numpy()
+    full = np.zeros((len(scans), m.grid.size))
+    full[:, m.grid.ravel() == 0] = ref
+    got = loc.update_batch(scans)
+    np.testing.assert_allclose(got.reshape(len(scans), -1), full, rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(loc.update(scans[7]), got[7], rtol=1e-5, atol=1e-10)
+
+
+@pytest.mark.parametrize("sectors", [8, 9, 12, 36])
+def test_polar_spectral_scores_match_the_direct_correlation(sectors):
+    """The inference path's DFT form of the sector correlation against the direct
+    sum over rolled scan sectors (``heading_scores``), odd and even sector counts."""
+    torch.manual_seed(sectors)
+    net = PolarNet(sectors, 2 * 720 // sectors, 20, channels=6, hidden=16).eval()
+    with torch.no_grad():
+        net.log_scale.fill_(1.5)                         # peaked scores, as after training
+        emb = net.encode_map(torch.rand(300, sectors, 20))
+        x = torch.rand(7, sectors, 2 * 720 // sectors)
+        ref = torch.softmax(net(x, emb).double(), dim=1)
+        got = net.probabilities(x, net.map_spectrum(emb)).double()
+    assert got.shape == (7, 300)
+    np.testing.assert_allclose(got.numpy(), ref.numpy(), rtol=1e-4, atol=1e-9)
 
 
 def test_polar_any_map_size_and_refinement(polar_ckpt, p10):

@@ -41,11 +41,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--label-smoothing", type=float, default=0.05,
                    help="label mass spread uniformly over free cells (default 0.05)")
     q = p.add_argument_group("generalizing (polar) network")
-    q.add_argument("--sectors", type=int, default=36)
-    q.add_argument("--sub", type=int, default=2, help="rays per sector and point for the map features")
-    q.add_argument("--channels", type=int, default=8)
-    q.add_argument("--hidden", type=int, default=64)
-    q.add_argument("--scan-convs", type=int, default=2)
+    # None = the shipped network's setting (localizers.neural.training.POLAR_DEFAULTS)
+    q.add_argument("--sectors", type=int, default=None,
+                   help="angular sectors = headings scored per cell (default 12, i.e. 30 deg)")
+    q.add_argument("--sub", type=int, default=None,
+                   help="rays per sector and point for the map features (default 6)")
+    q.add_argument("--channels", type=int, default=None, help="embedding channels per sector (default 12)")
+    q.add_argument("--hidden", type=int, default=None, help="width of the per-sector MLPs (default 96)")
+    q.add_argument("--scan-convs", type=int, default=None, help="circular convolutions over scan sectors (default 2)")
     q.add_argument("--maps-per-batch", type=int, default=8)
     t = p.add_argument_group("optimization")
     t.add_argument("--epochs", type=int, default=None, help="max epochs (paper 2000, polar 40)")
@@ -90,8 +93,9 @@ def run(args: argparse.Namespace) -> int:
                           augment_rotations=args.augment_rotations, opts=opts,
                           resume=args.resume, extra_config=extra)
     else:
-        res = train_polar(ds, args.out, arch={"sectors": args.sectors, "sub": args.sub, "channels": args.channels,
-                                              "hidden": args.hidden, "scan_convs": args.scan_convs},
+        given = {"sectors": args.sectors, "sub": args.sub, "channels": args.channels, "hidden": args.hidden,
+                 "scan_convs": args.scan_convs}
+        res = train_polar(ds, args.out, arch={k: v for k, v in given.items() if v is not None},
                           opts=opts, maps_per_batch=args.maps_per_batch, resume=args.resume, extra_config=extra)
     model, cfg = load_model(args.out)
     cfg["training"]["command"] = command

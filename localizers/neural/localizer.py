@@ -72,7 +72,8 @@ class NeuralLocalizer(Localizer):
     checkpoint: ``"paper-10x10"`` (default), ``"general"``, another shipped name or a path.
     device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
     batch_size: scans per forward pass in :meth:`update_batch` (default 1024 for the paper
-        network, 32 for the generalizing one, whose (scans x headings x cells) scores are large).
+        network, 64 for the generalizing one, whose (scans x headings x cells) scores should
+        stay in the CPU's cache: 64 was the fastest of 16/32/64 on paper-50x50).
     threads: torch intra-op threads for the forward pass of :meth:`update` (one scan);
         default 1, ``None`` = torch's setting (see the module docstring).
     batch_threads: the same for :meth:`update_batch` and :meth:`reset`; default ``None``.
@@ -92,7 +93,7 @@ class NeuralLocalizer(Localizer):
         self.arch = self.config["architecture"]["kind"]
         self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model.to(self.device)
-        self.batch_size = int(batch_size if batch_size is not None else (1024 if self.arch == "paper" else 32))
+        self.batch_size = int(batch_size if batch_size is not None else (1024 if self.arch == "paper" else 64))
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.trained_spec = LidarSpec.from_dict(self.config["lidar"])
@@ -158,19 +159,22 @@ class NeuralLocalizer(Localizer):
             pf = torch.as_tensor(polar.reshape(-1, *polar.shape[2:])[free], device=self.device)
             with torch.inference_mode():
                 self._map_emb = self.model.encode_map(pf)
+                self._map_spec = self.model.map_spectrum(self._map_emb)
         return m.free_mask.astype(np.float64)
 
     # ------------------------------------------------------------------ inference
     @torch.inference_mode()
-    def log_belief_batch(self, scans: np.ndarray) -> np.ndarray:
-        """``(N, bins)`` validated scans -> ``(N, H, W)`` float32 log-probabilities
-        (``-inf`` on occupied cells)."""
+    def belief_batch(self, scans: np.ndarray) -> np.ndarray:
+        """``(N, bins)`` validated scans -> ``(N, H, W)`` float64 beliefs (0 on occupied cells,
+        each summing to 1), computed in chunks of ``batch_size`` scans."""
         assert self.map is not None and self.spec is not None
         h, w = self.map.shape
-        out = np.empty((scans.shape[0], h, w), dtype=np.float32)
+        out = np.empty((scans.shape[0], h, w), dtype=np.float64)
         for i in range(0, scans.shape[0], self.batch_size):
             chunk = scans[i:i + self.batch_size]
-            out[i:i + chunk.shape[0]] = self._forward(chunk).cpu().numpy()
+            # float64 and the final normalization per chunk, while it is in cache
+            b = self._forward(chunk).double()
+            out[i:i + chunk.shape[0]] = (b / b.sum(dim=(1, 2), keepdim=True)).cpu().numpy()
         return out
 
     def _forward(self, scans: np.ndarray) -> torch.Tensor:
@@ -180,22 +184,21 @@ class NeuralLocalizer(Localizer):
             x = torch.as_tensor(normalize_scans(scans, self.config["scan_norm"]), device=self.device)
             logits = self.model(x, self._map_feat)
             logits = logits.masked_fill(self._occupied, float("-inf"))   # zero on occupied cells
-            return torch.log_softmax(logits, dim=1).reshape(n, h, w)
+            return torch.softmax(logits, dim=1).reshape(n, h, w)
         feats = self.config["features"]
         x = torch.as_tensor(scan_sector_features(scans, self.spec.max_range, feats["sectors"]), device=self.device)
-        lp = torch.log_softmax(self.model(x, self._map_emb), dim=1)
+        p = self.model.probabilities(x, self._map_spec)
         fh, fw = self._fine_shape
-        full = torch.full((n, fh * fw), float("-inf"), device=self.device)
-        full[:, self._free_idx] = lp
+        full = torch.zeros((n, fh * fw), device=self.device)
+        full[:, self._free_idx] = p
         if self._refine == 1:
             return full.reshape(n, h, w)
         k = self._refine
-        return torch.logsumexp(full.reshape(n, h, k, w, k), dim=(2, 4))
+        return full.reshape(n, h, k, w, k).sum(dim=(2, 4))
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
         with torch_threads(self.threads):
-            lp = self.log_belief_batch(scan[None])[0]
-        return np.exp(lp.astype(np.float64))
+            return self.belief_batch(scan[None])[0]
 
     def update_batch(self, scans: np.ndarray) -> np.ndarray:
         """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)`` float64 (batched)."""
@@ -203,8 +206,6 @@ class NeuralLocalizer(Localizer):
             raise RuntimeError("NeuralLocalizer.update_batch called before reset(occupancy_map, lidar_spec)")
         arr = check_scans(scans, self.spec)
         with torch_threads(self.batch_threads):
-            lp = self.log_belief_batch(arr)
-        b = np.exp(lp.astype(np.float64))
-        b /= b.sum(axis=(1, 2), keepdims=True)
+            b = self.belief_batch(arr)
         self.belief = b[-1] if len(b) else self.belief
         return b

@@ -24,6 +24,12 @@ what the map looks like from that cell:
 Rotating the robot by one sector is a cyclic shift of the scan sectors, so the score is
 exactly equivariant to those rotations; everything is translation-invariant and shared
 across cells, so one network serves maps of any size.
+
+Cost. The map embedding is computed once per map (``reset``); per scan, the scores are one
+``(A, A*C) x (A*C, cells)`` product, i.e. ``2 A^2 C`` flops per cell, plus one ``exp`` per
+(cell, heading) in :meth:`PolarNet.probabilities`. The shipped network uses A = 12 sectors
+(30 deg headings, the rest of a heading is absorbed by the learned features) — a ninth of the
+A = 36 design's A^2 — which is what brings it to >= 10,000 scans/s on two CPU cores.
 """
 
 from __future__ import annotations
@@ -107,7 +113,8 @@ class PolarNet(nn.Module):
 
     ``encode_map(polar)``: ``(cells, A, F_map)`` -> ``(cells, A*C)``;
     ``encode_scan(sectors)``: ``(N, A, F_scan)`` -> ``(N, A, C)``;
-    ``forward(sectors, map_emb)`` -> log-likelihood scores ``(N, cells)`` (un-normalized).
+    ``forward(sectors, map_emb)`` -> log-likelihood scores ``(N, cells)`` (un-normalized);
+    ``probabilities(sectors, map_spectrum(map_emb))`` -> their softmax over cells (fast inference).
     """
 
     def __init__(self, sectors: int, scan_features: int, map_features: int, channels: int = 8,
@@ -131,14 +138,72 @@ class PolarNet(nn.Module):
     def encode_scan(self, sectors: torch.Tensor) -> torch.Tensor:
         return self.scan_out(self.scan_ctx(self.scan_in(sectors)))
 
-    def forward(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
-        s = self.encode_scan(sectors)                                   # (N, A, C)
+    def heading_scores(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
+        """``(N, A, F_scan)`` scan sectors, ``(cells, A*C)`` map embedding -> ``(N, A, cells)``:
+        the score of every cell for each of the A headings ``k * 2 pi / A``."""
+        s = self.encode_scan(sectors) * self.log_scale.exp()           # (N, A, C); scale folded in
         n = s.shape[0]
         # rolled[n, k, a] = s[n, (a - k) mod A]: the scan as seen with heading k
         rolled = s[:, self.shift_index]                                 # (N, K, A, C)
-        scores = rolled.reshape(n * self.sectors, -1) @ map_emb.T      # (N*K, cells)
-        scores = scores.reshape(n, self.sectors, -1) * self.log_scale.exp()
-        return torch.logsumexp(scores, dim=1) - math.log(self.sectors)  # (N, cells)
+        return (rolled.reshape(n * self.sectors, -1) @ map_emb.T).reshape(n, self.sectors, -1)
+
+    def forward(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
+        """Cell log-likelihood scores ``(N, cells)``: the headings marginalized (uniform prior)."""
+        return torch.logsumexp(self.heading_scores(sectors, map_emb), dim=1) - math.log(self.sectors)
+
+    # ------------------------------------------------------------ fast inference
+    # score[k] = sum_j <s[j], m[(j + k) mod A]> is a circular cross-correlation over sectors,
+    # so with real DFTs over the sector axis, S[f] and M[f] (f = 0 .. A//2):
+    #     P[f] = sum_c conj(S[f, c]) M[f, c],        score = irfft(P, n=A)
+    # P costs ~4C real flops per (cell, real DOF of P) and the irfft is a fixed (A x A) real
+    # matrix W, so a cell costs ~2A(2C) + 2A^2 flops instead of 2A^2 C (4x fewer at C = 12).
+    def _irfft_basis(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``W (A, R)`` and the ``R`` (frequency, re/im) pairs with a non-zero column:
+        ``score = W @ [Re P[f0], Im P[f0], ...]``. R = A (the imaginary parts of the
+        constant and, for even A, the Nyquist term never reach a real signal)."""
+        a = self.sectors
+        nf = a // 2 + 1
+        cols, keep = [], []
+        for f in range(nf):
+            for r, unit in enumerate((1.0, 1.0j)):
+                v = torch.zeros(nf, dtype=torch.complex128)
+                v[f] = unit
+                col = torch.fft.irfft(v, n=a)
+                if col.abs().max() > 1e-12:
+                    cols.append(col)
+                    keep.append(2 * f + r)
+        return torch.stack(cols, dim=1).float(), torch.tensor(keep)
+
+    def map_spectrum(self, map_emb: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-map precomputation for :meth:`probabilities`: ``(cells, A*C)`` map embedding
+        -> its sector spectrum as ``R`` real ``(2C, cells)`` matrices, and ``W``."""
+        a, c = self.sectors, self.channels
+        mh = torch.fft.rfft(map_emb.reshape(-1, a, c).double(), dim=1)   # (cells, F, C)
+        mr, mi = mh.real, mh.imag
+        # [Sr, Si] @ [[Mr, Mi], [Mi, -Mr]] = [Re, Im] of sum_c conj(S) M
+        right = torch.stack([torch.cat([mr, mi], dim=2), torch.cat([mi, -mr], dim=2)], dim=2)
+        w, keep = self._irfft_basis()
+        right = right.flatten(1, 2)[:, keep]                                # (cells, R, 2C)
+        return {"right": right.permute(1, 2, 0).float().contiguous(), "W": w, "keep": keep}
+
+    def probabilities(self, sectors: torch.Tensor, map_spec: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``softmax(forward(sectors, map_emb), dim=1)`` for inference (``map_spec =
+        map_spectrum(map_emb)``): the heading scores through the spectrum (see above), then
+        one pass of ``exp``. The belief over cells is ``sum_k exp(score[cell, k])`` normalized,
+        so neither the logsumexp over headings nor a log/exp round trip is needed;
+        subtracting each scan's largest score first keeps it in range."""
+        s = self.encode_scan(sectors) * self.log_scale.exp()               # (N, A, C)
+        n = s.shape[0]
+        sh = torch.fft.rfft(s, dim=1)                                       # (N, F, C)
+        left = torch.cat([sh.real, sh.imag], dim=2).repeat_interleave(2, dim=1)[:, map_spec["keep"]]
+        p = torch.bmm(left.transpose(0, 1), map_spec["right"])              # (R, N, cells)
+        z = (map_spec["W"] @ p.reshape(p.shape[0], -1)).view(self.sectors, n, -1)
+        z -= z.amax(dim=(0, 2), keepdim=True)
+        # exp of -87..-104 is subnormal, and subnormals are 10-100x slower on x86: a trained
+        # network puts most (cell, heading) pairs there. Clamping at -80 (exp = 1.8e-35 of the
+        # best pair) keeps every result normal and changes no probability by more than that.
+        prob = z.clamp_(min=-80.0).exp_().sum(dim=0)                         # (N, cells)
+        return prob / prob.sum(dim=1, keepdim=True)
 
 
 ARCHS = ("paper", "polar")
