@@ -285,18 +285,19 @@ def test_polar_fast_probabilities_match_the_logsumexp_reference(polar_ckpt):
 
 @pytest.mark.parametrize("sectors", [8, 9, 12, 36])
 def test_polar_spectral_scores_match_the_direct_correlation(sectors):
-    """The inference path's DFT form of the sector correlation against the direct
-    sum over rolled scan sectors (``heading_scores``), odd and even sector counts."""
+    """The inference path (the DFT form of the sector correlation for 8+ scans, the direct
+    product for fewer) against softmax(logsumexp over ``heading_scores``), odd and even A."""
     torch.manual_seed(sectors)
     net = PolarNet(sectors, 2 * 720 // sectors, 20, channels=6, hidden=16).eval()
     with torch.no_grad():
         net.log_scale.fill_(1.5)                         # peaked scores, as after training
         emb = net.encode_map(torch.rand(300, sectors, 20))
-        x = torch.rand(7, sectors, 2 * 720 // sectors)
-        ref = torch.softmax(net(x, emb).double(), dim=1)
-        got = net.probabilities(x, net.map_spectrum(emb)).double()
-    assert got.shape == (7, 300)
-    np.testing.assert_allclose(got.numpy(), ref.numpy(), rtol=1e-4, atol=1e-9)
+        for n in (3, 20):                                # below and above PolarNet.SPECTRAL_FROM
+            x = torch.rand(n, sectors, 2 * 720 // sectors)
+            ref = torch.softmax(net(x, emb).double(), dim=1)
+            got = net.probabilities(x, net.map_spectrum(emb)).double()
+            assert got.shape == (n, 300)
+            np.testing.assert_allclose(got.numpy(), ref.numpy(), rtol=1e-4, atol=1e-9)
 
 
 def test_polar_any_map_size_and_refinement(polar_ckpt, p10):

@@ -153,7 +153,7 @@ class NeuralLocalizer(Localizer):
             polar = polar_map_features(grid, self.cell_size, spec.max_range, feats["sectors"], feats["sub"],
                                        m.origin)
             free = grid.ravel() == 0
-            self._free_idx = torch.as_tensor(np.flatnonzero(free), device=self.device)
+            self._free_idx = np.flatnonzero(free)
             self._fine_shape = grid.shape
             self.map_input = torch.from_numpy(np.array(grid, dtype=np.float32)).to(self.device)
             pf = torch.as_tensor(polar.reshape(-1, *polar.shape[2:])[free], device=self.device)
@@ -168,33 +168,36 @@ class NeuralLocalizer(Localizer):
         """``(N, bins)`` validated scans -> ``(N, H, W)`` float64 beliefs (0 on occupied cells,
         each summing to 1), computed in chunks of ``batch_size`` scans."""
         assert self.map is not None and self.spec is not None
-        h, w = self.map.shape
-        out = np.empty((scans.shape[0], h, w), dtype=np.float64)
+        out = np.zeros((scans.shape[0],) + self.map.shape)
         for i in range(0, scans.shape[0], self.batch_size):
             chunk = scans[i:i + self.batch_size]
-            # float64 and the final normalization per chunk, while it is in cache
-            b = self._forward(chunk).double()
-            out[i:i + chunk.shape[0]] = (b / b.sum(dim=(1, 2), keepdim=True)).cpu().numpy()
+            self._forward(chunk, out[i:i + chunk.shape[0]])
         return out
 
-    def _forward(self, scans: np.ndarray) -> torch.Tensor:
+    def _forward(self, scans: np.ndarray, out: np.ndarray) -> None:
+        """Beliefs of ``(n, bins)`` scans into ``out`` ``(n, H, W)`` (zeros on entry), in
+        float64 and normalized per chunk, while it is in cache."""
         h, w = self.map.shape
         n = scans.shape[0]
         if self.arch == "paper":
             x = torch.as_tensor(normalize_scans(scans, self.config["scan_norm"]), device=self.device)
             logits = self.model(x, self._map_feat)
             logits = logits.masked_fill(self._occupied, float("-inf"))   # zero on occupied cells
-            return torch.softmax(logits, dim=1).reshape(n, h, w)
+            p = torch.softmax(logits, dim=1).cpu().numpy().reshape(n, h, w).astype(np.float64)
+            out[:] = p / p.sum(axis=(1, 2), keepdims=True)
+            return
         feats = self.config["features"]
         x = torch.as_tensor(scan_sector_features(scans, self.spec.max_range, feats["sectors"]), device=self.device)
-        p = self.model.probabilities(x, self._map_spec)
-        fh, fw = self._fine_shape
-        full = torch.zeros((n, fh * fw), device=self.device)
-        full[:, self._free_idx] = p
+        p = self.model.probabilities(x, self._map_spec).cpu().numpy().astype(np.float64)
+        p /= p.sum(axis=1, keepdims=True)
         if self._refine == 1:
-            return full.reshape(n, h, w)
+            out.reshape(n, -1)[:, self._free_idx] = p
+            return
+        fh, fw = self._fine_shape
         k = self._refine
-        return full.reshape(n, h, k, w, k).sum(dim=(2, 4))
+        full = np.zeros((n, fh * fw))
+        full[:, self._free_idx] = p
+        out[:] = full.reshape(n, h, k, w, k).sum(axis=(2, 4))
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
         with torch_threads(self.threads):

@@ -157,6 +157,8 @@ class PolarNet(nn.Module):
     #     P[f] = sum_c conj(S[f, c]) M[f, c],        score = irfft(P, n=A)
     # P costs ~4C real flops per (cell, real DOF of P) and the irfft is a fixed (A x A) real
     # matrix W, so a cell costs ~2A(2C) + 2A^2 flops instead of 2A^2 C (4x fewer at C = 12).
+    SPECTRAL_FROM = 8   # scans per call from which the spectral path is faster (measured, 2-core CPU)
+
     def _irfft_basis(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``W (A, R)`` and the ``R`` (frequency, re/im) pairs with a non-zero column:
         ``score = W @ [Re P[f0], Im P[f0], ...]``. R = A (the imaginary parts of the
@@ -184,7 +186,7 @@ class PolarNet(nn.Module):
         right = torch.stack([torch.cat([mr, mi], dim=2), torch.cat([mi, -mr], dim=2)], dim=2)
         w, keep = self._irfft_basis()
         right = right.flatten(1, 2)[:, keep]                                # (cells, R, 2C)
-        return {"right": right.permute(1, 2, 0).float().contiguous(), "W": w, "keep": keep}
+        return {"emb": map_emb, "right": right.permute(1, 2, 0).float().contiguous(), "W": w, "keep": keep}
 
     def probabilities(self, sectors: torch.Tensor, map_spec: dict[str, torch.Tensor]) -> torch.Tensor:
         """``softmax(forward(sectors, map_emb), dim=1)`` for inference (``map_spec =
@@ -192,13 +194,16 @@ class PolarNet(nn.Module):
         one pass of ``exp``. The belief over cells is ``sum_k exp(score[cell, k])`` normalized,
         so neither the logsumexp over headings nor a log/exp round trip is needed;
         subtracting each scan's largest score first keeps it in range."""
-        s = self.encode_scan(sectors) * self.log_scale.exp()               # (N, A, C)
-        n = s.shape[0]
-        sh = torch.fft.rfft(s, dim=1)                                       # (N, F, C)
-        left = torch.cat([sh.real, sh.imag], dim=2).repeat_interleave(2, dim=1)[:, map_spec["keep"]]
-        p = torch.bmm(left.transpose(0, 1), map_spec["right"])              # (R, N, cells)
-        z = (map_spec["W"] @ p.reshape(p.shape[0], -1)).view(self.sectors, n, -1)
-        z -= z.amax(dim=(0, 2), keepdim=True)
+        n = sectors.shape[0]
+        if n < self.SPECTRAL_FROM:        # a few scans: the direct product has fewer, larger ops
+            z = self.heading_scores(sectors, map_spec["emb"]).transpose(0, 1)   # (A, N, cells)
+        else:
+            s = self.encode_scan(sectors) * self.log_scale.exp()           # (N, A, C)
+            sh = torch.fft.rfft(s, dim=1)                                   # (N, F, C)
+            left = torch.cat([sh.real, sh.imag], dim=2).repeat_interleave(2, dim=1)[:, map_spec["keep"]]
+            p = torch.bmm(left.transpose(0, 1), map_spec["right"])          # (R, N, cells)
+            z = (map_spec["W"] @ p.reshape(p.shape[0], -1)).view(self.sectors, n, -1)
+        z.sub_(z.amax(dim=(0, 2), keepdim=True))
         # exp of -87..-104 is subnormal, and subnormals are 10-100x slower on x86: a trained
         # network puts most (cell, heading) pairs there. Clamping at -80 (exp = 1.8e-35 of the
         # best pair) keeps every result normal and changes no probability by more than that.
