@@ -141,11 +141,12 @@ class PolarNet(nn.Module):
     def heading_scores(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
         """``(N, A, F_scan)`` scan sectors, ``(cells, A*C)`` map embedding -> ``(N, A, cells)``:
         the score of every cell for each of the A headings ``k * 2 pi / A``."""
-        s = self.encode_scan(sectors) * self.log_scale.exp()           # (N, A, C); scale folded in
+        s = self.encode_scan(sectors)                                   # (N, A, C)
         n = s.shape[0]
         # rolled[n, k, a] = s[n, (a - k) mod A]: the scan as seen with heading k
         rolled = s[:, self.shift_index]                                 # (N, K, A, C)
-        return (rolled.reshape(n * self.sectors, -1) @ map_emb.T).reshape(n, self.sectors, -1)
+        scores = rolled.reshape(n * self.sectors, -1) @ map_emb.T      # (N*K, cells)
+        return scores.reshape(n, self.sectors, -1) * self.log_scale.exp()
 
     def forward(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
         """Cell log-likelihood scores ``(N, cells)``: the headings marginalized (uniform prior)."""
