@@ -26,10 +26,12 @@ exactly equivariant to those rotations; everything is translation-invariant and 
 across cells, so one network serves maps of any size.
 
 Cost. The map embedding is computed once per map (``reset``); per scan, the scores are one
-``(A, A*C) x (A*C, cells)`` product, i.e. ``2 A^2 C`` flops per cell, plus one ``exp`` per
-(cell, heading) in :meth:`PolarNet.probabilities`. The shipped network uses A = 12 sectors
-(30 deg headings, the rest of a heading is absorbed by the learned features) — a ninth of the
-A = 36 design's A^2 — which is what brings it to >= 10,000 scans/s on two CPU cores.
+``(A, A*C) x (A*C, cells)`` product, i.e. ``2 A^2 C`` flops per cell (``heading_scores``,
+also used in training), or, in :meth:`PolarNet.probabilities` for 8+ scans, about a quarter of
+that through the DFT over sectors; plus one ``exp`` per (cell, heading). The shipped network
+uses A = 12 sectors (30 deg headings; the rest of a heading is absorbed by the learned
+features), a ninth of the A = 36 design's A^2: measured 10,850-12,600 scans/s on two CPU cores
+(``benchmarks/bench_neural.py``), against 1,400-2,100 for A = 36.
 """
 
 from __future__ import annotations
