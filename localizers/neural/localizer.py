@@ -73,7 +73,7 @@ class NeuralLocalizer(Localizer):
     device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
     batch_size: scans per forward pass in :meth:`update_batch` (default 1024 for the paper
         network, 64 for the generalizing one, whose (scans x headings x cells) scores should
-        stay in the CPU's cache: 64 was the fastest of 16/32/64 on paper-50x50).
+        stay in the CPU's cache: 64 was the fastest of 16-128 on paper-50x50).
     threads: torch intra-op threads for the forward pass of :meth:`update` (one scan);
         default 1, ``None`` = torch's setting (see the module docstring).
     batch_threads: the same for :meth:`update_batch` and :meth:`reset`; default ``None``.

@@ -187,7 +187,7 @@ class PolarNet(nn.Module):
         mr, mi = mh.real, mh.imag
         # [Sr, Si] @ [[Mr, Mi], [Mi, -Mr]] = [Re, Im] of sum_c conj(S) M
         right = torch.stack([torch.cat([mr, mi], dim=2), torch.cat([mi, -mr], dim=2)], dim=2)
-        w, keep = self._irfft_basis()
+        w, keep = (t.to(map_emb.device) for t in self._irfft_basis())
         right = right.flatten(1, 2)[:, keep]                                # (cells, R, 2C)
         return {"emb": map_emb, "right": right.permute(1, 2, 0).float().contiguous(), "W": w, "keep": keep}
 
