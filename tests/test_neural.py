@@ -275,7 +275,7 @@ def test_polar_fast_probabilities_match_the_logsumexp_reference(polar_ckpt):
     scans[5] = -1.0                                      # no return at all: the flattest belief
     x = torch.as_tensor(scan_sector_features(scans, SPEC.max_range, loc.config["features"]["sectors"]))
     with torch.no_grad():
-        ref = torch.softmax(loc.model(x, loc._map_emb).double(), dim=1).numpy()
+        ref = torch.softmax(loc.model(x, loc._map_spec["emb"]).double(), dim=1).numpy()
     full = np.zeros((len(scans), m.grid.size))
     full[:, m.grid.ravel() == 0] = ref
     got = loc.update_batch(scans)

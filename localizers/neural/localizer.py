@@ -158,8 +158,7 @@ class NeuralLocalizer(Localizer):
             self.map_input = torch.from_numpy(np.array(grid, dtype=np.float32)).to(self.device)
             pf = torch.as_tensor(polar.reshape(-1, *polar.shape[2:])[free], device=self.device)
             with torch.inference_mode():
-                self._map_emb = self.model.encode_map(pf)
-                self._map_spec = self.model.map_spectrum(self._map_emb)
+                self._map_spec = self.model.map_spectrum(self.model.encode_map(pf))
         return m.free_mask.astype(np.float64)
 
     # ------------------------------------------------------------------ inference
