@@ -8,11 +8,13 @@ Prints, for each shipped checkpoint on its map:
 * batched throughput of ``update_batch`` (on torch's thread setting, ``--threads``),
 * the ratio to ``markov`` mode ``beam`` ``update`` on the same map, measured in the same run
   (these machines are noisy: compare ratios, not absolute numbers across runs);
-and the collection rate on ``paper-50x50`` with all cores.
+the generalizing network's inference formulations against the training path's, on the same
+scans (:func:`bench_polar_paths`); and the collection rate on ``paper-50x50`` with all cores.
 Each localizer is timed in a fresh process of its own, as a user runs one: numba's and
 torch's OpenMP thread pools in one process spin-wait against each other on 2 cores, and the
-usual cure, ``OMP_WAIT_POLICY=PASSIVE``, costs torch's batched passes up to half their speed
-(``benchmarks/bench_neural_threads.py`` measures the one-process case).
+usual cure, ``OMP_WAIT_POLICY=PASSIVE``, slows torch's batched passes (run this script with
+it set: ``general`` went from 10,532 to 6,339 scans/s in back-to-back runs);
+``benchmarks/bench_neural_threads.py`` measures the one-process case.
 Targets: <= 1 ms/scan at batch 1 and >= 10,000 scans/s batched, for every shipped
 checkpoint on its map; collection >= 2,000 samples/s on paper-50x50 with both cores.
 """
@@ -72,12 +74,62 @@ def bench_collect(n: int, workers: int) -> float:
         shutil.rmtree(d, ignore_errors=True)
 
 
+def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, float]]:
+    """The generalizing network's inference formulations on paper-50x50, same scans, same run:
+    (name, ms at batch 1, scans/s in chunks of ``chunk``). The reference is the training path,
+    ``softmax(logsumexp over headings)``; the others are what ``PolarNet.probabilities`` does
+    (``direct`` below ``SPECTRAL_FROM`` scans, ``spectral`` from there), plus ``direct`` without
+    the clamp that keeps exp out of subnormal numbers."""
+    import torch
+
+    import localizers
+    from beliefloc_gym import LidarSpec, builtin_map
+    from beliefloc_gym.data import collect_samples
+    from localizers.neural.features import scan_sector_features
+    from localizers.neural.localizer import torch_threads
+
+    m = builtin_map("paper-50x50")
+    loc = localizers.make("neural", checkpoint="general", device="cpu")
+    loc.reset(m, LidarSpec())
+    net, spec = loc.model, loc._map_spec
+    x = torch.as_tensor(scan_sector_features(collect_samples(m, n_scans, seed=0).scans, 10.0, net.sectors))
+
+    def unclamped(xs):
+        z = net.heading_scores(xs, spec["emb"])
+        z -= z.amax(dim=(1, 2), keepdim=True)
+        p = z.exp_().sum(dim=1)
+        return p / p.sum(dim=1, keepdim=True)
+
+    def forced(path_from):
+        def run(xs):
+            net.SPECTRAL_FROM = path_from
+            try:
+                return net.probabilities(xs, spec)
+            finally:
+                del net.SPECTRAL_FROM          # back to the class attribute
+        return run
+
+    paths = [("reference: softmax(logsumexp)", lambda xs: torch.softmax(net(xs, spec["emb"]), dim=1)),
+             ("direct, exp not clamped", unclamped), ("direct", forced(10**9)), ("spectral", forced(1))]
+    rows = []
+    with torch.inference_mode():
+        for name, fn in paths:
+            fn(x[:chunk])                      # warm-up
+            it = iter(range(10**9))
+            with torch_threads(1):             # as NeuralLocalizer.update runs
+                t1 = _median_time(lambda: fn(x[next(it) % len(x)][None]), 200)
+            tb = _best(lambda: [fn(x[i:i + chunk]) for i in range(0, len(x), chunk)], 5)
+            rows.append((name, 1e3 * t1, len(x) / tb))
+    return rows
+
+
 def _in_own_process(name: str, kwargs: dict, map_name: str, n_single: int, n_batch: int, batch: int,
                     threads: int | None) -> dict:
     job = json.dumps([name, kwargs, map_name, n_single, n_batch, batch, threads])
     out = subprocess.run([sys.executable, __file__, "--one", job], capture_output=True, text=True)
     if out.returncode != 0:
-        raise RuntimeError(f"{name} {kwargs}: {out.stderr.strip().splitlines()[-1:]}")
+        last = (out.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"{name} {kwargs}: {last}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -135,6 +187,15 @@ def main() -> int:
         sb = r.get("scans_per_s_batched", float("nan"))
         print(f"| {map_name} | {ck} | {r['ms_batch1']:.3f} | {sb:,.0f} | {mk_ms:.3f} | "
               f"{mk_ms / r['ms_batch1']:.1f}x | {mk_ms * sb / 1e3:.1f}x |")
+    print()
+    print("general network on paper-50x50, inference formulations (same scans, same run; forward pass only):")
+    print()
+    print("| formulation | ms batch 1 (1 thread) | scans/s in chunks of 64 | speed-up batch 1 / batched |")
+    print("|---|---|---|---|")
+    paths = bench_polar_paths(1024 if a.quick else 4096)
+    ref1, refb = paths[0][1], paths[0][2]
+    for name, t1, sb in paths:
+        print(f"| {name} | {t1:.3f} | {sb:,.0f} | {ref1 / t1:.2f}x / {sb / refb:.2f}x |")
     rate = bench_collect(20000 if a.quick else 60000, os.cpu_count() or 1)
     rate1 = bench_collect(10000 if a.quick else 30000, 1)
     print()

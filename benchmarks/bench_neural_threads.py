@@ -4,11 +4,12 @@
 
 Runs what an evaluation does — ``markov`` mode ``beam`` (numba threads) and the neural
 localizer in one process, through the evaluation harness, with the OpenMP settings as the
-user has them (unlike ``bench_neural.py``, which sets ``OMP_WAIT_POLICY=PASSIVE``) — and
+user has them (``bench_neural.py`` instead times each localizer in a process of its own) — and
 prints the neural ms/update with ``threads=1`` (the default) and ``threads=None`` (torch's
 setting), each right after a Markov run. With torch's default of one thread a core, on a
 2-core machine that also ran another job, ``threads=None`` measured 20-180x slower than
-``threads=1``; with ``OMP_NUM_THREADS=1`` the two are the same.
+``threads=1``; on the idle machine the two were close; with ``OMP_NUM_THREADS=1`` they are
+the same.
 """
 
 from __future__ import annotations
