@@ -30,8 +30,8 @@ Cost. The map embedding is computed once per map (``reset``); per scan, the scor
 also used in training), or, in :meth:`PolarNet.probabilities` for 8+ scans, about a quarter of
 that through the DFT over sectors; plus one ``exp`` per (cell, heading). The shipped network
 uses A = 12 sectors (30 deg headings; the rest of a heading is absorbed by the learned
-features), a ninth of the A = 36 design's A^2: measured 10,850-12,600 scans/s on two CPU cores
-(``benchmarks/bench_neural.py``), against 1,400-2,100 for A = 36.
+features), a ninth of the A = 36 design's A^2: ``update_batch`` measured 7,730-12,620 scans/s
+on two CPU cores over six runs of ``benchmarks/bench_neural.py``, against 1,370-2,056 for A = 36.
 """
 
 from __future__ import annotations
@@ -160,7 +160,9 @@ class PolarNet(nn.Module):
     #     P[f] = sum_c conj(S[f, c]) M[f, c],        score = irfft(P, n=A)
     # P costs ~4C real flops per (cell, real DOF of P) and the irfft is a fixed (A x A) real
     # matrix W, so a cell costs ~2A(2C) + 2A^2 flops instead of 2A^2 C (4x fewer at C = 12).
-    SPECTRAL_FROM = 8   # scans per call from which the spectral path is faster (measured, 2-core CPU)
+    # Scans per call from which the spectral path is used: at 1 scan the direct product is
+    # faster, at 8+ the spectral one (benchmarks/bench_neural.py prints both).
+    SPECTRAL_FROM = 8
 
     def _irfft_basis(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``W (A, R)`` and the ``R`` (frequency, re/im) pairs with a non-zero column:
