@@ -5,15 +5,18 @@
 Prints, for each shipped checkpoint on its map:
 * batch-1 latency of ``update`` (the full Localizer call: validation, forward, normalization;
   on the localizer's default ``threads=1``),
-* batched throughput of ``update_batch`` (on torch's thread setting, ``--threads``),
+* batched throughput of ``update_batch`` (its chunks side by side on as many worker threads
+  as torch's thread setting, ``--threads``),
 * the ratio to ``markov`` mode ``beam`` ``update`` on the same map, measured in the same run
   (these machines are noisy: compare ratios, not absolute numbers across runs);
-the generalizing network's inference formulations against the training path's, on the same
-scans (:func:`bench_polar_paths`); and the collection rate on ``paper-50x50`` with all cores.
+the generalizing network's ``update_batch`` under its ways of splitting the work against the
+scheme used before them (:func:`bench_batch_schemes`) and its inference formulations against
+the training path's, on the same scans (:func:`bench_polar_paths`); and the collection rate on ``paper-50x50`` with all cores.
 Each localizer is timed in a fresh process of its own, as a user runs one: numba's and
 torch's OpenMP thread pools in one process spin-wait against each other on 2 cores, and the
 usual cure, ``OMP_WAIT_POLICY=PASSIVE``, slows torch's batched passes (run this script with
-it set: ``general`` went from 10,532 to 6,339 scans/s in back-to-back runs);
+it set: ``general`` went from 10,532 to 6,339 scans/s in back-to-back runs, with chunks in
+sequence on torch's threads, the scheme of then);
 ``benchmarks/bench_neural_threads.py`` measures the one-process case.
 Targets: <= 1 ms/scan at batch 1 and >= 10,000 scans/s batched, for every shipped
 checkpoint on its map; collection >= 2,000 samples/s on paper-50x50 with both cores.
@@ -123,25 +126,78 @@ def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, f
     return rows
 
 
-def _in_own_process(name: str, kwargs: dict, map_name: str, n_single: int, n_batch: int, batch: int,
-                    threads: int | None) -> dict:
-    job = json.dumps([name, kwargs, map_name, n_single, n_batch, batch, threads])
-    out = subprocess.run([sys.executable, __file__, "--one", job], capture_output=True, text=True)
+def bench_batch_schemes(n_scans: int) -> list[tuple[str, float]]:
+    """``general``'s ``update_batch`` on paper-50x50 under its ways of splitting the work, same
+    scans, same process: (name, scans/s). The baseline is the scheme used until this table
+    was added: chunks of 64 scans one after the other, each split over torch's threads, the
+    map-side product in one pass per chunk."""
+    import numpy as np
+    import torch
+
+    import localizers
+    from beliefloc_gym import LidarSpec, builtin_map
+    from beliefloc_gym.data import collect_samples
+    from localizers.base import check_scans
+
+    m = builtin_map("paper-50x50")
+    scans = collect_samples(m, n_scans, seed=0).scans
+    default = localizers.make("neural", checkpoint="general", device="cpu")
+    one_core = localizers.make("neural", checkpoint="general", device="cpu", batch_threads=1)
+    for loc in (default, one_core):
+        loc.reset(m, LidarSpec())
+
+    def one_map_pass(run):                 # the map-side product in one pass per chunk
+        def wrapped():
+            default.model.MAP_PASS_BYTES = 1 << 40
+            try:
+                return run()
+            finally:
+                del default.model.MAP_PASS_BYTES          # back to the class attribute
+        return wrapped
+
+    def chunks_of_64_in_sequence():
+        arr = check_scans(scans, default.spec)
+        out = np.empty((len(arr),) + m.shape)
+        with torch.inference_mode():
+            for i in range(0, len(arr), 64):
+                default._forward(arr[i:i + 64], out[i:i + 64])
+        return out
+
+    cases = [(f"chunks of 64 in sequence on torch's {torch.get_num_threads()} threads, one map pass a "
+              "chunk (baseline)", one_map_pass(chunks_of_64_in_sequence)),
+             ("chunks of 256 in sequence on 1 thread (`batch_threads=1`)", lambda: one_core.update_batch(scans)),
+             ("chunks of 256 side by side, one map pass a chunk", one_map_pass(lambda: default.update_batch(scans))),
+             ("chunks of 256 side by side, ~2 MB map passes (default)", lambda: default.update_batch(scans))]
+    rows = []
+    for name, fn in cases:
+        fn()                                               # warm-up
+        rows.append((name, n_scans / _best(fn, 3)))
+    return rows
+
+
+def _run_own_process(job: list) -> object:
+    out = subprocess.run([sys.executable, __file__, "--one", json.dumps(job)], capture_output=True, text=True)
     if out.returncode != 0:
         last = (out.stderr.strip().splitlines() or ["(no output)"])[-1]
-        raise RuntimeError(f"{name} {kwargs}: {last}")
+        raise RuntimeError(f"{job[:2]}: {last}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _in_own_process(name: str, kwargs: dict, map_name: str, n_single: int, n_batch: int, batch: int,
+                    threads: int | None) -> dict:
+    return _run_own_process(["localizer", threads, name, kwargs, map_name, n_single, n_batch, batch])
+
+
 def _one(job: str) -> int:
-    name, kwargs, map_name, n_single, n_batch, batch, threads = json.loads(job)
+    kind, threads, *args = json.loads(job)
     if threads:
         import numba
         import torch
 
         torch.set_num_threads(threads)
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    print(json.dumps(bench_localizer(name, kwargs, map_name, n_single, n_batch, batch)))
+    result = bench_localizer(*args) if kind == "localizer" else bench_batch_schemes(*args)
+    print(json.dumps(result))
     return 0
 
 
@@ -187,6 +243,14 @@ def main() -> int:
         sb = r.get("scans_per_s_batched", float("nan"))
         print(f"| {map_name} | {ck} | {r['ms_batch1']:.3f} | {sb:,.0f} | {mk_ms:.3f} | "
               f"{mk_ms / r['ms_batch1']:.1f}x | {mk_ms * sb / 1e3:.1f}x |")
+    print()
+    print("general network on paper-50x50, update_batch's ways of splitting the work (same scans, same run):")
+    print()
+    print("| scheme | scans/s | speed-up |")
+    print("|---|---|---|")
+    schemes = _run_own_process(["schemes", a.threads, 2048 if a.quick else 8192])
+    for name, sb in schemes:
+        print(f"| {name} | {sb:,.0f} | {sb / schemes[0][1]:.2f}x |")
     print()
     print("general network on paper-50x50, inference formulations (same scans, same run; forward pass only):")
     print()

@@ -230,6 +230,57 @@ def test_threads_option_applies_to_forward_passes_and_is_restored(paper_ckpt, p1
     assert localizers.make("neural", checkpoint=str(paper_ckpt), threads=None).threads is None
 
 
+@pytest.mark.parametrize("ckpt", ["paper_ckpt", "polar_ckpt"])
+def test_update_batch_runs_chunks_side_by_side(ckpt, request, p10, p10_data):
+    """Chunks on the worker threads, one torch thread each: the same beliefs as one after the
+    other in the calling thread, the caller's torch setting untouched, a worker's error raised
+    in the caller, and a forked child gets workers of its own."""
+    import multiprocessing
+    import threading
+
+    path = request.getfixturevalue(ckpt)
+    scans = p10_data.scans[:30]                           # 5 chunks of 7 scans (the last 2)
+    seq = NeuralLocalizer(path, batch_size=7, batch_threads=1)
+    par = NeuralLocalizer(path, batch_size=7, batch_threads=2)
+    for loc in (seq, par):
+        loc.reset(p10, SPEC)
+    seen = []
+    # the polar network's inference path is not its forward(), but it encodes every scan
+    target = par.model.scan_out if ckpt == "polar_ckpt" else par.model
+    target.register_forward_hook(lambda mod, inp, out: seen.append(
+        (threading.current_thread().name, torch.get_num_threads())))
+    torch.set_num_threads(2)
+    want = seq.update_batch(scans)
+    got = par.update_batch(scans)
+    # float32 rounding only: MKL's kernels may differ with the buffers' alignment
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-10)
+    assert torch.get_num_threads() == 2
+    assert len(seen) == 5 and all(name.startswith("beliefloc-neural") and n == 1 for name, n in seen)
+    np.testing.assert_array_equal(par.belief, got[-1])
+    # a short batch (one chunk) runs in the calling thread
+    seen.clear()
+    np.testing.assert_allclose(par.update_batch(scans[:7]), want[:7], rtol=1e-5, atol=1e-10)
+    assert [name for name, _ in seen] == [threading.current_thread().name]
+
+    def boom(mod, inp, out):
+        if threading.current_thread().name.startswith("beliefloc-neural"):
+            raise RuntimeError("boom in a worker")
+    hook = target.register_forward_hook(boom)
+    with pytest.raises(RuntimeError, match="boom in a worker"):
+        par.update_batch(scans)
+    hook.remove()
+    # a forked child inherits the pool object, not its threads: it must make its own
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    child = ctx.Process(target=lambda: q.put(par.update_batch(scans).sum(axis=(1, 2)).tolist()))
+    child.start()
+    child.join(60)
+    if child.is_alive():
+        child.kill()
+    assert child.exitcode == 0, "the forked child hung or failed running update_batch"
+    np.testing.assert_allclose(q.get(timeout=5), want.sum(axis=(1, 2)))
+
+
 def test_training_resumes_exactly(tmp_path, p10_data):
     opts = TrainOptions(epochs=4, batch_size=64, progress=False, seed=2)
     straight = train_paper(p10_data, tmp_path / "a.pt", loss="mse", opts=opts)
@@ -298,6 +349,12 @@ def test_polar_spectral_scores_match_the_direct_correlation(sectors):
             got = net.probabilities(x, net.map_spectrum(emb)).double()
             assert got.shape == (n, 300)
             np.testing.assert_allclose(got.numpy(), ref.numpy(), rtol=1e-4, atol=1e-9)
+        # the map-side product in passes of 3 scans (the last one shorter) gives the same beliefs
+        x = torch.rand(20, sectors, 2 * 720 // sectors)
+        whole = net.probabilities(x, net.map_spectrum(emb))
+        net.MAP_PASS_BYTES = 3 * (2 * sectors + 2) * 300 * 4        # (R + A) x 3 scans x cells x float32
+        passes = net.probabilities(x, net.map_spectrum(emb))
+        np.testing.assert_allclose(passes.numpy(), whole.numpy(), rtol=1e-6, atol=1e-12)
 
 
 def test_polar_any_map_size_and_refinement(polar_ckpt, p10):

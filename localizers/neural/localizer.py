@@ -11,16 +11,28 @@ The network is *one-shot*: each belief comes from its scan alone; odometry is ac
 **Threads.** A batch-1 forward pass is a few small matrix products: splitting them over
 torch's intra-op threads gains nothing and, on a busy machine (another process, or numba's
 threads of the Markov filter in the same evaluation), the threads wait for each other and
-``update`` gets up to a hundred times slower (measured: 36 ms instead of 0.2 ms). So ``update`` runs its forward pass on ``threads=1`` torch
-thread by default, and ``update_batch``/``reset`` on torch's setting (``batch_threads=None``).
-The setting is changed only around the localizer's own forward passes and restored after
-them (cost: about 0.2 µs a call); ``None`` leaves torch's setting alone.
+``update`` gets up to a hundred times slower (measured: 36 ms instead of 0.2 ms). So ``update``
+runs its forward pass on ``threads=1`` torch thread by default; the setting is changed only
+around the localizer's own forward passes and restored after them (cost: about 0.2 µs a call);
+``None`` leaves torch's setting alone.
+
+``update_batch`` splits the scans into chunks of ``batch_size`` and, on CPU, runs whole chunks
+side by side on ``batch_threads`` worker threads (default: torch's setting), each chunk on one
+torch thread from its features to its float64 beliefs. A chunk's dozen small tensor operations
+split over threads spend much of their time forking, joining and moving data between the
+cores' caches; a chunk per core keeps its working set in that core's cache
+(``benchmarks/bench_neural.py`` measures both). A batch of one chunk, and any batch on CUDA,
+runs in the calling thread on ``batch_threads`` torch threads, as ``reset`` does. The worker
+threads are shared by all localizers and set to one torch thread each, which is a per-thread
+setting: the caller's is not touched.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any, Iterator
 
@@ -34,7 +46,7 @@ from ..base import Localizer, check_scans
 from .checkpoint import load_checkpoint, load_model
 from .features import normalize_scans, polar_map_features, scan_sector_features
 
-__all__ = ["NeuralLocalizer", "torch_threads"]
+__all__ = ["NeuralLocalizer", "chunk_pool", "torch_threads"]
 
 
 def _check_threads(value: Any, name: str) -> int | None:
@@ -64,6 +76,37 @@ def torch_threads(n: int | None) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _one_torch_thread() -> None:
+    torch.set_num_threads(1)    # OpenMP's thread count is per thread: this worker only
+
+
+def chunk_pool(workers: int) -> ThreadPoolExecutor:
+    """The shared pool of ``workers`` threads that run ``update_batch`` chunks, each thread
+    on one torch thread."""
+    with _POOLS_LOCK:
+        pool = _POOLS.get(workers)
+        if pool is None:
+            pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="beliefloc-neural",
+                                                        initializer=_one_torch_thread)
+        return pool
+
+
+def _forget_pools_after_fork() -> None:
+    # A forked child inherits the executors but not their threads: work sent to them would
+    # never run. The child makes its own when it needs them.
+    global _POOLS_LOCK
+    _POOLS.clear()
+    _POOLS_LOCK = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pools_after_fork)
+
+
 class NeuralLocalizer(Localizer):
     """A neural localizer loaded from a checkpoint (a shipped name or a ``.pt`` path).
 
@@ -71,12 +114,14 @@ class NeuralLocalizer(Localizer):
     ----------
     checkpoint: ``"paper-10x10"`` (default), ``"general"``, another shipped name or a path.
     device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
-    batch_size: scans per forward pass in :meth:`update_batch` (default 1024 for the paper
-        network, 64 for the generalizing one, whose (scans x headings x cells) scores should
-        stay in the CPU's cache: 64 was the fastest of 16-128 on paper-50x50).
+    batch_size: scans per chunk in :meth:`update_batch` (default 1024 for the paper network,
+        256 for the generalizing one; a chunk runs on one core, and the generalizing network
+        passes over the map a few scans at a time within it, see ``PolarNet.MAP_PASS_BYTES``).
     threads: torch intra-op threads for the forward pass of :meth:`update` (one scan);
         default 1, ``None`` = torch's setting (see the module docstring).
-    batch_threads: the same for :meth:`update_batch` and :meth:`reset`; default ``None``.
+    batch_threads: worker threads for :meth:`update_batch` (chunks side by side, one torch
+        thread each) and torch threads for :meth:`reset` and a one-chunk batch; default
+        ``None`` = torch's setting.
     """
 
     name = "neural"
@@ -93,7 +138,7 @@ class NeuralLocalizer(Localizer):
         self.arch = self.config["architecture"]["kind"]
         self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model.to(self.device)
-        self.batch_size = int(batch_size if batch_size is not None else (1024 if self.arch == "paper" else 64))
+        self.batch_size = int(batch_size if batch_size is not None else (1024 if self.arch == "paper" else 256))
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.trained_spec = LidarSpec.from_dict(self.config["lidar"])
@@ -165,17 +210,29 @@ class NeuralLocalizer(Localizer):
     @torch.inference_mode()
     def belief_batch(self, scans: np.ndarray) -> np.ndarray:
         """``(N, bins)`` validated scans -> ``(N, H, W)`` float64 beliefs (0 on occupied cells,
-        each summing to 1), computed in chunks of ``batch_size`` scans."""
+        each summing to 1), computed in chunks of ``batch_size`` scans: in the calling thread
+        for one chunk or on CUDA, else side by side on the worker threads."""
         assert self.map is not None and self.spec is not None
-        out = np.zeros((scans.shape[0],) + self.map.shape)
-        for i in range(0, scans.shape[0], self.batch_size):
-            chunk = scans[i:i + self.batch_size]
-            self._forward(chunk, out[i:i + chunk.shape[0]])
+        out = np.empty((scans.shape[0],) + self.map.shape)
+        step = self.batch_size
+        starts = range(0, scans.shape[0], step)
+        workers = self.batch_threads or torch.get_num_threads()
+        if len(starts) <= 1 or workers <= 1 or self.device.type != "cpu":
+            for i in starts:
+                self._forward(scans[i:i + step], out[i:i + step])
+            return out
+
+        def chunk(i: int) -> None:
+            with torch.inference_mode():     # a per-thread mode: the worker enters its own
+                self._forward(scans[i:i + step], out[i:i + step])
+
+        for done in [chunk_pool(min(workers, len(starts))).submit(chunk, i) for i in starts]:
+            done.result()                     # re-raises a worker's error here
         return out
 
     def _forward(self, scans: np.ndarray, out: np.ndarray) -> None:
-        """Beliefs of ``(n, bins)`` scans into ``out`` ``(n, H, W)`` (zeros on entry), in
-        float64 and normalized per chunk, while it is in cache."""
+        """Beliefs of ``(n, bins)`` scans into ``out`` ``(n, H, W)`` (every element written),
+        in float64 and normalized per chunk, while it is in cache."""
         h, w = self.map.shape
         n = scans.shape[0]
         if self.arch == "paper":
@@ -190,6 +247,7 @@ class NeuralLocalizer(Localizer):
         p = self.model.probabilities(x, self._map_spec).cpu().numpy().astype(np.float64)
         p /= p.sum(axis=1, keepdims=True)
         if self._refine == 1:
+            out.fill(0.0)
             out.reshape(n, -1)[:, self._free_idx] = p
             return
         fh, fw = self._fine_shape

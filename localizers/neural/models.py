@@ -163,6 +163,13 @@ class PolarNet(nn.Module):
     # Scans per call from which the spectral path is used: at 1 scan the direct product is
     # faster, at 8+ the spectral one (benchmarks/bench_neural.py prints both).
     SPECTRAL_FROM = 8
+    # Bytes of the spectral map-side product's (R x scans x cells) products and (A x scans x
+    # cells) scores per pass (float32): a pass of ~2 MB stays in a core's L2 cache for the
+    # passes that follow (10 scans on a 2,000-cell map), where a pass of 64 scans went out to
+    # the shared cache and memory and ran 1.2-1.5x slower (benchmarks/bench_neural.py,
+    # "map-side pass" table). The scan encoder runs on the whole call at once: its small
+    # matrix products get faster with more scans.
+    MAP_PASS_BYTES = 2 << 20
 
     def _irfft_basis(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``W (A, R)`` and the ``R`` (frequency, re/im) pairs with a non-zero column:
@@ -202,19 +209,31 @@ class PolarNet(nn.Module):
         n = sectors.shape[0]
         if n < self.SPECTRAL_FROM:        # a few scans: the direct product has fewer, larger ops
             z = self.heading_scores(sectors, map_spec["emb"]).transpose(0, 1)   # (A, N, cells)
+            prob = self._exp_sum(z)
         else:
             s = self.encode_scan(sectors) * self.log_scale.exp()           # (N, A, C)
             sh = torch.fft.rfft(s, dim=1)                                   # (N, F, C)
             left = torch.cat([sh.real, sh.imag], dim=2).repeat_interleave(2, dim=1)[:, map_spec["keep"]]
-            p = torch.bmm(left.transpose(0, 1), map_spec["right"])          # (R, N, cells)
-            z = (map_spec["W"] @ p.reshape(p.shape[0], -1)).view(self.sectors, n, -1)
+            left = left.transpose(0, 1).contiguous()                        # (R, N, 2C)
+            right, w = map_spec["right"], map_spec["W"]
+            cells = right.shape[2]
+            step = max(1, self.MAP_PASS_BYTES // ((left.shape[0] + self.sectors) * cells * 4))
+            prob = torch.empty(n, cells, dtype=right.dtype, device=right.device)
+            for i in range(0, n, step):
+                p = torch.bmm(left[:, i:i + step], right)                    # (R, n_i, cells)
+                z = (w @ p.reshape(p.shape[0], -1)).view(self.sectors, p.shape[1], -1)
+                self._exp_sum(z, out=prob[i:i + step])
+        return prob / prob.sum(dim=1, keepdim=True)
+
+    @staticmethod
+    def _exp_sum(z: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+        """``(A, N, cells)`` heading scores -> ``sum_k exp(z - max)`` ``(N, cells)`` (into
+        ``out`` if given), the maximum taken per scan; ``z`` is overwritten."""
         z.sub_(z.amax(dim=(0, 2), keepdim=True))
         # exp of -87..-104 is subnormal, and subnormals are 10-100x slower on x86: a trained
         # network puts most (cell, heading) pairs there. Clamping at -80 (exp = 1.8e-35 of the
         # best pair) keeps every result normal and changes no probability by more than that.
-        prob = z.clamp_(min=-80.0).exp_().sum(dim=0)                         # (N, cells)
-        return prob / prob.sum(dim=1, keepdim=True)
-
+        return torch.sum(z.clamp_(min=-80.0).exp_(), dim=0, out=out)
 
 ARCHS = ("paper", "polar")
 
