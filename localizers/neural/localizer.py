@@ -114,9 +114,11 @@ class NeuralLocalizer(Localizer):
     ----------
     checkpoint: ``"paper-10x10"`` (default), ``"general"``, another shipped name or a path.
     device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
-    batch_size: scans per chunk in :meth:`update_batch` (default 1024 for the paper network,
-        256 for the generalizing one; a chunk runs on one core, and the generalizing network
-        passes over the map a few scans at a time within it, see ``PolarNet.MAP_PASS_BYTES``).
+    batch_size: scans per chunk in :meth:`update_batch` (default 256). A chunk runs on one
+        core. For every shipped network 256 was as fast as the best of 128-1024 within the
+        machine's noise, and 1.5-2x faster than 1024 for the paper networks (scratch runs of
+        ``update_batch`` on 4,096 scans); the generalizing network passes over the map a few
+        scans at a time within a chunk, see ``PolarNet.MAP_PASS_BYTES``.
     threads: torch intra-op threads for the forward pass of :meth:`update` (one scan);
         default 1, ``None`` = torch's setting (see the module docstring).
     batch_threads: worker threads for :meth:`update_batch` (chunks side by side, one torch
@@ -138,7 +140,7 @@ class NeuralLocalizer(Localizer):
         self.arch = self.config["architecture"]["kind"]
         self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
         self.model.to(self.device)
-        self.batch_size = int(batch_size if batch_size is not None else (1024 if self.arch == "paper" else 256))
+        self.batch_size = int(batch_size if batch_size is not None else 256)
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.trained_spec = LidarSpec.from_dict(self.config["lidar"])

@@ -207,11 +207,13 @@ class PolarNet(nn.Module):
         so neither the logsumexp over headings nor a log/exp round trip is needed;
         subtracting each scan's largest score first keeps it in range."""
         n = sectors.shape[0]
+        # scaled before the products: A*C numbers a scan instead of A*cells scores
+        s = self.encode_scan(sectors) * self.log_scale.exp()               # (N, A, C)
         if n < self.SPECTRAL_FROM:        # a few scans: the direct product has fewer, larger ops
-            z = self.heading_scores(sectors, map_spec["emb"]).transpose(0, 1)   # (A, N, cells)
+            rolled = s[:, self.shift_index].reshape(n * self.sectors, -1)    # as in heading_scores
+            z = (rolled @ map_spec["emb"].T).view(n, self.sectors, -1).transpose(0, 1)   # (A, N, cells)
             prob = self._exp_sum(z)
         else:
-            s = self.encode_scan(sectors) * self.log_scale.exp()           # (N, A, C)
             sh = torch.fft.rfft(s, dim=1)                                   # (N, F, C)
             left = torch.cat([sh.real, sh.imag], dim=2).repeat_interleave(2, dim=1)[:, map_spec["keep"]]
             left = left.transpose(0, 1).contiguous()                        # (R, N, 2C)
