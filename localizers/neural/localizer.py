@@ -18,10 +18,10 @@ around the localizer's own forward passes and restored after them (cost: about 0
 
 ``update_batch`` splits the scans into chunks of ``batch_size`` and, on CPU, runs whole chunks
 side by side on ``batch_threads`` worker threads (default: torch's setting), each chunk on one
-torch thread from its features to its float64 beliefs. A chunk's dozen small tensor operations
-split over threads spend much of their time forking, joining and moving data between the
-cores' caches; a chunk per core keeps its working set in that core's cache
-(``benchmarks/bench_neural.py`` measures both). A batch of one chunk, and any batch on CUDA,
+torch thread from its features to its float64 beliefs, instead of splitting each of a chunk's
+dozen small tensor operations over the threads: a chunk per core keeps its working set in
+that core's cache and needs no fork and join per operation (``benchmarks/bench_neural.py``
+measures both schemes in the same run). A batch of one chunk, and any batch on CUDA,
 runs in the calling thread on ``batch_threads`` torch threads, as ``reset`` does. The worker
 threads are shared by all localizers and set to one torch thread each, which is a per-thread
 setting: the caller's is not touched.

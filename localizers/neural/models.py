@@ -165,10 +165,10 @@ class PolarNet(nn.Module):
     SPECTRAL_FROM = 8
     # Bytes of the spectral map-side product's (R x scans x cells) products and (A x scans x
     # cells) scores per pass (float32): a pass of ~2 MB stays in a core's L2 cache for the
-    # passes that follow (10 scans on a 2,000-cell map), where a pass of 64 scans went out to
-    # the shared cache and memory and ran 1.2-1.5x slower (benchmarks/bench_neural.py,
-    # "map-side pass" table). The scan encoder runs on the whole call at once: its small
-    # matrix products get faster with more scans.
+    # operations that follow (10 scans on a 2,000-cell map); one pass for a whole chunk of 256
+    # scans goes out to the shared cache and memory. benchmarks/bench_neural.py times both in
+    # the same run: 2 MB passes were faster in 12 of 13 runs, median 1.13x. The scan encoder
+    # runs on the whole call at once: its small matrix products get faster with more scans.
     MAP_PASS_BYTES = 2 << 20
 
     def _irfft_basis(self) -> tuple[torch.Tensor, torch.Tensor]:
