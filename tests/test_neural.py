@@ -355,6 +355,13 @@ def test_polar_spectral_scores_match_the_direct_correlation(sectors):
         net.MAP_PASS_BYTES = 3 * (2 * sectors + 2) * 300 * 4        # (R + A) x 3 scans x cells x float32
         passes = net.probabilities(x, net.map_spectrum(emb))
         np.testing.assert_allclose(passes.numpy(), whole.numpy(), rtol=1e-6, atol=1e-12)
+    # an inference function: callable with autograd on, on a spectrum that tracks gradients
+    spec = net.map_spectrum(net.encode_map(torch.rand(300, sectors, 20)))
+    assert spec["right"].requires_grad
+    for n in (3, 20):
+        got = net.probabilities(torch.rand(n, sectors, 2 * 720 // sectors), spec)
+        assert got.shape == (n, 300) and not got.requires_grad
+        np.testing.assert_allclose(got.sum(dim=1).numpy(), 1.0, rtol=1e-5)
 
 
 def test_polar_any_map_size_and_refinement(polar_ckpt, p10):

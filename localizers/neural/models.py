@@ -200,12 +200,14 @@ class PolarNet(nn.Module):
         right = right.flatten(1, 2)[:, keep]                                # (cells, R, 2C)
         return {"emb": map_emb, "right": right.permute(1, 2, 0).float().contiguous(), "W": w, "keep": keep}
 
+    @torch.inference_mode()
     def probabilities(self, sectors: torch.Tensor, map_spec: dict[str, torch.Tensor]) -> torch.Tensor:
         """``softmax(forward(sectors, map_emb), dim=1)`` for inference (``map_spec =
         map_spectrum(map_emb)``): the heading scores through the spectrum (see above), then
         one pass of ``exp``. The belief over cells is ``sum_k exp(score[cell, k])`` normalized,
         so neither the logsumexp over headings nor a log/exp round trip is needed;
-        subtracting each scan's largest score first keeps it in range."""
+        subtracting each scan's largest score first keeps it in range. Runs in inference mode
+        (no autograd), whatever the caller's mode."""
         n = sectors.shape[0]
         # scaled before the products: A*C numbers a scan instead of A*cells scores
         s = self.encode_scan(sectors) * self.log_scale.exp()               # (N, A, C)
