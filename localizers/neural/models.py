@@ -167,7 +167,7 @@ class PolarNet(nn.Module):
     # cells) scores per pass (float32): a pass of ~2 MB stays in a core's L2 cache for the
     # operations that follow (10 scans on a 2,000-cell map); one pass for a whole chunk of 256
     # scans goes out to the shared cache and memory. benchmarks/bench_neural.py times both in
-    # the same run: 2 MB passes were faster in 12 of 13 runs, median 1.13x. The scan encoder
+    # the same run: 2 MB passes were faster in 16 of 19 runs, median 1.09x. The scan encoder
     # runs on the whole call at once: its small matrix products get faster with more scans.
     MAP_PASS_BYTES = 2 << 20
 
