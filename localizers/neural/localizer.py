@@ -85,8 +85,8 @@ def _one_torch_thread() -> None:
 
 
 def chunk_pool(workers: int) -> ThreadPoolExecutor:
-    """The shared pool of ``workers`` threads that run ``update_batch`` chunks, each thread
-    on one torch thread."""
+    """The shared pool of (up to) ``workers`` threads that run ``update_batch`` chunks, each
+    thread on one torch thread; the threads start as work first needs them."""
     with _POOLS_LOCK:
         pool = _POOLS.get(workers)
         if pool is None:
@@ -228,7 +228,7 @@ class NeuralLocalizer(Localizer):
             with torch.inference_mode():     # a per-thread mode: the worker enters its own
                 self._forward(scans[i:i + step], out[i:i + step])
 
-        for done in [chunk_pool(min(workers, len(starts))).submit(chunk, i) for i in starts]:
+        for done in [chunk_pool(workers).submit(chunk, i) for i in starts]:
             done.result()                     # re-raises a worker's error here
         return out
 
