@@ -270,6 +270,8 @@ def test_update_batch_runs_chunks_side_by_side(ckpt, request, p10, p10_data):
         par.update_batch(scans)
     hook.remove()
     # a forked child inherits the pool object, not its threads: it must make its own
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return                                            # no fork on this platform (Windows)
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue()
     child = ctx.Process(target=lambda: q.put(par.update_batch(scans).sum(axis=(1, 2)).tolist()))
