@@ -11,7 +11,8 @@ Prints, for each shipped checkpoint on its map:
   (these machines are noisy: compare ratios, not absolute numbers across runs);
 the generalizing network's ``update_batch`` under its ways of splitting the work against the
 scheme used before them (:func:`bench_batch_schemes`) and its inference formulations against
-the training path's, on the same scans (:func:`bench_polar_paths`); and the collection rate on ``paper-50x50`` with all cores.
+the training path's, on the same scans (:func:`bench_polar_paths`); and the collection rate
+on ``paper-50x50`` with all cores.
 Each localizer is timed in a fresh process of its own, as a user runs one: numba's and
 torch's OpenMP thread pools in one process spin-wait against each other on 2 cores, and the
 usual cure, ``OMP_WAIT_POLICY=PASSIVE``, slows torch's batched passes (run this script with
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 
 from _timing import best_time as _best, median_time as _median_time
 
@@ -77,6 +79,16 @@ def bench_collect(n: int, workers: int) -> float:
         shutil.rmtree(d, ignore_errors=True)
 
 
+@contextmanager
+def _instead_of_class_default(obj, name: str, value):
+    """``obj.name = value`` for the block, then back to the class attribute."""
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        delattr(obj, name)
+
+
 def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, float]]:
     """The generalizing network's inference formulations on paper-50x50, same scans, same run:
     (name, ms at batch 1, scans/s in chunks of ``chunk``). The reference is the training path,
@@ -105,11 +117,8 @@ def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, f
 
     def forced(path_from):
         def run(xs):
-            net.SPECTRAL_FROM = path_from
-            try:
+            with _instead_of_class_default(net, "SPECTRAL_FROM", path_from):
                 return net.probabilities(xs, spec)
-            finally:
-                del net.SPECTRAL_FROM          # back to the class attribute
         return run
 
     paths = [("reference: softmax(logsumexp)", lambda xs: torch.softmax(net(xs, spec["emb"]), dim=1)),
@@ -128,9 +137,9 @@ def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, f
 
 def bench_batch_schemes(n_scans: int) -> list[tuple[str, float]]:
     """``general``'s ``update_batch`` on paper-50x50 under its ways of splitting the work, same
-    scans, same process: (name, scans/s). The baseline is the scheme used until this table
-    was added: chunks of 64 scans one after the other, each split over torch's threads, the
-    map-side product in one pass per chunk."""
+    scans, same process: (name, scans/s). The baseline is the scheme of 0c1316d, rebuilt from
+    today's per-chunk code: chunks of 64 scans one after the other, each split over torch's
+    threads, the map-side product in one pass per chunk."""
     import numpy as np
     import torch
 
@@ -148,11 +157,8 @@ def bench_batch_schemes(n_scans: int) -> list[tuple[str, float]]:
 
     def one_map_pass(run):                 # the map-side product in one pass per chunk
         def wrapped():
-            default.model.MAP_PASS_BYTES = 1 << 40
-            try:
+            with _instead_of_class_default(default.model, "MAP_PASS_BYTES", 1 << 40):
                 return run()
-            finally:
-                del default.model.MAP_PASS_BYTES          # back to the class attribute
         return wrapped
 
     def chunks_of_64_in_sequence():

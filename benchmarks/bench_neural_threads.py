@@ -9,7 +9,7 @@ prints the neural ms/update with ``threads=1`` (the default) and ``threads=None`
 setting), each right after a Markov run. With torch's default of one thread a core, on a
 2-core machine that also ran another job, ``threads=None`` measured 20-180x slower than
 ``threads=1``; on the idle machine the two were close; with ``OMP_NUM_THREADS=1`` they are
-the same.
+the same. Last, the cost of the thread switch itself (``torch_threads``, set and restore).
 """
 
 from __future__ import annotations
@@ -46,6 +46,15 @@ def main() -> int:
                 run_localizer(markov, ep, progress=False)
                 ms.append(run_localizer(loc, ep, label=label, progress=False).summary()["ms_per_update"])
             print(f"| {ck} | {threads} | {', '.join(f'{x:.3f}' for x in ms)} | {torch.get_num_threads()} |")
+    from _timing import median_time
+    from localizers.neural.localizer import torch_threads
+
+    def switch() -> None:
+        with torch_threads(1 if torch.get_num_threads() != 1 else 2):
+            pass
+    print()
+    print(f"cost of the thread switch around a forward pass (torch_threads, set and restore): "
+          f"{1e6 * median_time(switch, 5000):.2f} us")
     return 0
 
 

@@ -21,10 +21,11 @@ from ..atomic import atomic_write
 from .episodes import Episode
 from .runner import LocalizerRun
 
-__all__ = ["belief_panels", "error_over_time", "metric_vs_parameter", "save_figure"]
+__all__ = ["belief_panels", "error_over_time", "metric_vs_parameter", "pyplot", "save_figure"]
 
 
-def _plt():
+def pyplot():
+    """``matplotlib.pyplot`` on the headless Agg backend, unless ``MPLBACKEND`` names another."""
     import matplotlib
 
     if os.environ.get("MPLBACKEND") is None and matplotlib.get_backend().lower() not in ("agg",):
@@ -39,7 +40,7 @@ def save_figure(fig, path: "str | Path", dpi: int = 130) -> Path:
     path = Path(path)
     atomic_write(path, lambda f: fig.savefig(f, dpi=dpi, bbox_inches="tight",
                                              format=path.suffix.lstrip(".") or "png"))
-    _plt().close(fig)
+    pyplot().close(fig)
     return path
 
 
@@ -47,7 +48,7 @@ def _draw_belief(ax, episode: Episode, belief: np.ndarray, i: int) -> None:
     m = episode.map
     x0, x1, y0, y1 = m.extent
     b = np.ma.masked_where(m.grid == 1, belief / max(belief.max(), 1e-300))
-    cmap = _plt().get_cmap("magma").with_extremes(bad="#2d2d37")
+    cmap = pyplot().get_cmap("magma").with_extremes(bad="#2d2d37")
     ax.imshow(b, origin="lower", extent=(x0, x1, y0, y1), cmap=cmap, vmin=0, vmax=1,
               interpolation="nearest")
     x, y, th = episode.poses[i]
@@ -61,7 +62,7 @@ def _draw_belief(ax, episode: Episode, belief: np.ndarray, i: int) -> None:
     ax.annotate("", xy=(x + L * np.cos(th), y + L * np.sin(th)), xytext=(x, y),
                 arrowprops={"arrowstyle": "->", "color": "#00e676", "lw": 1.6})
     r, c = episode.cells[i]
-    ax.add_patch(_plt().Rectangle((x0 + c * m.cell_size, y0 + r * m.cell_size), m.cell_size,
+    ax.add_patch(pyplot().Rectangle((x0 + c * m.cell_size, y0 + r * m.cell_size), m.cell_size,
                                   m.cell_size, fill=False, ec="#00e676", lw=1.2))
     ax.set_xticks([])
     ax.set_yticks([])
@@ -71,7 +72,7 @@ def belief_panels(episode: Episode, runs: Mapping[str, LocalizerRun], indices: S
                   path: "str | Path", titles: Sequence[str] | None = None) -> Path:
     """Grid of beliefs: one row per pose index (kept in the runs), one column per localizer.
     Brighter = more probable; green = true pose, heading and cell; blue = LiDAR returns."""
-    plt = _plt()
+    plt = pyplot()
     labels = list(runs)
     nr, nc = len(indices), len(labels)
     fig, axes = plt.subplots(nr, nc, figsize=(2.8 * nc, 2.8 * nr), squeeze=False)
@@ -93,7 +94,7 @@ def belief_panels(episode: Episode, runs: Mapping[str, LocalizerRun], indices: S
 def error_over_time(runs: Mapping[str, LocalizerRun], path: "str | Path", title: str = "") -> Path:
     """Cell error along the episode per localizer: left against step, right against each
     localizer's cumulative update time (a faster localizer draws more points per second)."""
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 3.6))
     for label, run in runs.items():
         a1.plot(np.arange(run.cell_error.size), run.cell_error, lw=1.0, label=label)
@@ -114,7 +115,7 @@ def metric_vs_parameter(values: Sequence[float], series: Mapping[str, Sequence[f
                         reference: Mapping[str, Mapping[str, float]] | None = None) -> Path:
     """One panel per metric in ``series`` against a parameter (e.g. headings K);
     ``reference[metric]`` maps labels to values drawn as dashed lines (e.g. uniform)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(series), figsize=(4.2 * len(series), 3.4), squeeze=False)
     for ax, (name, ys) in zip(axes[0], series.items()):
         ax.plot(values, ys, "o-")

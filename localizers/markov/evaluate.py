@@ -194,9 +194,9 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
     one colour per result, and the bound for any localizer (black, dotted) from the first
     result's ``first_return`` (all results are meant to share their episodes); saved as a
     PNG at ``path`` (atomically)."""
-    from beliefloc_gym.evaluation.figures import _plt, save_figure
+    from beliefloc_gym.evaluation.figures import pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     phases = list(results[0].phases)
     fig, axes = plt.subplots(1, len(phases), figsize=(5.2 * len(phases), 3.8), squeeze=False)
     for ax, phase in zip(axes[0], phases):

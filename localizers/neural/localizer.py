@@ -13,7 +13,8 @@ torch's intra-op threads gains nothing and, on a busy machine (another process, 
 threads of the Markov filter in the same evaluation), the threads wait for each other and
 ``update`` gets up to a hundred times slower (measured: 36 ms instead of 0.2 ms). So ``update``
 runs its forward pass on ``threads=1`` torch thread by default; the setting is changed only
-around the localizer's own forward passes and restored after them (cost: about 0.2 µs a call);
+around the localizer's own forward passes and restored after them (cost: about 1.3 µs a
+call, ``benchmarks/bench_neural_threads.py``);
 ``None`` leaves torch's setting alone.
 
 ``update_batch`` splits the scans into chunks of ``batch_size`` and, on CPU, runs whole chunks
@@ -46,7 +47,7 @@ from ..base import Localizer, check_scans
 from .checkpoint import load_checkpoint, load_model
 from .features import normalize_scans, polar_map_features, scan_sector_features
 
-__all__ = ["NeuralLocalizer", "chunk_pool", "torch_threads"]
+__all__ = ["NeuralLocalizer", "torch_threads"]
 
 
 def _check_threads(value: Any, name: str) -> int | None:
@@ -84,7 +85,7 @@ def _one_torch_thread() -> None:
     torch.set_num_threads(1)    # OpenMP's thread count is per thread: this worker only
 
 
-def chunk_pool(workers: int) -> ThreadPoolExecutor:
+def _chunk_pool(workers: int) -> ThreadPoolExecutor:
     """The shared pool of (up to) ``workers`` threads that run ``update_batch`` chunks, each
     thread on one torch thread; the threads start as work first needs them."""
     with _POOLS_LOCK:
@@ -209,7 +210,6 @@ class NeuralLocalizer(Localizer):
         return m.free_mask.astype(np.float64)
 
     # ------------------------------------------------------------------ inference
-    @torch.inference_mode()
     def belief_batch(self, scans: np.ndarray) -> np.ndarray:
         """``(N, bins)`` validated scans -> ``(N, H, W)`` float64 beliefs (0 on occupied cells,
         each summing to 1), computed in chunks of ``batch_size`` scans: in the calling thread
@@ -218,18 +218,18 @@ class NeuralLocalizer(Localizer):
         out = np.empty((scans.shape[0],) + self.map.shape)
         step = self.batch_size
         starts = range(0, scans.shape[0], step)
+
+        def chunk(i: int) -> None:
+            with torch.inference_mode():     # a per-thread mode: a worker enters its own
+                self._forward(scans[i:i + step], out[i:i + step])
+
         workers = self.batch_threads or torch.get_num_threads()
         if len(starts) <= 1 or workers <= 1 or self.device.type != "cpu":
             for i in starts:
-                self._forward(scans[i:i + step], out[i:i + step])
-            return out
-
-        def chunk(i: int) -> None:
-            with torch.inference_mode():     # a per-thread mode: the worker enters its own
-                self._forward(scans[i:i + step], out[i:i + step])
-
-        for done in [chunk_pool(workers).submit(chunk, i) for i in starts]:
-            done.result()                     # re-raises a worker's error here
+                chunk(i)
+        else:
+            for done in [_chunk_pool(workers).submit(chunk, i) for i in starts]:
+                done.result()                 # re-raises a worker's error here
         return out
 
     def _forward(self, scans: np.ndarray, out: np.ndarray) -> None:

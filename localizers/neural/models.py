@@ -30,8 +30,9 @@ Cost. The map embedding is computed once per map (``reset``); per scan, the scor
 also used in training), or, in :meth:`PolarNet.probabilities` for 8+ scans, about a quarter of
 that through the DFT over sectors; plus one ``exp`` per (cell, heading). The shipped network
 uses A = 12 sectors (30 deg headings; the rest of a heading is absorbed by the learned
-features), a ninth of the A = 36 design's A^2: ``update_batch`` measured 7,730-12,620 scans/s
-on two CPU cores over six runs of ``benchmarks/bench_neural.py``, against 1,370-2,056 for A = 36.
+features), a ninth of the A = 36 design's A^2: in ``benchmarks/bench_neural.py --quick`` on two
+CPU cores, ``update_batch`` ran 7,730-12,620 scans/s with A = 12 (six runs at 0c1316d) against
+1,370-2,056 with A = 36 (at 0f4c149); the README has the current figures.
 """
 
 from __future__ import annotations
@@ -143,12 +144,16 @@ class PolarNet(nn.Module):
     def heading_scores(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
         """``(N, A, F_scan)`` scan sectors, ``(cells, A*C)`` map embedding -> ``(N, A, cells)``:
         the score of every cell for each of the A headings ``k * 2 pi / A``."""
-        s = self.encode_scan(sectors)                                   # (N, A, C)
+        return self._rolled_scores(self.encode_scan(sectors), map_emb) * self.log_scale.exp()
+
+    def _rolled_scores(self, s: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
+        """``(N, A, C)`` scan embedding -> ``(N, A, cells)`` correlations with the map
+        embedding at every heading (the direct product)."""
         n = s.shape[0]
         # rolled[n, k, a] = s[n, (a - k) mod A]: the scan as seen with heading k
         rolled = s[:, self.shift_index]                                 # (N, K, A, C)
         scores = rolled.reshape(n * self.sectors, -1) @ map_emb.T      # (N*K, cells)
-        return scores.reshape(n, self.sectors, -1) * self.log_scale.exp()
+        return scores.reshape(n, self.sectors, -1)
 
     def forward(self, sectors: torch.Tensor, map_emb: torch.Tensor) -> torch.Tensor:
         """Cell log-likelihood scores ``(N, cells)``: the headings marginalized (uniform prior)."""
@@ -212,9 +217,7 @@ class PolarNet(nn.Module):
         # scaled before the products: A*C numbers a scan instead of A*cells scores
         s = self.encode_scan(sectors) * self.log_scale.exp()               # (N, A, C)
         if n < self.SPECTRAL_FROM:        # a few scans: the direct product has fewer, larger ops
-            rolled = s[:, self.shift_index].reshape(n * self.sectors, -1)    # as in heading_scores
-            z = (rolled @ map_spec["emb"].T).view(n, self.sectors, -1).transpose(0, 1)   # (A, N, cells)
-            prob = self._exp_sum(z)
+            prob = self._exp_sum(self._rolled_scores(s, map_spec["emb"]).transpose(0, 1))   # (A, N, cells)
         else:
             sh = torch.fft.rfft(s, dim=1)                                   # (N, F, C)
             left = torch.cat([sh.real, sh.imag], dim=2).repeat_interleave(2, dim=1)[:, map_spec["keep"]]
