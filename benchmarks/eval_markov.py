@@ -4,6 +4,8 @@
     python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
     python benchmarks/eval_markov.py tracking             # 200 episodes per map (~20 min)
     python benchmarks/eval_markov.py all --out DIR        # everything
+    python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
+    python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
     python benchmarks/eval_markov.py oneshot --n 200      # quick look
 
 Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
@@ -27,7 +29,7 @@ from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym.atomic import atomic_write_text
-from localizers.markov.evaluate import (TrackingResult, oneshot_study, plot_tracking, tracking_phases,
+from localizers.markov.evaluate import (BOUNDS, TrackingResult, oneshot_study, plot_tracking, tracking_phases,
                                         tracking_study)
 
 SEED = 2024
@@ -140,12 +142,8 @@ TRACKING = {
 def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None) -> None:
     """Tracking tables and curves; saved after every map (``tracking.json``/``.md`` in
     ``out``), so an interrupted run keeps what it finished. ``only``: localizer labels
-    to run (default: all). The bound for any localizer comes from the first localizer's
+    to run (default: all). The bounds for any localizer come from the first localizer's
     episodes (the default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
-    md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
-          "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
-          "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
-          "|" + "---|" * 12]
     data: dict[str, Any] = {}
     for name in maps:
         src, spec, steps, kidnap = TRACKING[name]
@@ -161,27 +159,101 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
             res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
                                  lidar=spec, progress=False)
             results.append(res)
-            summ = res.summary()
-            data[f"{name}/{label}"] = {"summary": summ, "far": res.far.tolist()}
-            for phase in res.phases:
-                md.append(f"| {name} | {label} | {eps_} | {phase} | {summ[f'{phase}_converged_median']:.0f} | "
-                          f"{summ[f'{phase}_converged_within_5']:.3f} | {summ[f'{phase}_converged_within_10']:.3f} | "
-                          f"{summ[f'{phase}_converged_within_20']:.3f} | {summ[f'{phase}_strict_within_10']:.3f} | "
-                          f"{summ[f'{phase}_strict_within_20']:.3f} | {summ[f'{phase}_argmax_accuracy_last5']:.3f} | "
-                          f"{res.ms_per_step:.1f} |")
-            print(md[-2] if len(res.phases) > 1 else "", md[-1], flush=True)
+            data[f"{name}/{label}"] = {"summary": res.summary(), "far": res.far.tolist()}
+            print(name, label, {k: round(v, 3) for k, v in res.summary().items() if "within_10" in k}, flush=True)
         if not results:
             continue
-        # Bound for any localizer: a phase cannot be localized before its first return.
-        first = results[0].first_return
-        data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in first.items()}
-        for phase, f in first.items():
-            md.append(f"| {name} | *bound for any localizer: a return seen by scan n* | {f.size} | {phase} | "
-                      f"{np.median(f):.0f} | {np.mean(f <= 5):.3f} | {np.mean(f <= 10):.3f} | {np.mean(f <= 20):.3f} "
-                      f"| | | | |")
-        print(md[-2], md[-1], sep="\n", flush=True)
+        data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in results[0].first_return.items()}
+        data[f"{name}/twins"] = {kind: {ph: v.tolist() for ph, v in per.items()}
+                                 for kind, per in results[0].twins.items()}
+        render_tracking(out, data)
+
+
+def run_bounds(out: Path) -> None:
+    """Add the exact-twin bounds to an existing ``tracking.json`` without re-running the
+    localizers: the episodes are rebuilt from their seeds (checked against the stored
+    first returns), then the tables and figures are redrawn."""
+    from beliefloc_gym.evaluation import trajectory_episode
+    from localizers.markov.evaluate import first_returns, twin_ratios
+
+    data = json.loads((out / "tracking.json").read_text())
+    for name in [k.split("/", 1)[0] for k in data if k.endswith("/ceiling")]:
+        src, spec, steps, kidnap = TRACKING[name]
+        phases = tracking_phases(steps, kidnap)
+        stored = data[f"{name}/ceiling"]
+        twins: dict[str, dict[str, list]] = {}
+        for e in range(len(next(iter(stored.values())))):
+            ep = trajectory_episode(src, n=steps, seed=10_000 + e, lidar=spec, kidnap_at=kidnap)
+            for ph, f in first_returns(ep.scans, phases).items():
+                if f != float(stored[ph][e]):
+                    raise RuntimeError(f"{name} episode {e}: rebuilt episode differs from the stored one "
+                                       f"(first return {f} vs {stored[ph][e]}); re-run `tracking` instead")
+            for kind, per in twin_ratios(ep, phases).items():
+                for ph, r in per.items():
+                    twins.setdefault(kind, {}).setdefault(ph, []).append(r.tolist())
+        data[f"{name}/twins"] = twins
+        print(name, "twin bounds for", len(twins["twins"]["start"]), "episodes", flush=True)
+        # The localizers' summaries gain the bound columns too.
+        for key, val in data.items():
+            if key.startswith(f"{name}/") and "far" in val:
+                val["summary"] = _result(data, key).summary()
+        render_tracking(out, data)
+
+
+def _result(data: dict[str, Any], key: str) -> TrackingResult:
+    name, label = key.split("/", 1)
+    _, _, steps, kidnap = TRACKING[name]
+    val = data[key]
+    first = data.get(f"{name}/ceiling")
+    twins = data.get(f"{name}/twins")
+    return TrackingResult.from_far(
+        label, np.array(val["far"]), tracking_phases(steps, kidnap), val["summary"]["ms_per_step"],
+        first_return=None if first is None else {ph: np.asarray(v, dtype=float) for ph, v in first.items()},
+        twins=None if twins is None else {k: {ph: np.asarray(v, dtype=float) for ph, v in per.items()}
+                                          for k, per in twins.items()})
+
+
+def render_tracking(out: Path, data: dict[str, Any]) -> None:
+    """``tracking.md`` and the figures from the tracking ``data`` (also saved as JSON)."""
+    md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
+          "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
+          "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
+          "|" + "---|" * 12]
+    by_map: dict[str, list[TrackingResult]] = {}
+    for key, val in data.items():
+        if "far" in val:
+            by_map.setdefault(key.split("/", 1)[0], []).append(_result(data, key))
+    for name, results in by_map.items():
+        for res in results:
+            summ = res.summary()
+            for phase in res.phases:
+                md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {phase} | "
+                          f"{summ[f'{phase}_converged_median']:.0f} | {summ[f'{phase}_converged_within_5']:.3f} | "
+                          f"{summ[f'{phase}_converged_within_10']:.3f} | {summ[f'{phase}_converged_within_20']:.3f} | "
+                          f"{summ[f'{phase}_strict_within_10']:.3f} | {summ[f'{phase}_strict_within_20']:.3f} | "
+                          f"{summ[f'{phase}_argmax_accuracy_last5']:.3f} | {res.ms_per_step:.1f} |")
+        ref = results[0]
+        lines = [(legend, lambda ph, k=kind: ref.bound(ph, k)) for kind, legend in BOUNDS.items()]
+        lines.append(("a return seen (not a strict bound)", ref.first_return_curve))
+        for legend, curve in lines:
+            for phase in ref.phases:
+                c = curve(phase)
+                if c is not None:
+                    cells = " | ".join(f"{c[min(n, c.size) - 1]:.3f}" for n in (5, 10, 20))
+                    md.append(f"| {name} | *{legend}* | {ref.far.shape[0]} | {phase} | | {cells} | | | | |")
         plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
-        _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
+    md += ["", "The bounds hold for *any* localizer on these episodes (`beliefloc_gym.evaluation.twins`; "
+           "means over the 200 episodes, standard error at most 0.03): \"exact twins\" — poses "
+           "that the map's grid symmetry maps onto each other get the same scans and odometry, so at most "
+           "the share of them that one 3 x 3 block of cells holds can be localized; \"walk's steering known "
+           "too\" — twins that also make the same escape choice wherever the walk could be blocked (valid "
+           "even for a localizer that models the env's steering rule, which looks beyond the sensor's "
+           "range); \"localizer never favours one\" — for localizers that give exact twins the same mass "
+           "(as a Bayes filter started from a uniform prior does, so they tie, and a tie with a twin more "
+           "than a cell away is not localized): the share of episodes whose twins all lie in one 3 x 3 "
+           "block; start phase only, since after a kidnapping the belief still carries the old place. \"A return seen\" is the share of episodes with a return by then: not a strict bound, "
+           "since a run of empty scans also tells where the robot is not."]
+    _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
 
 
 def _slug(name: str) -> str:
@@ -189,25 +261,13 @@ def _slug(name: str) -> str:
 
 
 def replot(out: Path) -> None:
-    """Redraw the tracking figures from ``tracking.json`` (no re-running)."""
-    data = json.loads((out / "tracking.json").read_text())
-    by_map: dict[str, list[TrackingResult]] = {}
-    for key, val in data.items():
-        name, label = key.split("/", 1)
-        if label == "ceiling":
-            continue
-        _, _, steps, kidnap = TRACKING[name]
-        bound = data.get(f"{name}/ceiling")
-        by_map.setdefault(name, []).append(TrackingResult.from_far(
-            label, np.array(val["far"]), tracking_phases(steps, kidnap), val["summary"]["ms_per_step"],
-            first_return=None if bound is None else {ph: np.asarray(v, dtype=float) for ph, v in bound.items()}))
-    for name, results in by_map.items():
-        plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
+    """Redraw the tracking tables and figures from ``tracking.json`` (no re-running)."""
+    render_tracking(out, json.loads((out / "tracking.json").read_text()))
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all", "replot"])
+    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all", "replot", "bounds"])
     ap.add_argument("--out", default="benchmarks/results/markov")
     ap.add_argument("--n", type=int, default=2000, help="one-shot poses")
     ap.add_argument("--n-fine", type=int, default=200, help="poses for the finer dense check (0: skip)")
@@ -218,6 +278,8 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out)
     if args.what == "replot":
         replot(out)
+    if args.what == "bounds":
+        run_bounds(out)
     if args.what in ("oneshot", "all"):
         run_oneshot(out, args.n, args.maps or list(MAPS))
     if args.what in ("dense", "all"):

@@ -50,6 +50,26 @@ def test_tracking_study_and_plot(tmp_path):
     again = TrackingResult.from_far("tiny", res.far, res.phases, res.ms_per_step)
     for ph in res.phases:
         np.testing.assert_array_equal(again.steps[ph]["converged"], res.steps[ph]["converged"])
+    assert again.bound("start") is None and again.first_return_curve("start") is None
+
+
+def test_tracking_study_records_twin_bounds():
+    res = tracking_study(lambda: localizers.make("uniform"), "paper-50x50", episodes=2, steps=8, kidnap_at=4,
+                         progress=False)
+    for kind in ("twins", "twins_walk"):
+        for ph, (a, b) in res.phases.items():
+            r = res.twins[kind][ph]
+            assert r.shape == (2, b - a) and np.all((r > 0) & (r <= 1))
+    # Knowing the steering rule can only split twins further.
+    assert np.all(res.twins["twins_walk"]["start"] >= res.twins["twins"]["start"])
+    mean = res.twins["twins"]["start"].mean(axis=0)
+    bound = res.bound("start", "twins")
+    np.testing.assert_allclose(bound, [mean[n:].min() for n in range(mean.size)])   # least over later scans
+    sym = res.bound("start", "twins_symmetric")
+    assert np.all(sym <= bound + 1e-12) and res.bound("kidnap", "twins_symmetric") is None
+    assert res.summary()["start_bound_twins_within_5"] == pytest.approx(bound[3])   # the phase has 4 scans
+    with pytest.raises(ValueError, match="kind"):
+        res.bound("start", "nope")
 
 
 def test_first_returns_is_the_first_scan_with_a_return():

@@ -65,7 +65,25 @@ from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, cell_error, log_likelihood, top_k
 from ..world import OdometryNoise, World, wrap_angle
 
-__all__ = ["GridLidarLocEnv", "GridLidarLocConfig"]
+__all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "ESCAPE_DIRECTIONS"]
+
+#: Headings, evenly spaced from the blocked one, that the random walk tries when blocked.
+ESCAPE_DIRECTIONS = 16
+
+
+def walk_escape(caster: GridRaycaster, x: float, y: float, heading: float,
+                jitter: np.ndarray | None = None) -> tuple[float, float]:
+    """The random walk's way out when ``heading`` (world, rad) is blocked at ``(x, y)``:
+    the longest free ray, cast without a range limit, of :data:`ESCAPE_DIRECTIONS`
+    headings spaced evenly from ``heading``; ``jitter`` ``(ESCAPE_DIRECTIONS,)`` m breaks
+    ties. Returns ``(heading, free distance)``. The rule looks beyond the sensor's range,
+    which :mod:`beliefloc_gym.evaluation.twins` has to account for."""
+    cand = heading + np.linspace(-math.pi, math.pi, ESCAPE_DIRECTIONS, endpoint=False)
+    ranges = caster.cast(x, y, cand, math.inf)
+    if jitter is not None:
+        ranges = ranges + jitter
+    k = int(np.argmax(ranges))
+    return float(cand[k]), float(ranges[k])
 
 
 @dataclass(frozen=True)
@@ -268,10 +286,7 @@ class GridLidarLocEnv(gym.Env):
         heading = th + rng.normal(0.0, self.config.turn_std)
         free = float(self._grid_caster.cast(x, y, np.array([heading]), math.inf)[0])
         if free - r < dist:
-            cand = heading + np.linspace(-math.pi, math.pi, 16, endpoint=False)
-            ranges = self._grid_caster.cast(x, y, cand, math.inf) + 1e-6 * rng.random(16)
-            k = int(np.argmax(ranges))
-            heading, free = float(cand[k]), float(ranges[k])
+            heading, free = walk_escape(self._grid_caster, x, y, heading, 1e-6 * rng.random(ESCAPE_DIRECTIONS))
             dist = max(0.0, min(dist, free - 1.5 * r))
         return self.world.move(wrap_angle(heading - th), dist, rng)
 

@@ -106,4 +106,5 @@ def trajectory_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 200, 
     data = _record(env, n, seed, kidnap_at=kidnap_at)
     base = env.unwrapped
     return Episode(base.occupancy_map, base.lidar, protocol="trajectory",
-                   meta={"seed": seed, "n": n, "kidnap_at": kidnap_at}, **data)
+                   meta={"seed": seed, "n": n, "kidnap_at": kidnap_at, "step_length": base.step_length,
+                         "robot_radius": base.world.robot_radius}, **data)

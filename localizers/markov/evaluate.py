@@ -7,8 +7,13 @@
 * :func:`tracking_study` — seeded ``random_walk`` episodes with a silent kidnapping in the
   middle; for each phase (before / after the kidnapping) the number of scans until the
   filter is *localized*.
-  It also records, per phase, the first scan with a return (``first_return``): what *any*
-  localizer could reach on the same episodes, since none can be localized before it.
+  It also records, per phase, upper bounds for *any* localizer on the same episodes from
+  the exact twins of the trajectory (:mod:`beliefloc_gym.evaluation.twins`: poses that the
+  map's grid symmetry makes indistinguishable, ``twins``), without and with the random
+  walk's steering rule, and the first scan with a return (``first_return``). The latter
+  is *not* a strict bound: a run of empty scans also says where the robot is not (the
+  default filter was localized before its first return in 1 of 200 episodes per phase on
+  paper-10x10).
 * :func:`plot_tracking` — the curves "fraction of episodes localized vs step" as a PNG.
 
 "Localized" (per phase, steps counted from 1 = the phase's first scan): the argmax cell is
@@ -21,6 +26,7 @@ passes close to a boundary.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -28,9 +34,18 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
+from beliefloc_gym.evaluation.twins import twin_ratio
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
-           "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns"]
+           "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
+           "BOUNDS"]
+
+#: The bounds for any localizer that a :class:`TrackingResult` can hold: name -> legend.
+BOUNDS = {
+    "twins": "bound: exact twins (scans, odometry)",
+    "twins_walk": "bound: exact twins, walk's steering known too",
+    "twins_symmetric": "bound: exact twins, localizer never favours one",
+}
 
 
 def nonempty_ms(run: Any, episode: Episode) -> float:
@@ -96,8 +111,12 @@ class TrackingResult:
 
     ``far``: (E, T) Chebyshev distance (cells) argmax -> true cell; ``steps``: per phase
     name, (E,) scans until localized (``inf`` = never) for ``"converged"`` and ``"strict"``;
-    ``first_return``: per phase, (E,) the first scan with a return (:func:`first_returns`),
-    the bound for any localizer on these episodes.
+    ``first_return``: per phase, (E,) the first scan with a return (:func:`first_returns`);
+    ``twins``: per kind (``"twins"``, ``"twins_walk"``) and phase, (E, L) the per-step
+    share of the exact twins one 3 x 3 block holds (:func:`twin_ratios`). :meth:`bound`
+    turns them into "no localizer is localized within n scans more often than this"
+    (:data:`BOUNDS`; ``"twins_symmetric"``, start phase only: for localizers that give
+    exact twins equal mass, i.e. the share of episodes whose twins all lie in one block).
     """
 
     label: str
@@ -107,6 +126,7 @@ class TrackingResult:
     ms_per_step: float
     meta: dict[str, Any] = field(default_factory=dict)
     first_return: dict[str, np.ndarray] | None = None
+    twins: dict[str, dict[str, np.ndarray]] | None = None
 
     @classmethod
     def from_far(cls, label: str, far: np.ndarray, phases: dict[str, tuple[int, int]], ms_per_step: float,
@@ -127,6 +147,34 @@ class TrackingResult:
         s = self.steps[phase][kind]
         return np.array([np.mean(s <= k) for k in range(1, b - a + 1)])
 
+    def bound(self, phase: str, kind: str = "twins") -> np.ndarray | None:
+        """Upper bound on :meth:`curve` for any localizer (``kind`` in :data:`BOUNDS`), or
+        None when not recorded: localized within n scans implies within one cell at every
+        later scan m of the phase, so the bound is the least mean twin ratio over m >= n."""
+        if kind not in BOUNDS:
+            raise ValueError(f"kind must be one of {sorted(BOUNDS)}, got {kind!r}")
+        src = "twins" if kind == "twins_symmetric" else kind
+        if self.twins is None or phase not in self.twins.get(src, {}):
+            return None
+        if kind == "twins_symmetric" and phase != "start":
+            # After a kidnapping the belief still carries the old place, which can break a tie
+            # between twins (the default filter beat this line by 1-4 of 200 episodes there).
+            return None
+        ratio = np.asarray(self.twins[src][phase], dtype=float)
+        # A localizer that gives twins the same mass (a Bayes filter does) ties them, and a tie
+        # with a twin more than a cell away is not localized: only lone blocks count.
+        mean = np.mean(ratio == 1.0 if kind == "twins_symmetric" else ratio, axis=0)
+        return np.minimum.accumulate(mean[::-1])[::-1]
+
+    def first_return_curve(self, phase: str) -> np.ndarray | None:
+        """Fraction of episodes with a return by scan 1, 2, ... of the phase (None when not
+        recorded). Not a strict bound (see the module docstring)."""
+        if self.first_return is None or phase not in self.first_return:
+            return None
+        a, b = self.phases[phase]
+        f = np.asarray(self.first_return[phase], dtype=float)
+        return np.array([np.mean(f <= k) for k in range(1, b - a + 1)])
+
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"episodes": int(self.far.shape[0]), "ms_per_step": self.ms_per_step}
         for phase in self.phases:
@@ -137,6 +185,11 @@ class TrackingResult:
                     out[f"{phase}_{kind}_within_{n}"] = float(np.mean(s <= n))
             a, b = self.phases[phase]
             out[f"{phase}_argmax_accuracy_last5"] = float(np.mean(self.far[:, max(a, b - 5):b] == 0))
+            for kind in BOUNDS:
+                bound = self.bound(phase, kind)
+                if bound is not None:
+                    for n in (5, 10, 20):
+                        out[f"{phase}_bound_{kind}_within_{n}"] = float(bound[min(n, bound.size) - 1])
         return out
 
 
@@ -148,12 +201,26 @@ def tracking_phases(steps: int, kidnap_at: int | None) -> dict[str, tuple[int, i
 def first_returns(scans: np.ndarray, phases: Mapping[str, tuple[int, int]]) -> dict[str, float]:
     """Per phase, the first scan (1-based) with at least one return (``inf``: none). Until
     then every scan of the phase reads "nothing within max range", which many poses of an
-    open map satisfy equally, so no localizer that does not guess is localized earlier."""
+    open map satisfy equally, so a localizer is rarely localized earlier; it can be where
+    few poses are that far from every wall."""
     has = np.any(np.asarray(scans) >= 0, axis=1)
     out = {}
     for name, (a, b) in phases.items():
         hit = np.flatnonzero(has[a:b])
         out[name] = float(hit[0] + 1) if hit.size else np.inf
+    return out
+
+
+def twin_ratios(episode: Episode, phases: Mapping[str, tuple[int, int]]) -> dict[str, dict[str, np.ndarray]]:
+    """Per bound (``"twins"``: scans and odometry; ``"twins_walk"``: the walk's steering
+    rule as well) and phase, ``(L,)`` :func:`beliefloc_gym.evaluation.twins.twin_ratio`
+    of that phase's poses."""
+    steer = (episode.meta["step_length"], episode.meta["robot_radius"])
+    out: dict[str, dict[str, np.ndarray]] = {"twins": {}, "twins_walk": {}}
+    for name, (a, b) in phases.items():
+        poses = episode.poses[a:b]
+        out["twins"][name] = twin_ratio(episode.map, poses, episode.spec.max_range)
+        out["twins_walk"][name] = twin_ratio(episode.map, poses, episode.spec.max_range, steering=steer)
     return out
 
 
@@ -170,11 +237,15 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
     first: dict[str, list[float]] = {name: [] for name in phases}
+    twins: dict[str, dict[str, list[np.ndarray]]] = {k: {name: [] for name in phases} for k in ("twins", "twins_walk")}
     total = 0.0
     for e in tqdm(range(episodes), desc=label or "tracking", disable=not progress, leave=False):
         ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
         for name, f in first_returns(ep.scans, phases).items():
             first[name].append(f)
+        for kind, per_phase in twin_ratios(ep, phases).items():
+            for name, r in per_phase.items():
+                twins[kind][name].append(r)
         loc = make()
         loc.reset(ep.map, ep.spec)
         for t in range(steps):
@@ -185,20 +256,22 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     return TrackingResult.from_far(label, far, phases, 1e3 * total / (episodes * steps),
                                    meta={"map": str(map), "episodes": episodes, "steps": steps,
                                          "kidnap_at": kidnap_at, "seed0": seed0},
-                                   first_return={k: np.asarray(v) for k, v in first.items()})
+                                   first_return={k: np.asarray(v) for k, v in first.items()},
+                                   twins={kind: {k: np.stack(v) for k, v in per.items()}
+                                          for kind, per in twins.items()})
 
 
 def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
     """Fraction of episodes localized vs scans, per phase (solid: localized, i.e.
     converged, within that many scans; dashed: argmax exactly the true cell at that scan),
-    one colour per result, and the bound for any localizer (black, dotted) from the first
-    result's ``first_return`` (all results are meant to share their episodes); saved as a
-    PNG at ``path`` (atomically)."""
+    one colour per result, and the bounds for any localizer (black) from the first
+    result (all results are meant to share their episodes); saved as a PNG at ``path``
+    (atomically)."""
     from beliefloc_gym.evaluation.figures import pyplot, save_figure
 
     plt = pyplot()
     phases = list(results[0].phases)
-    fig, axes = plt.subplots(1, len(phases), figsize=(5.2 * len(phases), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(phases), figsize=(5.2 * len(phases), 4.6), squeeze=False)
     for ax, phase in zip(axes[0], phases):
         for i, res in enumerate(results):
             c = f"C{i}"
@@ -207,20 +280,23 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
             ax.plot(x, conv, color=c, label=f"{res.label}")
             a, b = res.phases[phase]
             ax.plot(x, np.mean(res.far[:, a:b] == 0, axis=0), color=c, ls="--", lw=0.9)
-        bound = results[0].first_return
-        if bound is not None and phase in bound:
-            a, b = results[0].phases[phase]
-            n = np.arange(1, b - a + 1)
-            ax.plot(n, [np.mean(bound[phase] <= k) for k in n], color="k", ls=":", lw=1.2,
-                    label="bound for any localizer (a return seen)")
+        for kind, ls in zip(BOUNDS, ("-.", ":", (0, (6, 2, 1, 2, 1, 2)))):
+            bound = results[0].bound(phase, kind)
+            if bound is not None:
+                ax.plot(np.arange(1, bound.size + 1), bound, color="k", ls=ls, lw=1.1, label=BOUNDS[kind])
+        seen = results[0].first_return_curve(phase)
+        if seen is not None:
+            ax.plot(np.arange(1, seen.size + 1), seen, color="0.6", ls=":", lw=1.0,
+                    label="a return seen (not a strict bound)")
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
         ax.set_ylabel("fraction of episodes localized")
         ax.set_ylim(0, 1.02)
         ax.grid(alpha=0.3)
         ax.set_title(f"{title} — {phase}" if title else phase)
-    axes[0][0].legend(fontsize=8, loc="lower right")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.04), frameon=False)
     fig.text(0.01, 0.01, "solid: localized within n scans (argmax = true cell, then never > 1 cell off); "
              "dashed: argmax = true cell at scan n", fontsize=7)
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.tight_layout(rect=(0, 0.05 + 0.035 * math.ceil(len(labels) / 3), 1, 1))
     save_figure(fig, path, dpi=120)
     return path

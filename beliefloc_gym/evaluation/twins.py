@@ -1,0 +1,245 @@
+"""Exact twins: an upper bound, set by the map's own symmetry, on how often *any*
+localizer can be localized along a trajectory.
+
+A grid map is built from whole cells, so a rotation by a multiple of 90° about the grid's
+origin followed by a translation by whole cells,
+
+    g(u, v, θ) = (R^r (u, v) + (t_c, t_r), θ + r π/2)      (u, v: position in cell units),
+
+maps cells onto cells. Call ``g`` a *twin* of a trajectory ``p_1 .. p_n`` when the map
+reads the same (occupied / free, outside = occupied as for the ray caster) on every cell
+within the LiDAR's max range of some ``p_i`` and on its image under ``g``. Then
+
+* every scan from ``g(p_i)`` equals the scan from ``p_i`` (the rays see only those cells
+  and a rotation of the world and the robot together leaves the robot-frame scan alone),
+* the odometry is the same (it is motion in the robot frame), and the collision-resolved
+  motion is the same (it depends on cells within a step of the robot),
+* ``g`` preserves the pose density of the env (a uniformly drawn feasible cell, then a
+  uniform point in it), so ``g(p_1 .. p_n)`` is exactly as likely as ``p_1 .. p_n``.
+
+So no localizer can tell the episode from its twins: it returns the same belief for all of
+them. Its most probable cell is within one cell (the tolerance of
+:func:`localizers.markov.evaluate.localization_steps`) of at most ``m`` of the twins' cells,
+where ``m`` is the largest number of twins in any 3 x 3 block, and the probability of
+being localized at step ``n`` is at most ``E[m / |twins|]`` (averaged over episodes, as
+twins are equally likely). :func:`twin_ratio` computes ``m / |twins|`` per step.
+
+Only exact grid symmetries are counted; near-twins and continuous ambiguity (a robot that
+sees one straight wall, or nothing) only lower the true limit, so the bound stays an
+upper bound.
+
+One rule of the env looks beyond the sensor: a blocked random walk turns to the longest
+of 16 rays cast *without* a range limit (:func:`beliefloc_gym.envs.passive.walk_escape`),
+so the odometry could tell a twin apart where the far walls differ. With ``steering =
+(step_length, robot_radius)`` a twin must also make the same escape choice at every pose
+of the trajectory, for every drawn heading on a 0.5° grid that could be blocked
+(:func:`steering_signature`); then the bound holds for localizers that know that rule too.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..envs.passive import ESCAPE_DIRECTIONS, walk_escape
+from ..lidar import GridRaycaster
+from ..maps import OccupancyMap
+
+#: Drawn headings per turn at which :func:`steering_signature` checks the escape rule.
+STEERING_GRID = 720
+
+__all__ = ["twin_ratio", "find_twins", "patch_cells", "apply_twin", "steering_signature"]
+
+
+def patch_cells(occupancy_map: OccupancyMap, xy: np.ndarray, max_range: float) -> np.ndarray:
+    """``(M, 2)`` (row, col) of the cells, inside the map or not, whose nearest point lies
+    within ``max_range`` (m) of one of the positions ``xy`` ``(N, 2)`` (world, metres): the
+    cells a 360° scan of that range can touch."""
+    s = occupancy_map.cell_size
+    x0, y0 = occupancy_map.origin
+    uv = (np.asarray(xy, dtype=np.float64).reshape(-1, 2) - (x0, y0)) / s
+    reach = max_range / s + 1e-9
+    k = int(math.ceil(reach)) + 1
+    offs = np.arange(-k, k + 1)
+    cells = []
+    for u, v in uv:
+        cols = math.floor(u) + offs
+        rows = math.floor(v) + offs
+        du = np.maximum(np.maximum(cols - u, 0.0), u - (cols + 1))
+        dv = np.maximum(np.maximum(rows - v, 0.0), v - (rows + 1))
+        near = du[None, :] ** 2 + dv[:, None] ** 2 <= reach ** 2
+        rr, cc = np.nonzero(near)
+        cells.append(np.stack([rows[rr], cols[cc]], axis=1))
+    if not cells:
+        return np.zeros((0, 2), dtype=np.int64)
+    return np.unique(np.concatenate(cells), axis=0).astype(np.int64)
+
+
+def _rotate_cells(rc: np.ndarray, r: int) -> np.ndarray:
+    """Cells (row, col) rotated by ``r`` quarter turns about the grid origin: one quarter
+    turn maps (u, v) -> (-v, u), i.e. cell (i, j) -> (j, -i - 1)."""
+    out = np.asarray(rc, dtype=np.int64).copy()
+    for _ in range(r % 4):
+        out = np.stack([out[:, 1], -out[:, 0] - 1], axis=1)
+    return out
+
+
+def steering_signature(caster: GridRaycaster, pose: np.ndarray, step_length: float,
+                       robot_radius: float, n: int = STEERING_GRID) -> np.ndarray:
+    """``(n,)`` int: for drawn headings ``θ + 2πj/n`` from ``pose`` (x, y, θ), ``-1`` where
+    no step of the walk (at most 1.5 ``step_length`` m) can be blocked, else the index of
+    the escape direction :func:`walk_escape` picks (relative to the drawn heading)."""
+    x, y, th = (float(v) for v in pose)
+    rel = 2.0 * math.pi * np.arange(n) / n
+    free = caster.cast(x, y, th + rel, math.inf)
+    out = np.full(n, -1, dtype=np.int64)
+    step = 2.0 * math.pi / ESCAPE_DIRECTIONS
+    for j in np.flatnonzero(free - robot_radius < 1.5 * step_length):
+        h = th + rel[j]
+        chosen, _ = walk_escape(caster, x, y, h)
+        out[j] = int(round((chosen - h) / step + ESCAPE_DIRECTIONS / 2)) % ESCAPE_DIRECTIONS
+    return out
+
+
+@nb.njit(cache=True)
+def _filter(grid, src, dst_r, rots, t_r, t_c, keep):
+    """keep[k] &= map(src cells) == map(R^rots[k] src + t[k]) (outside = occupied)."""
+    h, w = grid.shape
+    n = src.shape[0]
+    for k in range(rots.shape[0]):
+        if not keep[k]:
+            continue
+        d = dst_r[rots[k]]
+        for m in range(n):
+            i, j = src[m, 0], src[m, 1]
+            a = 1 if (i < 0 or i >= h or j < 0 or j >= w) else grid[i, j]
+            ti, tj = d[m, 0] + t_r[k], d[m, 1] + t_c[k]
+            b = 1 if (ti < 0 or ti >= h or tj < 0 or tj >= w) else grid[ti, tj]
+            if a != b:
+                keep[k] = False
+                break
+    return keep
+
+
+class _Twins:
+    """The surviving twins of a growing trajectory (add positions one by one)."""
+
+    def __init__(self, occupancy_map: OccupancyMap, first_cell: tuple[int, int], max_range: float,
+                 steering: tuple[float, float] | None = None) -> None:
+        self.map = occupancy_map
+        self.max_range = float(max_range)
+        self.steering = steering
+        self._caster = GridRaycaster(occupancy_map) if steering is not None else None
+        self._last: np.ndarray | None = None
+        self.grid = np.ascontiguousarray(occupancy_map.grid, dtype=np.uint8)
+        free = np.argwhere(self.grid == 0)
+        rots, tr, tc = [], [], []
+        for r in range(4):
+            i, j = _rotate_cells(np.array([first_cell]), r)[0]
+            rots.append(np.full(len(free), r))
+            tr.append(free[:, 0] - i)
+            tc.append(free[:, 1] - j)
+        self.rots = np.concatenate(rots).astype(np.int64)
+        self.t_r = np.concatenate(tr).astype(np.int64)
+        self.t_c = np.concatenate(tc).astype(np.int64)
+        self.keep = np.ones(self.rots.size, dtype=np.bool_)
+        self._seen: set[tuple[int, int]] = set()
+
+    def add(self, pose: np.ndarray) -> None:
+        """The next pose (x, y, θ) of the trajectory."""
+        pose = np.asarray(pose, dtype=np.float64)
+        cells = patch_cells(self.map, pose[None, :2], self.max_range)
+        new = np.array([c for c in map(tuple, cells) if c not in self._seen], dtype=np.int64).reshape(-1, 2)
+        self._seen.update(map(tuple, new))
+        if new.size:
+            dst = np.stack([_rotate_cells(new, r) for r in range(4)])
+            _filter(self.grid, new, dst, self.rots, self.t_r, self.t_c, self.keep)
+        if self.steering is not None and self._last is not None:
+            self._check_steering(self._last)
+        self._last = pose
+
+    def _check_steering(self, prev: np.ndarray) -> None:
+        """Drop twins that would have steered differently from ``prev`` (the step that led
+        to the pose just added)."""
+        step_length, radius = self.steering
+        own = steering_signature(self._caster, prev, step_length, radius)
+        if np.all(own < 0):
+            return          # nothing within a step: the rule never looked beyond the patch
+        for k in np.flatnonzero(self.keep):
+            twin = apply_twin(self.map, prev[None], (self.rots[k], self.t_r[k], self.t_c[k]))[0]
+            if not np.array_equal(steering_signature(self._caster, twin, step_length, radius), own):
+                self.keep[k] = False
+
+    def cells_of(self, x: float, y: float) -> np.ndarray:
+        """(T, 2) cells of ``(x, y)`` under every surviving twin."""
+        cell = np.array([self.map.cell_of(x, y)], dtype=np.int64)
+        idx = np.flatnonzero(self.keep)
+        out = np.empty((idx.size, 2), dtype=np.int64)
+        for r in range(4):
+            sel = self.rots[idx] == r
+            out[sel] = _rotate_cells(cell, r)[0] + np.stack([self.t_r[idx[sel]], self.t_c[idx[sel]]], axis=1)
+        return out
+
+    def transforms(self) -> np.ndarray:
+        """(T, 3) surviving twins as (quarter turns, row shift, col shift)."""
+        return np.stack([self.rots, self.t_r, self.t_c], axis=1)[self.keep]
+
+
+def _max_block(cells: np.ndarray) -> int:
+    """The largest number of ``cells`` (with repeats) in any 3 x 3 block."""
+    if cells.size == 0:
+        return 0
+    lo = cells.min(axis=0) - 1
+    hist = np.zeros(tuple(cells.max(axis=0) - lo + 2), dtype=np.int64)
+    np.add.at(hist, (cells[:, 0] - lo[0], cells[:, 1] - lo[1]), 1)
+    pad = np.pad(hist, 1)
+    box = sum(pad[1 + a:pad.shape[0] - 1 + a, 1 + b:pad.shape[1] - 1 + b]
+              for a in (-1, 0, 1) for b in (-1, 0, 1))
+    return int(box.max())
+
+
+def twin_ratio(occupancy_map: OccupancyMap, poses: np.ndarray, max_range: float,
+               steering: tuple[float, float] | None = None) -> np.ndarray:
+    """Per step ``n`` of the trajectory ``poses`` ``(N, 3)`` (world x, y, θ; the first is
+    the start of a phase), ``m / |twins|`` of the trajectory so far: the largest share of
+    its exact twins that one cell's 3 x 3 block holds. No localizer is within one cell of
+    the true cell at step ``n`` with probability above the mean of this over episodes.
+    ``steering``: (step_length, robot_radius) m of the walk, to check its escape rule too."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
+        raise ValueError(f"poses must have shape (N, 3) with N >= 1, got {poses.shape}")
+    if not np.all(np.isfinite(poses)):
+        raise ValueError("poses contain NaN or inf")
+    tw = _Twins(occupancy_map, occupancy_map.cell_of(poses[0, 0], poses[0, 1]), max_range, steering)
+    out = np.empty(poses.shape[0])
+    for n, pose in enumerate(poses):
+        tw.add(pose)
+        cells = tw.cells_of(pose[0], pose[1])
+        out[n] = _max_block(cells) / cells.shape[0]
+    return out
+
+
+def find_twins(occupancy_map: OccupancyMap, poses: np.ndarray, max_range: float,
+               steering: tuple[float, float] | None = None) -> np.ndarray:
+    """``(T, 3)`` exact twins of the whole trajectory ``poses`` as (quarter turns r, row
+    shift, col shift), the identity among them; see :func:`apply_twin`."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    tw = _Twins(occupancy_map, occupancy_map.cell_of(poses[0, 0], poses[0, 1]), max_range, steering)
+    for pose in poses:
+        tw.add(pose)
+    return tw.transforms()
+
+
+def apply_twin(occupancy_map: OccupancyMap, poses: np.ndarray, twin: "np.ndarray | tuple[int, int, int]") -> np.ndarray:
+    """Poses ``(N, 3)`` (world x, y, θ) moved by ``twin`` = (r, row shift, col shift)."""
+    r, t_r, t_c = (int(v) for v in twin)
+    s = occupancy_map.cell_size
+    x0, y0 = occupancy_map.origin
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    u, v = (p[:, 0] - x0) / s, (p[:, 1] - y0) / s
+    for _ in range(r % 4):
+        u, v = -v, u
+    th = np.angle(np.exp(1j * (p[:, 2] + r * math.pi / 2)))
+    return np.stack([x0 + (u + t_c) * s, y0 + (v + t_r) * s, th], axis=1)

@@ -1,0 +1,160 @@
+"""Exact twins (beliefloc_gym.evaluation.twins) against brute force and the ray caster."""
+
+import math
+
+import numpy as np
+import pytest
+
+from beliefloc_gym import LidarSpec, OccupancyMap
+from beliefloc_gym.envs.passive import walk_escape
+from beliefloc_gym.evaluation import trajectory_episode
+from beliefloc_gym.evaluation.twins import (apply_twin, find_twins, patch_cells, steering_signature, twin_ratio,
+                                            _max_block, _rotate_cells)
+from beliefloc_gym.lidar import GridRaycaster, LidarSensor
+
+
+def pillar_map() -> OccupancyMap:
+    """A walled 14 x 14 box with a pillar every 4 cells: many exact twins at short range."""
+    g = np.zeros((14, 14), dtype=np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    g[3::4, 3::4] = 1
+    return OccupancyMap(g, cell_size=1.0, origin=(-2.0, 5.0))
+
+
+POSES = np.array([[2.5, 10.4, 0.3], [3.1, 10.9, 0.7], [3.6, 11.2, 1.1]])   # world (x, y, θ)
+
+
+def brute_twins(m: OccupancyMap, poses: np.ndarray, max_range: float) -> set:
+    """All (r, row shift, col shift) that keep every reachable cell's occupancy, by loops."""
+    h, w = m.shape
+    s, (x0, y0) = m.cell_size, m.origin
+
+    def occ(i, j):
+        return 1 if not (0 <= i < h and 0 <= j < w) else int(m.grid[i, j])
+
+    reach = []
+    for i in range(-h, 2 * h):
+        for j in range(-w, 2 * w):
+            for x, y, _ in poses:
+                u, v = (x - x0) / s, (y - y0) / s
+                du = max(j - u, 0.0, u - (j + 1))
+                dv = max(i - v, 0.0, v - (i + 1))
+                if math.hypot(du, dv) <= max_range / s + 1e-9:
+                    reach.append((i, j))
+                    break
+    start = m.cell_of(poses[0, 0], poses[0, 1])
+    out = set()
+    for r in range(4):
+        def rot(i, j):
+            for _ in range(r):
+                i, j = j, -i - 1
+            return i, j
+        for tr in range(-3 * h, 3 * h):
+            for tc in range(-3 * w, 3 * w):
+                si, sj = rot(*start)
+                if occ(si + tr, sj + tc) != 0:
+                    continue
+                if all(occ(i, j) == occ(rot(i, j)[0] + tr, rot(i, j)[1] + tc) for i, j in reach):
+                    out.add((r, tr, tc))
+    return out
+
+
+def test_patch_cells_match_the_distance_definition():
+    m = pillar_map()
+    cells = {tuple(c) for c in patch_cells(m, POSES[:, :2], 2.5)}
+    s, (x0, y0) = m.cell_size, m.origin
+    want = set()
+    for i in range(-5, 20):
+        for j in range(-5, 20):
+            for x, y, _ in POSES:
+                u, v = (x - x0) / s, (y - y0) / s
+                if math.hypot(max(j - u, 0, u - j - 1), max(i - v, 0, v - i - 1)) <= 2.5:
+                    want.add((i, j))
+    assert cells == want
+
+
+def test_find_twins_matches_brute_force():
+    m = pillar_map()
+    for n in (1, 3):
+        got = {tuple(int(v) for v in t) for t in find_twins(m, POSES[:n], 2.5)}
+        assert got == brute_twins(m, POSES[:n], 2.5)
+        assert (0, 0, 0) in got and len(got) > 1
+
+
+def test_twins_see_exactly_the_same_scans():
+    m = pillar_map()
+    sensor = LidarSensor(LidarSpec(bins=360, max_range=2.5), GridRaycaster(m))
+    want = np.stack([sensor.scan(tuple(p)) for p in POSES])
+    twins = find_twins(m, POSES, 2.5)
+    assert len(twins) > 4
+    for t in twins:
+        moved = apply_twin(m, POSES, t)
+        got = np.stack([sensor.scan(tuple(p)) for p in moved])
+        np.testing.assert_allclose(got, want, atol=1e-9)
+        cells = np.array([m.cell_of(x, y) for x, y, _ in moved])
+        expect = _rotate_cells(np.array([m.cell_of(x, y) for x, y, _ in POSES]), int(t[0])) + t[1:]
+        np.testing.assert_array_equal(cells, expect)
+
+
+def test_twins_on_a_real_episode_see_the_same_scans():
+    ep = trajectory_episode("paper-50x50", n=10, seed=10_001)
+    twins = find_twins(ep.map, ep.poses, ep.spec.max_range)
+    assert len(twins) > 1                                  # this walk has twins (77 at 10 scans)
+    sensor = LidarSensor(ep.spec, GridRaycaster(ep.map))
+    for t in twins[:: max(1, len(twins) // 8)]:
+        got = np.stack([sensor.scan(tuple(p)) for p in apply_twin(ep.map, ep.poses, t)])
+        np.testing.assert_array_equal(got, ep.scans)
+
+
+def test_rotation_of_cells_is_a_quarter_turn_of_positions():
+    m = OccupancyMap(np.zeros((4, 4), np.uint8), cell_size=0.5, origin=(1.0, -2.0))
+    p = np.array([[1.3, -1.1, 0.2]])
+    q = apply_twin(m, p, (1, 0, 0))[0]
+    u, v = (1.3 - 1.0) / 0.5, (-1.1 + 2.0) / 0.5
+    assert q[:2] == pytest.approx([1.0 - v * 0.5, -2.0 + u * 0.5])
+    assert q[2] == pytest.approx(0.2 + math.pi / 2)
+    assert np.array_equal(_rotate_cells(np.array([[1, 2]]), 4), [[1, 2]])
+    assert np.array_equal(_rotate_cells(np.array([[1, 2]]), 1), [[2, -2]])
+
+
+def test_max_block_counts_a_three_by_three_window():
+    assert _max_block(np.array([[0, 0], [1, 1], [2, 2], [9, 9]])) == 3   # the window centred on (1, 1)
+    assert _max_block(np.array([[0, 0], [2, 2], [4, 4]])) == 2
+    assert _max_block(np.array([[5, 5], [5, 5], [6, 4]])) == 3           # repeats count
+    assert _max_block(np.array([[0, 0], [3, 0]])) == 1
+
+
+def test_twin_ratio_is_a_share_and_grows_with_evidence():
+    m = pillar_map()
+    r = twin_ratio(m, POSES, 2.5)
+    n1 = len(find_twins(m, POSES[:1], 2.5))
+    assert r.shape == (3,) and np.all((r > 0) & (r <= 1))
+    first = find_twins(m, POSES[:1], 2.5)
+    cells = np.array([m.cell_of(*apply_twin(m, POSES[:1], t)[0, :2]) for t in first])
+    assert r[0] == pytest.approx(_max_block(cells) / n1) and n1 == len(first)
+    big = twin_ratio(m, POSES, 100.0)                       # sees the whole box: only the box's own symmetry
+    assert big[-1] >= r[-1]
+    with pytest.raises(ValueError, match="shape"):
+        twin_ratio(m, POSES[:, :2], 2.5)
+    with pytest.raises(ValueError, match="NaN"):
+        twin_ratio(m, np.array([[np.nan, 0.0, 0.0]]), 2.5)
+
+
+def test_steering_signature_is_the_escape_rule():
+    m = pillar_map()
+    caster = GridRaycaster(m)
+    pose = np.array([-0.4, 6.5, 0.0])                       # half a metre from the west wall
+    sig = steering_signature(caster, pose, step_length=0.5, robot_radius=0.2, n=72)
+    assert np.any(sig >= 0) and np.any(sig < 0)
+    for j in np.flatnonzero(sig >= 0):
+        h = 2 * math.pi * j / 72
+        chosen, _ = walk_escape(caster, pose[0], pose[1], h)
+        assert math.isclose(math.remainder(chosen - h - (sig[j] - 8) * math.pi / 8, 2 * math.pi), 0.0, abs_tol=1e-9)
+
+
+def test_steering_only_removes_twins():
+    ep = trajectory_episode("paper-50x50", n=12, seed=10_001)
+    steer = (ep.meta["step_length"], ep.meta["robot_radius"])
+    plain = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec.max_range)}
+    walk = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec.max_range, steering=steer)}
+    assert (0, 0, 0) in walk and walk <= plain
