@@ -233,26 +233,24 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
                           f"{summ[f'{phase}_strict_within_10']:.3f} | {summ[f'{phase}_strict_within_20']:.3f} | "
                           f"{summ[f'{phase}_argmax_accuracy_last5']:.3f} | {res.ms_per_step:.1f} |")
         ref = results[0]
-        lines = [(legend, lambda ph, k=kind: ref.bound(ph, k)) for kind, legend in BOUNDS.items()]
-        lines.append(("a return seen (not a strict bound)", ref.first_return_curve))
-        for legend, curve in lines:
-            for phase in ref.phases:
-                c = curve(phase)
+        for phase in ref.phases:
+            lines = {legend: ref.bound(phase, kind) for kind, legend in BOUNDS.items()}
+            lines.update(ref.references(phase))
+            for legend, c in lines.items():
                 if c is not None:
                     cells = " | ".join(f"{c[min(n, c.size) - 1]:.3f}" for n in (5, 10, 20))
                     md.append(f"| {name} | *{legend}* | {ref.far.shape[0]} | {phase} | | {cells} | | | | |")
         plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
     md += ["", "The bounds hold for *any* localizer on these episodes (`beliefloc_gym.evaluation.twins`; "
-           "means over the 200 episodes, standard error at most 0.03): \"exact twins\" — poses "
-           "that the map's grid symmetry maps onto each other get the same scans and odometry, so at most "
-           "the share of them that one 3 x 3 block of cells holds can be localized; \"walk's steering known "
-           "too\" — twins that also make the same escape choice wherever the walk could be blocked (valid "
-           "even for a localizer that models the env's steering rule, which looks beyond the sensor's "
-           "range); \"localizer never favours one\" — for localizers that give exact twins the same mass "
-           "(as a Bayes filter started from a uniform prior does, so they tie, and a tie with a twin more "
-           "than a cell away is not localized): the share of episodes whose twins all lie in one 3 x 3 "
-           "block; start phase only, since after a kidnapping the belief still carries the old place. \"A return seen\" is the share of episodes with a return by then: not a strict bound, "
-           "since a run of empty scans also tells where the robot is not."]
+           "means over the 200 episodes, standard error at most 0.03): \"exact twins\" — poses that a "
+           "quarter turn plus a whole-cell shift of the map maps onto each other and that get bit-identical "
+           "scans and the same odometry, so at most the share of them that one 3 x 3 block of cells holds "
+           "can be localized; \"walk's steering known too\" — twins that also make the same escape choice "
+           "wherever the walk could be blocked (valid even for a localizer that models the env's steering "
+           "rule, which looks beyond the sensor's range). Not strict, for reading the curves: \"twins all "
+           "in one block\" (start phase) — what a localizer that keeps exact ties can reach; a filter's cell "
+           "mass also integrates nearby poses, which can break a tie; \"a return seen\" — the share with a "
+           "return by then (a run of empty scans also tells where the robot is not)."]
     _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
 
 

@@ -7,8 +7,9 @@ import localizers
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym import LidarSpec
 from beliefloc_gym.evaluation import trajectory_episode
-from localizers.markov.evaluate import (TrackingResult, argmax_distance, first_returns, localization_steps,
-                                        oneshot_study, plot_tracking, tracking_phases, tracking_study)
+from localizers.markov.evaluate import (LONE_TWINS, RETURN_SEEN, TrackingResult, argmax_distance, first_returns,
+                                        localization_steps, oneshot_study, plot_tracking, tracking_phases,
+                                        tracking_study)
 
 
 def test_localization_steps_definitions():
@@ -50,7 +51,7 @@ def test_tracking_study_and_plot(tmp_path):
     again = TrackingResult.from_far("tiny", res.far, res.phases, res.ms_per_step)
     for ph in res.phases:
         np.testing.assert_array_equal(again.steps[ph]["converged"], res.steps[ph]["converged"])
-    assert again.bound("start") is None and again.first_return_curve("start") is None
+    assert again.bound("start") is None and again.references("start") == {}
 
 
 def test_tracking_study_records_twin_bounds():
@@ -65,8 +66,11 @@ def test_tracking_study_records_twin_bounds():
     mean = res.twins["twins"]["start"].mean(axis=0)
     bound = res.bound("start", "twins")
     np.testing.assert_allclose(bound, [mean[n:].min() for n in range(mean.size)])   # least over later scans
-    sym = res.bound("start", "twins_symmetric")
-    assert np.all(sym <= bound + 1e-12) and res.bound("kidnap", "twins_symmetric") is None
+    refs = res.references("start")
+    lone = refs[LONE_TWINS]
+    assert np.all(lone <= bound + 1e-12) and LONE_TWINS not in res.references("kidnap")
+    f = res.first_return["start"]
+    np.testing.assert_allclose(refs[RETURN_SEEN], [np.mean(f <= n) for n in range(1, 5)])
     assert res.summary()["start_bound_twins_within_5"] == pytest.approx(bound[3])   # the phase has 4 scans
     with pytest.raises(ValueError, match="kind"):
         res.bound("start", "nope")

@@ -24,23 +24,29 @@ def pillar_map() -> OccupancyMap:
 POSES = np.array([[2.5, 10.4, 0.3], [3.1, 10.9, 0.7], [3.6, 11.2, 1.1]])   # world (x, y, θ)
 
 
-def brute_twins(m: OccupancyMap, poses: np.ndarray, max_range: float) -> set:
-    """All (r, row shift, col shift) that keep every reachable cell's occupancy, by loops."""
+SPEC = LidarSpec(bins=360, max_range=2.5)
+WALK = (0.5, 0.2)                       # step_length, robot_radius (m): cells within 0.95 m must match
+
+
+def brute_twins(m: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk) -> set:
+    """All (r, row shift, col shift) under which every cell within one walk step keeps its
+    occupancy and every scan stays the same, by loops over transforms, cells and poses."""
     h, w = m.shape
     s, (x0, y0) = m.cell_size, m.origin
+    local = 1.5 * walk[0] + walk[1]
+    sensor = LidarSensor(spec, GridRaycaster(m))
+    scans = [sensor.scan(tuple(p)) for p in poses]
 
     def occ(i, j):
         return 1 if not (0 <= i < h and 0 <= j < w) else int(m.grid[i, j])
 
-    reach = []
+    near = []
     for i in range(-h, 2 * h):
         for j in range(-w, 2 * w):
             for x, y, _ in poses:
                 u, v = (x - x0) / s, (y - y0) / s
-                du = max(j - u, 0.0, u - (j + 1))
-                dv = max(i - v, 0.0, v - (i + 1))
-                if math.hypot(du, dv) <= max_range / s + 1e-9:
-                    reach.append((i, j))
+                if math.hypot(max(j - u, 0.0, u - (j + 1)), max(i - v, 0.0, v - (i + 1))) <= local / s + 1e-9:
+                    near.append((i, j))
                     break
     start = m.cell_of(poses[0, 0], poses[0, 1])
     out = set()
@@ -54,7 +60,10 @@ def brute_twins(m: OccupancyMap, poses: np.ndarray, max_range: float) -> set:
                 si, sj = rot(*start)
                 if occ(si + tr, sj + tc) != 0:
                     continue
-                if all(occ(i, j) == occ(rot(i, j)[0] + tr, rot(i, j)[1] + tc) for i, j in reach):
+                if not all(occ(i, j) == occ(rot(i, j)[0] + tr, rot(i, j)[1] + tc) for i, j in near):
+                    continue
+                moved = apply_twin(m, poses, (r, tr, tc))
+                if all(np.array_equal(sensor.scan(tuple(p)), sc) for p, sc in zip(moved, scans)):
                     out.add((r, tr, tc))
     return out
 
@@ -76,16 +85,39 @@ def test_patch_cells_match_the_distance_definition():
 def test_find_twins_matches_brute_force():
     m = pillar_map()
     for n in (1, 3):
-        got = {tuple(int(v) for v in t) for t in find_twins(m, POSES[:n], 2.5)}
-        assert got == brute_twins(m, POSES[:n], 2.5)
+        got = {tuple(int(v) for v in t) for t in find_twins(m, POSES[:n], SPEC, WALK)}
+        assert got == brute_twins(m, POSES[:n], SPEC, WALK)
         assert (0, 0, 0) in got and len(got) > 1
+
+
+def test_cells_behind_walls_do_not_matter_but_jitter_makes_every_cell_count():
+    # A wall 1.5 m north of the robot with a cell behind it (2.5 m away, within range) only on
+    # the left: the rays cannot reach it, so 6 cells to the right is still a twin; with random
+    # ray angles every cell in range must match, and it no longer is.
+    g = np.zeros((9, 16), dtype=np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    g[4, :] = 1
+    g[5, 4] = 1
+    m = OccupancyMap(g, cell_size=1.0)
+    poses = np.array([[4.5, 2.5, 0.1]])
+    exact = {tuple(int(v) for v in t) for t in find_twins(m, poses, LidarSpec(bins=360, max_range=3.0), WALK)}
+    assert (0, 0, 6) in exact
+    jitter = {tuple(int(v) for v in t)
+              for t in find_twins(m, poses, LidarSpec(bins=360, max_range=3.0, angle_jitter=0.01), WALK)}
+    assert jitter <= exact and (0, 0, 6) not in jitter and (0, 0, 0) in jitter
+
+    def twins(**spec):
+        return {tuple(int(v) for v in t) for t in find_twins(m, poses, LidarSpec(bins=360, max_range=3.0, **spec), WALK)}
+
+    assert (0, 0, 6) in twins(noise_std=0.02, dropout=0.1)            # one ray per bin: noise on equal ranges
+    assert (0, 0, 6) not in twins(rays=720, noise_std=0.02)           # equal bin means, unequal rays
 
 
 def test_twins_see_exactly_the_same_scans():
     m = pillar_map()
-    sensor = LidarSensor(LidarSpec(bins=360, max_range=2.5), GridRaycaster(m))
+    sensor = LidarSensor(SPEC, GridRaycaster(m))
     want = np.stack([sensor.scan(tuple(p)) for p in POSES])
-    twins = find_twins(m, POSES, 2.5)
+    twins = find_twins(m, POSES, SPEC, WALK)
     assert len(twins) > 4
     for t in twins:
         moved = apply_twin(m, POSES, t)
@@ -98,7 +130,7 @@ def test_twins_see_exactly_the_same_scans():
 
 def test_twins_on_a_real_episode_see_the_same_scans():
     ep = trajectory_episode("paper-50x50", n=10, seed=10_001)
-    twins = find_twins(ep.map, ep.poses, ep.spec.max_range)
+    twins = find_twins(ep.map, ep.poses, ep.spec, (ep.meta["step_length"], ep.meta["robot_radius"]))
     assert len(twins) > 1                                  # this walk has twins (77 at 10 scans)
     sensor = LidarSensor(ep.spec, GridRaycaster(ep.map))
     for t in twins[:: max(1, len(twins) // 8)]:
@@ -126,18 +158,22 @@ def test_max_block_counts_a_three_by_three_window():
 
 def test_twin_ratio_is_a_share_and_grows_with_evidence():
     m = pillar_map()
-    r = twin_ratio(m, POSES, 2.5)
-    n1 = len(find_twins(m, POSES[:1], 2.5))
+    r = twin_ratio(m, POSES, SPEC, WALK)
+    n1 = len(find_twins(m, POSES[:1], SPEC, WALK))
     assert r.shape == (3,) and np.all((r > 0) & (r <= 1))
-    first = find_twins(m, POSES[:1], 2.5)
+    first = find_twins(m, POSES[:1], SPEC, WALK)
     cells = np.array([m.cell_of(*apply_twin(m, POSES[:1], t)[0, :2]) for t in first])
     assert r[0] == pytest.approx(_max_block(cells) / n1) and n1 == len(first)
-    big = twin_ratio(m, POSES, 100.0)                       # sees the whole box: only the box's own symmetry
+    big = twin_ratio(m, POSES, LidarSpec(bins=360, max_range=100.0), WALK)   # sees the whole box
     assert big[-1] >= r[-1]
     with pytest.raises(ValueError, match="shape"):
-        twin_ratio(m, POSES[:, :2], 2.5)
+        twin_ratio(m, POSES[:, :2], SPEC, WALK)
     with pytest.raises(ValueError, match="NaN"):
-        twin_ratio(m, np.array([[np.nan, 0.0, 0.0]]), 2.5)
+        twin_ratio(m, np.array([[np.nan, 0.0, 0.0]]), SPEC, WALK)
+    with pytest.raises(TypeError, match="LidarSpec"):
+        twin_ratio(m, POSES, 2.5, WALK)
+    with pytest.raises(ValueError, match="walk"):
+        twin_ratio(m, POSES, SPEC, (-1.0, 0.2))
 
 
 def test_steering_signature_is_the_escape_rule():
@@ -154,7 +190,7 @@ def test_steering_signature_is_the_escape_rule():
 
 def test_steering_only_removes_twins():
     ep = trajectory_episode("paper-50x50", n=12, seed=10_001)
-    steer = (ep.meta["step_length"], ep.meta["robot_radius"])
-    plain = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec.max_range)}
-    walk = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec.max_range, steering=steer)}
+    w = (ep.meta["step_length"], ep.meta["robot_radius"])
+    plain = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec, w)}
+    walk = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec, w, steering=True)}
     assert (0, 0, 0) in walk and walk <= plain

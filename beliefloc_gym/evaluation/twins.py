@@ -6,19 +6,22 @@ origin followed by a translation by whole cells,
 
     g(u, v, θ) = (R^r (u, v) + (t_c, t_r), θ + r π/2)      (u, v: position in cell units),
 
-maps cells onto cells. Call ``g`` a *twin* of a trajectory ``p_1 .. p_n`` when the map
-reads the same (occupied / free, outside = occupied as for the ray caster) on every cell
-within the LiDAR's max range of some ``p_i`` and on its image under ``g``. Then
+maps cells onto cells. Call ``g`` a *twin* of a random-walk trajectory ``p_1 .. p_n`` when
 
-* every scan from ``g(p_i)`` equals the scan from ``p_i`` (the rays see only those cells
-  and a rotation of the world and the robot together leaves the robot-frame scan alone),
-* the odometry is the same (it is motion in the robot frame), and the collision-resolved
-  motion is the same (it depends on cells within a step of the robot),
-* ``g`` preserves the pose density of the env (a uniformly drawn feasible cell, then a
-  uniform point in it), so ``g(p_1 .. p_n)`` is exactly as likely as ``p_1 .. p_n``.
+* the noiseless scan from ``g(p_i)`` equals the one from ``p_i``, bit for bit, for every i
+  (the rays from ``g(p_i)`` are the images of those from ``p_i``; with range noise or
+  dropout and one ray per bin the noise then acts on the same ranges, to float32
+  precision), and
+* the map reads the same (occupied / free, outside = occupied as for the ray caster) on
+  every cell within one step of the walk (``1.5 step_length + robot_radius``) of some
+  ``p_i`` and on its image: the collision-resolved motion, the feasibility of the pose and
+  so the env's pose density (a uniformly drawn feasible cell, then a uniform collision-free
+  point in it) only look there.
 
-So no localizer can tell the episode from its twins: it returns the same belief for all of
-them. Its most probable cell is within one cell (the tolerance of
+Then the scans and the odometry (motion in the robot frame) have the same distribution
+from ``g(p_1 .. p_n)`` as from ``p_1 .. p_n``, and both trajectories are equally likely,
+so no localizer can tell them apart: it returns the same belief for all twins. Its most
+probable cell is within one cell (the tolerance of
 :func:`localizers.markov.evaluate.localization_steps`) of at most ``m`` of the twins' cells,
 where ``m`` is the largest number of twins in any 3 x 3 block, and the probability of
 being localized at step ``n`` is at most ``E[m / |twins|]`` (averaged over episodes, as
@@ -26,41 +29,43 @@ twins are equally likely). :func:`twin_ratio` computes ``m / |twins|`` per step.
 
 Only exact grid symmetries are counted; near-twins and continuous ambiguity (a robot that
 sees one straight wall, or nothing) only lower the true limit, so the bound stays an
-upper bound.
+upper bound. With ``angle_jitter`` the rays are random, and with noise on several rays per
+bin equal bin means do not make equal rays; then every cell within max range must match
+instead of the scans (a stricter test, so still a bound).
 
 One rule of the env looks beyond the sensor: a blocked random walk turns to the longest
 of 16 rays cast *without* a range limit (:func:`beliefloc_gym.envs.passive.walk_escape`),
-so the odometry could tell a twin apart where the far walls differ. With ``steering =
-(step_length, robot_radius)`` a twin must also make the same escape choice at every pose
-of the trajectory, for every drawn heading on a 0.5° grid that could be blocked
+so the odometry could tell a twin apart where the far walls differ. With
+``steering=True`` a twin must also make the same escape choice at every pose of the
+trajectory, for every drawn heading on a 0.5° grid that could be blocked
 (:func:`steering_signature`); then the bound holds for localizers that know that rule too.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numba as nb
 import numpy as np
 
 from ..envs.passive import ESCAPE_DIRECTIONS, walk_escape
-from ..lidar import GridRaycaster
+from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..maps import OccupancyMap
+
+__all__ = ["twin_ratio", "find_twins", "patch_cells", "apply_twin", "steering_signature"]
 
 #: Drawn headings per turn at which :func:`steering_signature` checks the escape rule.
 STEERING_GRID = 720
 
-__all__ = ["twin_ratio", "find_twins", "patch_cells", "apply_twin", "steering_signature"]
 
-
-def patch_cells(occupancy_map: OccupancyMap, xy: np.ndarray, max_range: float) -> np.ndarray:
+def patch_cells(occupancy_map: OccupancyMap, xy: np.ndarray, radius: float) -> np.ndarray:
     """``(M, 2)`` (row, col) of the cells, inside the map or not, whose nearest point lies
-    within ``max_range`` (m) of one of the positions ``xy`` ``(N, 2)`` (world, metres): the
-    cells a 360° scan of that range can touch."""
+    within ``radius`` (m) of one of the positions ``xy`` ``(N, 2)`` (world, metres)."""
     s = occupancy_map.cell_size
     x0, y0 = occupancy_map.origin
     uv = (np.asarray(xy, dtype=np.float64).reshape(-1, 2) - (x0, y0)) / s
-    reach = max_range / s + 1e-9
+    reach = radius / s + 1e-9
     k = int(math.ceil(reach)) + 1
     offs = np.arange(-k, k + 1)
     cells = []
@@ -84,6 +89,22 @@ def _rotate_cells(rc: np.ndarray, r: int) -> np.ndarray:
     for _ in range(r % 4):
         out = np.stack([out[:, 1], -out[:, 0] - 1], axis=1)
     return out
+
+
+def apply_twin(occupancy_map: OccupancyMap, poses: np.ndarray,
+               twin: "np.ndarray | tuple[int, int, int]") -> np.ndarray:
+    """Poses ``(N, 3)`` (world x, y, θ) moved by ``twin`` = (r, row shift, col shift)."""
+    r, t_r, t_c = (int(v) for v in twin)
+    s = occupancy_map.cell_size
+    x0, y0 = occupancy_map.origin
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if r % 4 == 0:      # the identity stays bit-exact
+        return np.stack([p[:, 0] + t_c * s, p[:, 1] + t_r * s, p[:, 2]], axis=1)
+    u, v = (p[:, 0] - x0) / s, (p[:, 1] - y0) / s
+    for _ in range(r % 4):
+        u, v = -v, u
+    th = np.array([math.remainder(t + r * math.pi / 2, 2 * math.pi) for t in p[:, 2]])
+    return np.stack([x0 + (u + t_c) * s, y0 + (v + t_r) * s, th], axis=1)
 
 
 def steering_signature(caster: GridRaycaster, pose: np.ndarray, step_length: float,
@@ -124,15 +145,20 @@ def _filter(grid, src, dst_r, rots, t_r, t_c, keep):
 
 
 class _Twins:
-    """The surviving twins of a growing trajectory (add positions one by one)."""
+    """The surviving twins of a growing trajectory (add poses one by one)."""
 
-    def __init__(self, occupancy_map: OccupancyMap, first_cell: tuple[int, int], max_range: float,
-                 steering: tuple[float, float] | None = None) -> None:
+    def __init__(self, occupancy_map: OccupancyMap, first_cell: tuple[int, int], spec: LidarSpec,
+                 walk: tuple[float, float], steering: bool = False) -> None:
         self.map = occupancy_map
-        self.max_range = float(max_range)
-        self.steering = steering
-        self._caster = GridRaycaster(occupancy_map) if steering is not None else None
-        self._last: np.ndarray | None = None
+        self.step_length, self.robot_radius = (float(v) for v in walk)
+        self.steering = bool(steering)
+        self.caster = GridRaycaster(occupancy_map)
+        self.spec = spec
+        # The noiseless sensor: equal noiseless ranges give equally distributed noisy scans.
+        noisy = spec.noise_std > 0.0 or spec.dropout > 0.0
+        self.by_scan = spec.angle_jitter == 0.0 and not (noisy and spec.n_rays != spec.bins)
+        self.sensor = LidarSensor(dataclasses.replace(spec, noise_std=0.0, dropout=0.0), self.caster)
+        self.local = 1.5 * self.step_length + self.robot_radius
         self.grid = np.ascontiguousarray(occupancy_map.grid, dtype=np.uint8)
         free = np.argwhere(self.grid == 0)
         rots, tr, tc = [], [], []
@@ -146,30 +172,70 @@ class _Twins:
         self.t_c = np.concatenate(tc).astype(np.int64)
         self.keep = np.ones(self.rots.size, dtype=np.bool_)
         self._seen: set[tuple[int, int]] = set()
+        self._last: np.ndarray | None = None
 
-    def add(self, pose: np.ndarray) -> None:
-        """The next pose (x, y, θ) of the trajectory."""
-        pose = np.asarray(pose, dtype=np.float64)
-        cells = patch_cells(self.map, pose[None, :2], self.max_range)
+    def _twin(self, k: int) -> tuple[int, int, int]:
+        return int(self.rots[k]), int(self.t_r[k]), int(self.t_c[k])
+
+    def _match_cells(self, pose: np.ndarray, radius: float) -> None:
+        cells = patch_cells(self.map, pose[None, :2], radius)
         new = np.array([c for c in map(tuple, cells) if c not in self._seen], dtype=np.int64).reshape(-1, 2)
         self._seen.update(map(tuple, new))
         if new.size:
             dst = np.stack([_rotate_cells(new, r) for r in range(4)])
             _filter(self.grid, new, dst, self.rots, self.t_r, self.t_c, self.keep)
-        if self.steering is not None and self._last is not None:
+
+    def add(self, pose: np.ndarray) -> None:
+        """The next pose (x, y, θ) of the trajectory."""
+        pose = np.asarray(pose, dtype=np.float64)
+        self._match_cells(pose, self.local if self.by_scan else max(self.local, self.spec.max_range))
+        if self.by_scan:
+            self._match_scans(pose)
+        if self.steering and self._last is not None:
             self._check_steering(self._last)
         self._last = pose
+
+    def _moved(self, idx: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """(len(idx), 3) ``pose`` under the twins ``idx`` (as :func:`apply_twin`)."""
+        out = np.empty((idx.size, 3))
+        for r in range(4):
+            sel = self.rots[idx] == r
+            if sel.any():
+                base = apply_twin(self.map, pose[None], (r, 0, 0))[0]
+                out[sel, 0] = base[0] + self.t_c[idx[sel]] * self.map.cell_size
+                out[sel, 1] = base[1] + self.t_r[idx[sel]] * self.map.cell_size
+                out[sel, 2] = base[2]
+        return out
+
+    def _match_scans(self, pose: np.ndarray) -> None:
+        """Keep the twins whose noiseless scan equals the one from ``pose`` bit for bit; a
+        few rays cast for all twins at once (equal scans need equal ranges there) spare
+        most of them the full scan."""
+        idx = np.flatnonzero(self.keep)
+        if idx.size == 0:
+            return
+        moved = self._moved(idx, pose)
+        probe = self.sensor.spec.ray_angles()[:: max(1, self.sensor.spec.n_rays // 16)]
+        own = self.caster.cast_poses(pose[None], probe, self.spec.max_range)
+        got = self.caster.cast_poses(moved, probe, self.spec.max_range)
+        with np.errstate(invalid="ignore"):
+            near = np.all((got == own) | (np.abs(got - own) <= 1e-4), axis=1)
+        self.keep[idx[~near]] = False
+        scan = self.sensor.scan(tuple(pose))
+        for k, p in zip(idx[near], moved[near]):
+            if not np.array_equal(self.sensor.scan(tuple(p)), scan):
+                self.keep[k] = False
 
     def _check_steering(self, prev: np.ndarray) -> None:
         """Drop twins that would have steered differently from ``prev`` (the step that led
         to the pose just added)."""
-        step_length, radius = self.steering
-        own = steering_signature(self._caster, prev, step_length, radius)
+        own = steering_signature(self.caster, prev, self.step_length, self.robot_radius)
         if np.all(own < 0):
-            return          # nothing within a step: the rule never looked beyond the patch
+            return          # nothing within a step: the rule never looked beyond the local cells
         for k in np.flatnonzero(self.keep):
-            twin = apply_twin(self.map, prev[None], (self.rots[k], self.t_r[k], self.t_c[k]))[0]
-            if not np.array_equal(steering_signature(self._caster, twin, step_length, radius), own):
+            twin = apply_twin(self.map, prev[None], self._twin(k))[0]
+            if not np.array_equal(steering_signature(self.caster, twin, self.step_length, self.robot_radius),
+                                  own):
                 self.keep[k] = False
 
     def cells_of(self, x: float, y: float) -> np.ndarray:
@@ -200,19 +266,31 @@ def _max_block(cells: np.ndarray) -> int:
     return int(box.max())
 
 
-def twin_ratio(occupancy_map: OccupancyMap, poses: np.ndarray, max_range: float,
-               steering: tuple[float, float] | None = None) -> np.ndarray:
-    """Per step ``n`` of the trajectory ``poses`` ``(N, 3)`` (world x, y, θ; the first is
-    the start of a phase), ``m / |twins|`` of the trajectory so far: the largest share of
-    its exact twins that one cell's 3 x 3 block holds. No localizer is within one cell of
-    the true cell at step ``n`` with probability above the mean of this over episodes.
-    ``steering``: (step_length, robot_radius) m of the walk, to check its escape rule too."""
+def _start(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk: tuple[float, float],
+           steering: bool) -> tuple[np.ndarray, _Twins]:
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
         raise ValueError(f"poses must have shape (N, 3) with N >= 1, got {poses.shape}")
     if not np.all(np.isfinite(poses)):
         raise ValueError("poses contain NaN or inf")
-    tw = _Twins(occupancy_map, occupancy_map.cell_of(poses[0, 0], poses[0, 1]), max_range, steering)
+    if not isinstance(spec, LidarSpec):
+        raise TypeError(f"spec must be a LidarSpec, got {type(spec).__name__}")
+    step, radius = (float(v) for v in walk)
+    if not (math.isfinite(step) and step >= 0 and math.isfinite(radius) and radius >= 0):
+        raise ValueError(f"walk must be (step_length, robot_radius) in metres, >= 0, got {walk!r}")
+    cell = occupancy_map.cell_of(poses[0, 0], poses[0, 1])
+    return poses, _Twins(occupancy_map, cell, spec, (step, radius), steering)
+
+
+def twin_ratio(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk: tuple[float, float],
+               steering: bool = False) -> np.ndarray:
+    """Per step ``n`` of the trajectory ``poses`` ``(N, 3)`` (world x, y, θ; the first is
+    the start of a phase), ``m / |twins|`` of the trajectory so far: the largest share of
+    its exact twins that one cell's 3 x 3 block holds. No localizer is within one cell of
+    the true cell at step ``n`` with probability above the mean of this over episodes.
+    ``spec``: the LiDAR; ``walk``: (step_length, robot_radius) m of the random walk;
+    ``steering``: twins must make the walk's escape choices too."""
+    poses, tw = _start(occupancy_map, poses, spec, walk, steering)
     out = np.empty(poses.shape[0])
     for n, pose in enumerate(poses):
         tw.add(pose)
@@ -221,25 +299,11 @@ def twin_ratio(occupancy_map: OccupancyMap, poses: np.ndarray, max_range: float,
     return out
 
 
-def find_twins(occupancy_map: OccupancyMap, poses: np.ndarray, max_range: float,
-               steering: tuple[float, float] | None = None) -> np.ndarray:
+def find_twins(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk: tuple[float, float],
+               steering: bool = False) -> np.ndarray:
     """``(T, 3)`` exact twins of the whole trajectory ``poses`` as (quarter turns r, row
     shift, col shift), the identity among them; see :func:`apply_twin`."""
-    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    tw = _Twins(occupancy_map, occupancy_map.cell_of(poses[0, 0], poses[0, 1]), max_range, steering)
+    poses, tw = _start(occupancy_map, poses, spec, walk, steering)
     for pose in poses:
         tw.add(pose)
     return tw.transforms()
-
-
-def apply_twin(occupancy_map: OccupancyMap, poses: np.ndarray, twin: "np.ndarray | tuple[int, int, int]") -> np.ndarray:
-    """Poses ``(N, 3)`` (world x, y, θ) moved by ``twin`` = (r, row shift, col shift)."""
-    r, t_r, t_c = (int(v) for v in twin)
-    s = occupancy_map.cell_size
-    x0, y0 = occupancy_map.origin
-    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    u, v = (p[:, 0] - x0) / s, (p[:, 1] - y0) / s
-    for _ in range(r % 4):
-        u, v = -v, u
-    th = np.angle(np.exp(1j * (p[:, 2] + r * math.pi / 2)))
-    return np.stack([x0 + (u + t_c) * s, y0 + (v + t_r) * s, th], axis=1)

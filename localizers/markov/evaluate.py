@@ -38,14 +38,16 @@ from beliefloc_gym.evaluation.twins import twin_ratio
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
            "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
-           "BOUNDS"]
+           "BOUNDS", "LONE_TWINS", "RETURN_SEEN"]
 
 #: The bounds for any localizer that a :class:`TrackingResult` can hold: name -> legend.
 BOUNDS = {
     "twins": "bound: exact twins (scans, odometry)",
     "twins_walk": "bound: exact twins, walk's steering known too",
-    "twins_symmetric": "bound: exact twins, localizer never favours one",
 }
+#: Reference lines that are *not* strict bounds (:meth:`TrackingResult.references`).
+LONE_TWINS = "twins all in one block (not strict)"
+RETURN_SEEN = "a return seen (not strict)"
 
 
 def nonempty_ms(run: Any, episode: Episode) -> float:
@@ -115,8 +117,7 @@ class TrackingResult:
     ``twins``: per kind (``"twins"``, ``"twins_walk"``) and phase, (E, L) the per-step
     share of the exact twins one 3 x 3 block holds (:func:`twin_ratios`). :meth:`bound`
     turns them into "no localizer is localized within n scans more often than this"
-    (:data:`BOUNDS`; ``"twins_symmetric"``, start phase only: for localizers that give
-    exact twins equal mass, i.e. the share of episodes whose twins all lie in one block).
+    (:data:`BOUNDS`); :meth:`references` gives two lines that are not strict bounds.
     """
 
     label: str
@@ -153,27 +154,31 @@ class TrackingResult:
         later scan m of the phase, so the bound is the least mean twin ratio over m >= n."""
         if kind not in BOUNDS:
             raise ValueError(f"kind must be one of {sorted(BOUNDS)}, got {kind!r}")
-        src = "twins" if kind == "twins_symmetric" else kind
-        if self.twins is None or phase not in self.twins.get(src, {}):
+        if self.twins is None or phase not in self.twins.get(kind, {}):
             return None
-        if kind == "twins_symmetric" and phase != "start":
-            # After a kidnapping the belief still carries the old place, which can break a tie
-            # between twins (the default filter beat this line by 1-4 of 200 episodes there).
-            return None
-        ratio = np.asarray(self.twins[src][phase], dtype=float)
-        # A localizer that gives twins the same mass (a Bayes filter does) ties them, and a tie
-        # with a twin more than a cell away is not localized: only lone blocks count.
-        mean = np.mean(ratio == 1.0 if kind == "twins_symmetric" else ratio, axis=0)
-        return np.minimum.accumulate(mean[::-1])[::-1]
+        return _suffix_min(np.mean(np.asarray(self.twins[kind][phase], dtype=float), axis=0))
 
-    def first_return_curve(self, phase: str) -> np.ndarray | None:
-        """Fraction of episodes with a return by scan 1, 2, ... of the phase (None when not
-        recorded). Not a strict bound (see the module docstring)."""
-        if self.first_return is None or phase not in self.first_return:
-            return None
-        a, b = self.phases[phase]
-        f = np.asarray(self.first_return[phase], dtype=float)
-        return np.array([np.mean(f <= k) for k in range(1, b - a + 1)])
+    def references(self, phase: str) -> dict[str, np.ndarray]:
+        """Lines to read the curves against that are *not* strict bounds, by legend:
+
+        * :data:`LONE_TWINS` (start phase): the share of episodes whose exact twins all lie
+          in one 3 x 3 block. A filter from a uniform prior gives twins (nearly) the same
+          mass, so they tie, and a tie with a twin more than a cell away is not localized;
+          but a cell's mass also integrates nearby poses, whose scans can differ between
+          twins, so a filter can break a tie (the default did in 1 of 200 episodes).
+          After a kidnapping the belief carries the old place and breaks ties more often.
+        * :data:`RETURN_SEEN`: the share of episodes with a return by scan n (a run of
+          empty scans also says where the robot is not; see the module docstring).
+        """
+        out: dict[str, np.ndarray] = {}
+        if phase == "start" and self.twins is not None and phase in self.twins.get("twins", {}):
+            lone = np.asarray(self.twins["twins"][phase], dtype=float) == 1.0
+            out[LONE_TWINS] = _suffix_min(np.mean(lone, axis=0))
+        if self.first_return is not None and phase in self.first_return:
+            a, b = self.phases[phase]
+            f = np.asarray(self.first_return[phase], dtype=float)
+            out[RETURN_SEEN] = np.array([np.mean(f <= k) for k in range(1, b - a + 1)])
+        return out
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"episodes": int(self.far.shape[0]), "ms_per_step": self.ms_per_step}
@@ -211,16 +216,22 @@ def first_returns(scans: np.ndarray, phases: Mapping[str, tuple[int, int]]) -> d
     return out
 
 
+def _suffix_min(x: np.ndarray) -> np.ndarray:
+    """``out[n] = min(x[n:])``: localized within n scans implies within a cell at every
+    later scan of the phase, so a per-scan bound at any later scan bounds it."""
+    return np.minimum.accumulate(np.asarray(x)[::-1])[::-1]
+
+
 def twin_ratios(episode: Episode, phases: Mapping[str, tuple[int, int]]) -> dict[str, dict[str, np.ndarray]]:
     """Per bound (``"twins"``: scans and odometry; ``"twins_walk"``: the walk's steering
     rule as well) and phase, ``(L,)`` :func:`beliefloc_gym.evaluation.twins.twin_ratio`
     of that phase's poses."""
-    steer = (episode.meta["step_length"], episode.meta["robot_radius"])
+    walk = (episode.meta["step_length"], episode.meta["robot_radius"])
     out: dict[str, dict[str, np.ndarray]] = {"twins": {}, "twins_walk": {}}
     for name, (a, b) in phases.items():
         poses = episode.poses[a:b]
-        out["twins"][name] = twin_ratio(episode.map, poses, episode.spec.max_range)
-        out["twins_walk"][name] = twin_ratio(episode.map, poses, episode.spec.max_range, steering=steer)
+        out["twins"][name] = twin_ratio(episode.map, poses, episode.spec, walk)
+        out["twins_walk"][name] = twin_ratio(episode.map, poses, episode.spec, walk, steering=True)
     return out
 
 
@@ -280,14 +291,13 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
             ax.plot(x, conv, color=c, label=f"{res.label}")
             a, b = res.phases[phase]
             ax.plot(x, np.mean(res.far[:, a:b] == 0, axis=0), color=c, ls="--", lw=0.9)
-        for kind, ls in zip(BOUNDS, ("-.", ":", (0, (6, 2, 1, 2, 1, 2)))):
+        for kind, ls in zip(BOUNDS, ("-.", ":")):
             bound = results[0].bound(phase, kind)
             if bound is not None:
                 ax.plot(np.arange(1, bound.size + 1), bound, color="k", ls=ls, lw=1.1, label=BOUNDS[kind])
-        seen = results[0].first_return_curve(phase)
-        if seen is not None:
-            ax.plot(np.arange(1, seen.size + 1), seen, color="0.6", ls=":", lw=1.0,
-                    label="a return seen (not a strict bound)")
+        for legend, line in results[0].references(phase).items():
+            ax.plot(np.arange(1, line.size + 1), line, color="0.55", lw=1.0,
+                    ls="-." if legend == LONE_TWINS else ":", label=legend)
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
         ax.set_ylabel("fraction of episodes localized")
         ax.set_ylim(0, 1.02)
