@@ -25,7 +25,7 @@ POSES = np.array([[2.5, 10.4, 0.3], [3.1, 10.9, 0.7], [3.6, 11.2, 1.1]])   # wor
 
 
 SPEC = LidarSpec(bins=360, max_range=2.5)
-WALK = (0.5, 0.2)                       # step_length, robot_radius (m): cells within 0.95 m must match
+WALK = (0.5, 0.2)                       # step_length, robot_radius (m): cells within 1.05 m must match
 
 
 def brute_twins(m: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk) -> set:
@@ -33,7 +33,7 @@ def brute_twins(m: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk) -> se
     occupancy and every scan stays the same, by loops over transforms, cells and poses."""
     h, w = m.shape
     s, (x0, y0) = m.cell_size, m.origin
-    local = 1.5 * walk[0] + walk[1]
+    local = 1.5 * (walk[0] + walk[1])
     sensor = LidarSensor(spec, GridRaycaster(m))
     scans = [sensor.scan(tuple(p)) for p in poses]
 

@@ -13,10 +13,11 @@ maps cells onto cells. Call ``g`` a *twin* of a random-walk trajectory ``p_1 .. 
   dropout and one ray per bin the noise then acts on the same ranges, to float32
   precision), and
 * the map reads the same (occupied / free, outside = occupied as for the ray caster) on
-  every cell within one step of the walk (``1.5 step_length + robot_radius``) of some
-  ``p_i`` and on its image: the collision-resolved motion, the feasibility of the pose and
-  so the env's pose density (a uniformly drawn feasible cell, then a uniform collision-free
-  point in it) only look there.
+  every cell within one step of the walk (``1.5 (step_length + robot_radius)``: the
+  longest step, and the clearance a blocked step keeps) of some ``p_i`` and on its image:
+  the collision-resolved motion, the feasibility of the pose and so the env's pose density
+  (a uniformly drawn feasible cell, then a uniform collision-free point in it) only look
+  there.
 
 Then the scans and the odometry (motion in the robot frame) have the same distribution
 from ``g(p_1 .. p_n)`` as from ``p_1 .. p_n``, and both trajectories are equally likely,
@@ -158,7 +159,7 @@ class _Twins:
         noisy = spec.noise_std > 0.0 or spec.dropout > 0.0
         self.by_scan = spec.angle_jitter == 0.0 and not (noisy and spec.n_rays != spec.bins)
         self.sensor = LidarSensor(dataclasses.replace(spec, noise_std=0.0, dropout=0.0), self.caster)
-        self.local = 1.5 * self.step_length + self.robot_radius
+        self.local = 1.5 * (self.step_length + self.robot_radius)
         self.grid = np.ascontiguousarray(occupancy_map.grid, dtype=np.uint8)
         free = np.argwhere(self.grid == 0)
         rots, tr, tc = [], [], []
