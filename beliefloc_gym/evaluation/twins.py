@@ -9,7 +9,8 @@ origin followed by a translation by whole cells,
 maps cells onto cells. Call ``g`` a *twin* of a random-walk trajectory ``p_1 .. p_n`` when
 
 * the noiseless scan from ``g(p_i)`` equals the one from ``p_i``, bit for bit, for every i
-  (the rays from ``g(p_i)`` are the images of those from ``p_i``; with range noise or
+  (cast on the grid, as the env's default ray caster does; the rays from ``g(p_i)`` are
+  the images of those from ``p_i``; with range noise or
   dropout and one ray per bin the noise then acts on the same ranges, to float32
   precision), and
 * the map reads the same (occupied / free, outside = occupied as for the ray caster) on
