@@ -74,6 +74,9 @@ def test_tracking_study_records_twin_bounds():
     assert res.summary()["start_bound_twins_within_5"] == pytest.approx(bound[3])   # the phase has 4 scans
     with pytest.raises(ValueError, match="kind"):
         res.bound("start", "nope")
+    quick = tracking_study(lambda: localizers.make("uniform"), "paper-50x50", episodes=1, steps=3, kidnap_at=None,
+                           progress=False, bounds=False)
+    assert quick.twins is None and quick.bound("start") is None
 
 
 def test_first_returns_is_the_first_scan_with_a_return():

@@ -237,12 +237,13 @@ def twin_ratios(episode: Episode, phases: Mapping[str, tuple[int, int]]) -> dict
 
 def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: int = 200, steps: int = 80,
                    kidnap_at: int | None = 40, seed0: int = 10_000, lidar: Any = None, label: str = "",
-                   progress: bool = True, **env_kwargs: Any) -> TrackingResult:
+                   progress: bool = True, bounds: bool = True, **env_kwargs: Any) -> TrackingResult:
     """``episodes`` seeded random walks (seeds ``seed0 + i``) of ``steps`` scans with
     odometry noise (the env default); ``kidnap_at`` silently teleports the robot before
     that scan. ``make()`` builds a fresh localizer per episode; it is fed
     ``update(scan, odometry)`` every step (zero odometry on the first scan and after the
-    kidnapping, as the env reports)."""
+    kidnapping, as the env reports). ``bounds=False`` skips the exact twins (about 0.1-1 s
+    per episode on the paper maps, more on large open maps)."""
     from tqdm import tqdm
 
     phases = tracking_phases(steps, kidnap_at)
@@ -254,7 +255,7 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
         ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
         for name, f in first_returns(ep.scans, phases).items():
             first[name].append(f)
-        for kind, per_phase in twin_ratios(ep, phases).items():
+        for kind, per_phase in (twin_ratios(ep, phases) if bounds else {}).items():
             for name, r in per_phase.items():
                 twins[kind][name].append(r)
         loc = make()
@@ -268,8 +269,8 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
                                    meta={"map": str(map), "episodes": episodes, "steps": steps,
                                          "kidnap_at": kidnap_at, "seed0": seed0},
                                    first_return={k: np.asarray(v) for k, v in first.items()},
-                                   twins={kind: {k: np.stack(v) for k, v in per.items()}
-                                          for kind, per in twins.items()})
+                                   twins=None if not bounds else {kind: {k: np.stack(v) for k, v in per.items()}
+                                                                  for kind, per in twins.items()})
 
 
 def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
