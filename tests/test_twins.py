@@ -147,6 +147,17 @@ def test_rotation_of_cells_is_a_quarter_turn_of_positions():
     assert q[2] == pytest.approx(0.2 + math.pi / 2)
     assert np.array_equal(_rotate_cells(np.array([[1, 2]]), 4), [[1, 2]])
     assert np.array_equal(_rotate_cells(np.array([[1, 2]]), 1), [[2, -2]])
+    # Per-row turns agree with turning one quarter at a time, and with the positions.
+    rc = np.array([[1, 2], [-3, 5], [0, 0], [7, -1]])
+    r = np.array([0, 1, 2, 3])
+    step = rc.copy()
+    for k in range(4):
+        assert np.array_equal(_rotate_cells(rc[k:k + 1], r[k])[0], step[k])
+        step = np.stack([step[:, 1], -step[:, 0] - 1], axis=1)
+    centres = np.column_stack([1.0 + (rc[:, 1] + 0.5) * 0.5, -2.0 + (rc[:, 0] + 0.5) * 0.5, np.zeros(4)])
+    moved = np.vstack([apply_twin(m, centres[k:k + 1], (r[k], 0, 0)) for k in range(4)])
+    np.testing.assert_array_equal([m.cell_of(x, y) for x, y, _ in moved], _rotate_cells(rc, r))
+    assert np.array_equal(apply_twin(m, p, (0, 0, 0)), p)            # the identity is bit-exact
 
 
 def test_max_block_counts_a_three_by_three_window():

@@ -65,10 +65,27 @@ from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, cell_error, log_likelihood, top_k
 from ..world import OdometryNoise, World, wrap_angle
 
-__all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "ESCAPE_DIRECTIONS"]
+__all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
+           "ESCAPE_DIRECTIONS", "WALK_STEP_SPREAD", "ESCAPE_CLEARANCE"]
 
 #: Headings, evenly spaced from the blocked one, that the random walk tries when blocked.
 ESCAPE_DIRECTIONS = 16
+#: A random-walk step drives ``step_length * U(WALK_STEP_SPREAD)`` metres.
+WALK_STEP_SPREAD = (0.5, 1.5)
+#: A blocked step stops this many robot radii short of the wall ahead of its new heading.
+ESCAPE_CLEARANCE = 1.5
+
+
+def walk_max_step(step_length: float) -> float:
+    """The longest random-walk step (m)."""
+    return WALK_STEP_SPREAD[1] * step_length
+
+
+def walk_reach(step_length: float, robot_radius: float) -> float:
+    """How far (m) from the robot one random-walk step looks at the map, apart from the
+    escape rule's unlimited rays: the longest step plus the clearance a blocked step keeps
+    (at least the robot's radius, which its swept disc needs)."""
+    return walk_max_step(step_length) + max(1.0, ESCAPE_CLEARANCE) * robot_radius
 
 
 def walk_escape(caster: GridRaycaster, x: float, y: float, heading: float,
@@ -282,12 +299,13 @@ class GridLidarLocEnv(gym.Env):
         rng = self.np_random
         x, y, th = self._pose
         r = self.world.robot_radius
-        dist = self.step_length * (0.5 + rng.random())
+        lo, hi = WALK_STEP_SPREAD
+        dist = self.step_length * (lo + (hi - lo) * rng.random())
         heading = th + rng.normal(0.0, self.config.turn_std)
         free = float(self._grid_caster.cast(x, y, np.array([heading]), math.inf)[0])
         if free - r < dist:
             heading, free = walk_escape(self._grid_caster, x, y, heading, 1e-6 * rng.random(ESCAPE_DIRECTIONS))
-            dist = max(0.0, min(dist, free - 1.5 * r))
+            dist = max(0.0, min(dist, free - ESCAPE_CLEARANCE * r))
         return self.world.move(wrap_angle(heading - th), dist, rng)
 
     def _returns(self) -> np.ndarray:

@@ -14,8 +14,8 @@ maps cells onto cells. Call ``g`` a *twin* of a random-walk trajectory ``p_1 .. 
   dropout and one ray per bin the noise then acts on the same ranges, to float32
   precision), and
 * the map reads the same (occupied / free, outside = occupied as for the ray caster) on
-  every cell within one step of the walk (``1.5 (step_length + robot_radius)``: the
-  longest step, and the clearance a blocked step keeps) of some ``p_i`` and on its image:
+  every cell within one step of the walk (:func:`beliefloc_gym.envs.passive.walk_reach`:
+  the longest step plus the clearance a blocked step keeps) of some ``p_i`` and on its image:
   the collision-resolved motion, the feasibility of the pose and so the env's pose density
   (a uniformly drawn feasible cell, then a uniform collision-free point in it) only look
   there.
@@ -51,9 +51,10 @@ import math
 import numba as nb
 import numpy as np
 
-from ..envs.passive import ESCAPE_DIRECTIONS, walk_escape
+from ..envs.passive import ESCAPE_DIRECTIONS, walk_escape, walk_max_step, walk_reach
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..maps import OccupancyMap
+from ..world import wrap_angle
 
 __all__ = ["twin_ratio", "find_twins", "patch_cells", "apply_twin", "steering_signature"]
 
@@ -84,42 +85,54 @@ def patch_cells(occupancy_map: OccupancyMap, xy: np.ndarray, radius: float) -> n
     return np.unique(np.concatenate(cells), axis=0).astype(np.int64)
 
 
-def _rotate_cells(rc: np.ndarray, r: int) -> np.ndarray:
-    """Cells (row, col) rotated by ``r`` quarter turns about the grid origin: one quarter
-    turn maps (u, v) -> (-v, u), i.e. cell (i, j) -> (j, -i - 1)."""
-    out = np.asarray(rc, dtype=np.int64).copy()
-    for _ in range(r % 4):
-        out = np.stack([out[:, 1], -out[:, 0] - 1], axis=1)
-    return out
+#: (cos, sin) of r quarter turns, r = 0..3: exact, so rotated coordinates stay exact.
+_QUARTER = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)
+
+
+def _rotate_cells(rc: np.ndarray, r: "int | np.ndarray") -> np.ndarray:
+    """Cells (row, col) rotated by ``r`` (scalar or per row) quarter turns about the grid
+    origin: the centre (u, v) = (col + 1/2, row + 1/2) goes to (c u - s v, s u + c v)."""
+    rc = np.asarray(rc, dtype=np.int64).reshape(-1, 2)
+    c, s = _QUARTER[np.asarray(r) % 4].T
+    i, j = rc[:, 0], rc[:, 1]
+    return np.stack([s * j + c * i + (s + c - 1) // 2, c * j - s * i + (c - s - 1) // 2], axis=1)
+
+
+def _move(occupancy_map: OccupancyMap, poses: np.ndarray, r: np.ndarray, t_r: np.ndarray,
+          t_c: np.ndarray) -> np.ndarray:
+    """Poses ``(N, 3)`` (world x, y, θ) moved by the twins (r, t_r, t_c) (broadcast): turned
+    by ``r`` quarter turns about the grid origin, then shifted by whole cells. The position
+    changes by an exact offset, so the identity leaves a pose bit for bit unchanged."""
+    s = occupancy_map.cell_size
+    x0, y0 = occupancy_map.origin
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    r = np.asarray(r) % 4
+    c, sn = (v.astype(np.float64) for v in _QUARTER[r].T)
+    u, v = (p[:, 0] - x0) / s, (p[:, 1] - y0) / s
+    x = p[:, 0] + (c * u - sn * v - u + t_c) * s
+    y = p[:, 1] + (sn * u + c * v - v + t_r) * s
+    th = np.where(r == 0, p[:, 2], [wrap_angle(t + q * math.pi / 2) for t, q in np.broadcast(p[:, 2], r)])
+    return np.stack(np.broadcast_arrays(x, y, th), axis=1)
 
 
 def apply_twin(occupancy_map: OccupancyMap, poses: np.ndarray,
                twin: "np.ndarray | tuple[int, int, int]") -> np.ndarray:
     """Poses ``(N, 3)`` (world x, y, θ) moved by ``twin`` = (r, row shift, col shift)."""
     r, t_r, t_c = (int(v) for v in twin)
-    s = occupancy_map.cell_size
-    x0, y0 = occupancy_map.origin
-    p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    if r % 4 == 0:      # the identity stays bit-exact
-        return np.stack([p[:, 0] + t_c * s, p[:, 1] + t_r * s, p[:, 2]], axis=1)
-    u, v = (p[:, 0] - x0) / s, (p[:, 1] - y0) / s
-    for _ in range(r % 4):
-        u, v = -v, u
-    th = np.array([math.remainder(t + r * math.pi / 2, 2 * math.pi) for t in p[:, 2]])
-    return np.stack([x0 + (u + t_c) * s, y0 + (v + t_r) * s, th], axis=1)
+    return _move(occupancy_map, poses, np.array([r]), np.array([t_r]), np.array([t_c]))
 
 
 def steering_signature(caster: GridRaycaster, pose: np.ndarray, step_length: float,
                        robot_radius: float, n: int = STEERING_GRID) -> np.ndarray:
     """``(n,)`` int: for drawn headings ``θ + 2πj/n`` from ``pose`` (x, y, θ), ``-1`` where
-    no step of the walk (at most 1.5 ``step_length`` m) can be blocked, else the index of
-    the escape direction :func:`walk_escape` picks (relative to the drawn heading)."""
+    no step of the walk (:func:`walk_max_step`) can be blocked, else the index of the
+    escape direction :func:`walk_escape` picks (relative to the drawn heading)."""
     x, y, th = (float(v) for v in pose)
     rel = 2.0 * math.pi * np.arange(n) / n
     free = caster.cast(x, y, th + rel, math.inf)
     out = np.full(n, -1, dtype=np.int64)
     step = 2.0 * math.pi / ESCAPE_DIRECTIONS
-    for j in np.flatnonzero(free - robot_radius < 1.5 * step_length):
+    for j in np.flatnonzero(free - robot_radius < walk_max_step(step_length)):
         h = th + rel[j]
         chosen, _ = walk_escape(caster, x, y, h)
         out[j] = int(round((chosen - h) / step + ESCAPE_DIRECTIONS / 2)) % ESCAPE_DIRECTIONS
@@ -160,31 +173,23 @@ class _Twins:
         noisy = spec.noise_std > 0.0 or spec.dropout > 0.0
         self.by_scan = spec.angle_jitter == 0.0 and not (noisy and spec.n_rays != spec.bins)
         self.sensor = LidarSensor(dataclasses.replace(spec, noise_std=0.0, dropout=0.0), self.caster)
-        self.local = 1.5 * (self.step_length + self.robot_radius)
+        self.local = walk_reach(self.step_length, self.robot_radius)
         self.grid = np.ascontiguousarray(occupancy_map.grid, dtype=np.uint8)
+        # Every quarter turn, shifted so that the first cell lands on a free cell.
         free = np.argwhere(self.grid == 0)
-        rots, tr, tc = [], [], []
-        for r in range(4):
-            i, j = _rotate_cells(np.array([first_cell]), r)[0]
-            rots.append(np.full(len(free), r))
-            tr.append(free[:, 0] - i)
-            tc.append(free[:, 1] - j)
-        self.rots = np.concatenate(rots).astype(np.int64)
-        self.t_r = np.concatenate(tr).astype(np.int64)
-        self.t_c = np.concatenate(tc).astype(np.int64)
+        self.rots = np.repeat(np.arange(4, dtype=np.int64), len(free))
+        start = _rotate_cells(np.repeat(np.array([first_cell]), self.rots.size, axis=0), self.rots)
+        self.t_r, self.t_c = (np.tile(free, (4, 1)) - start).T.copy()
         self.keep = np.ones(self.rots.size, dtype=np.bool_)
         self._seen: set[tuple[int, int]] = set()
         self._last: np.ndarray | None = None
-
-    def _twin(self, k: int) -> tuple[int, int, int]:
-        return int(self.rots[k]), int(self.t_r[k]), int(self.t_c[k])
 
     def _match_cells(self, pose: np.ndarray, radius: float) -> None:
         cells = patch_cells(self.map, pose[None, :2], radius)
         new = np.array([c for c in map(tuple, cells) if c not in self._seen], dtype=np.int64).reshape(-1, 2)
         self._seen.update(map(tuple, new))
         if new.size:
-            dst = np.stack([_rotate_cells(new, r) for r in range(4)])
+            dst = np.stack([_rotate_cells(new, r) for r in range(4)])     # (4, M, 2): per quarter turn
             _filter(self.grid, new, dst, self.rots, self.t_r, self.t_c, self.keep)
 
     def add(self, pose: np.ndarray) -> None:
@@ -198,16 +203,8 @@ class _Twins:
         self._last = pose
 
     def _moved(self, idx: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """(len(idx), 3) ``pose`` under the twins ``idx`` (as :func:`apply_twin`)."""
-        out = np.empty((idx.size, 3))
-        for r in range(4):
-            sel = self.rots[idx] == r
-            if sel.any():
-                base = apply_twin(self.map, pose[None], (r, 0, 0))[0]
-                out[sel, 0] = base[0] + self.t_c[idx[sel]] * self.map.cell_size
-                out[sel, 1] = base[1] + self.t_r[idx[sel]] * self.map.cell_size
-                out[sel, 2] = base[2]
-        return out
+        """(len(idx), 3) ``pose`` under the twins ``idx``."""
+        return _move(self.map, pose[None], self.rots[idx], self.t_r[idx], self.t_c[idx])
 
     def _match_scans(self, pose: np.ndarray) -> None:
         """Keep the twins whose noiseless scan equals the one from ``pose`` bit for bit; a
@@ -217,7 +214,7 @@ class _Twins:
         if idx.size == 0:
             return
         moved = self._moved(idx, pose)
-        probe = self.sensor.spec.ray_angles()[:: max(1, self.sensor.spec.n_rays // 16)]
+        probe = self.spec.ray_angles()[:: max(1, self.spec.n_rays // 16)]
         own = self.caster.cast_poses(pose[None], probe, self.spec.max_range)
         got = self.caster.cast_poses(moved, probe, self.spec.max_range)
         with np.errstate(invalid="ignore"):
@@ -234,21 +231,16 @@ class _Twins:
         own = steering_signature(self.caster, prev, self.step_length, self.robot_radius)
         if np.all(own < 0):
             return          # nothing within a step: the rule never looked beyond the local cells
-        for k in np.flatnonzero(self.keep):
-            twin = apply_twin(self.map, prev[None], self._twin(k))[0]
-            if not np.array_equal(steering_signature(self.caster, twin, self.step_length, self.robot_radius),
-                                  own):
+        idx = np.flatnonzero(self.keep)
+        for k, p in zip(idx, self._moved(idx, prev)):
+            if not np.array_equal(steering_signature(self.caster, p, self.step_length, self.robot_radius), own):
                 self.keep[k] = False
 
     def cells_of(self, x: float, y: float) -> np.ndarray:
         """(T, 2) cells of ``(x, y)`` under every surviving twin."""
-        cell = np.array([self.map.cell_of(x, y)], dtype=np.int64)
         idx = np.flatnonzero(self.keep)
-        out = np.empty((idx.size, 2), dtype=np.int64)
-        for r in range(4):
-            sel = self.rots[idx] == r
-            out[sel] = _rotate_cells(cell, r)[0] + np.stack([self.t_r[idx[sel]], self.t_c[idx[sel]]], axis=1)
-        return out
+        cell = np.repeat(np.array([self.map.cell_of(x, y)], dtype=np.int64), idx.size, axis=0)
+        return _rotate_cells(cell, self.rots[idx]) + np.stack([self.t_r[idx], self.t_c[idx]], axis=1)
 
     def transforms(self) -> np.ndarray:
         """(T, 3) surviving twins as (quarter turns, row shift, col shift)."""

@@ -38,7 +38,10 @@ from beliefloc_gym.evaluation.twins import twin_ratio
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
            "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
-           "BOUNDS", "LONE_TWINS", "RETURN_SEEN"]
+           "BOUNDS", "LONE_TWINS", "RETURN_SEEN", "TRACKING_SEED0"]
+
+#: Seed of a tracking study's first episode (episode i uses ``TRACKING_SEED0 + i``).
+TRACKING_SEED0 = 10_000
 
 #: The bounds for any localizer that a :class:`TrackingResult` can hold: name -> legend.
 BOUNDS = {
@@ -236,7 +239,7 @@ def twin_ratios(episode: Episode, phases: Mapping[str, tuple[int, int]]) -> dict
 
 
 def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: int = 200, steps: int = 80,
-                   kidnap_at: int | None = 40, seed0: int = 10_000, lidar: Any = None, label: str = "",
+                   kidnap_at: int | None = 40, seed0: int = TRACKING_SEED0, lidar: Any = None, label: str = "",
                    progress: bool = True, bounds: bool = True, **env_kwargs: Any) -> TrackingResult:
     """``episodes`` seeded random walks (seeds ``seed0 + i``) of ``steps`` scans with
     odometry noise (the env default); ``kidnap_at`` silently teleports the robot before
