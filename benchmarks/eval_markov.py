@@ -6,6 +6,7 @@
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
+    python benchmarks/eval_markov.py variants             # filter variants vs the default (~20 min)
     python benchmarks/eval_markov.py oneshot --n 200      # quick look
 
 Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
@@ -29,8 +30,8 @@ from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym.atomic import atomic_write_text
-from localizers.markov.evaluate import (BOUNDS, TrackingResult, oneshot_study, plot_tracking, tracking_phases,
-                                        tracking_study)
+from localizers.markov.evaluate import (BOUNDS, TRACKING_SEED0, TrackingResult, oneshot_study, plot_tracking,
+                                        tracking_phases, tracking_study)
 
 SEED = 2024
 COLUMNS = ("mean_cell_error", "median_cell_error", "top1", "top5", "mean_log_likelihood", "ms_per_update",
@@ -156,8 +157,9 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
             if only and label not in only:
                 continue
             eps_ = episodes if label != "paper" else max(1, episodes // 4)
+            # The bounds depend only on the episodes: the first run's serve them all.
             res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
-                                 lidar=spec, progress=False)
+                                 lidar=spec, progress=False, bounds=not results)
             results.append(res)
             data[f"{name}/{label}"] = {"summary": res.summary(), "far": res.far.tolist()}
             print(name, label, {k: round(v, 3) for k, v in res.summary().items() if "within_10" in k}, flush=True)
@@ -183,7 +185,7 @@ def run_bounds(out: Path) -> None:
         stored = data[f"{name}/ceiling"]
         twins: dict[str, dict[str, list]] = {}
         for e in range(len(next(iter(stored.values())))):
-            ep = trajectory_episode(src, n=steps, seed=10_000 + e, lidar=spec, kidnap_at=kidnap)
+            ep = trajectory_episode(src, n=steps, seed=TRACKING_SEED0 + e, lidar=spec, kidnap_at=kidnap)
             for ph, f in first_returns(ep.scans, phases).items():
                 if f != float(stored[ph][e]):
                     raise RuntimeError(f"{name} episode {e}: rebuilt episode differs from the stored one "
@@ -254,6 +256,59 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
     _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
 
 
+def tracking_variants() -> dict[str, Any]:
+    """Label -> function (map name -> MarkovLocalizer kwargs) of the filter variants that
+    :func:`run_variants` compares with the default."""
+    from dataclasses import asdict
+
+    from beliefloc_gym import OdometryNoise
+    from localizers.markov.beam import auto_subcell
+
+    def default_sigma(name: str) -> float:
+        loc = MarkovLocalizer("beam")
+        loc.reset(builtin_map(name), LidarSpec())
+        return loc.model.sigma
+
+    return {
+        "beam K=48 (default)": lambda name: {},
+        "K=72, twice the points per cell axis": lambda name: dict(
+            headings=72, subcell=2 * auto_subcell(builtin_map(name).cell_size, LidarSpec().max_range)),
+        "the simulator's own odometry noise": lambda name: dict(motion=asdict(OdometryNoise())),
+        "range sigma halved": lambda name: dict(sigma=0.5 * default_sigma(name)),
+        "robust: p_rand 0.2, beam weight 0.4": lambda name: dict(p_rand=0.2, beam_weight=0.4),
+    }
+
+
+VARIANT_EPISODES = {"paper-10x10": 100, "paper-50x50": 40}
+
+
+def run_variants(out: Path, scale: float = 1.0) -> None:
+    """Start-phase tracking (20 scans, no kidnapping) of the filter variants on the first
+    episodes of the tracking study, against the "twins all in one block" line of the same
+    episodes; ``variants.md``/``.json`` in ``out``."""
+    steps = 20
+    md = ["### Filter variants, tracking from the start (20 scans, first episodes of the tracking study)", "",
+          "| map | variant | episodes | within 5 | within 10 | within 20 | ms/step |", "|" + "---|" * 7]
+    data: dict[str, Any] = {}
+    for name, n in VARIANT_EPISODES.items():
+        n = max(1, int(round(n * scale)))
+        ref = None
+        for label, kwargs in tracking_variants().items():
+            kw = kwargs(name)
+            res = tracking_study(lambda: MarkovLocalizer("beam", **kw), name, episodes=n, steps=steps,
+                                 kidnap_at=None, label=label, progress=False, bounds=ref is None)
+            ref = ref or res
+            c = res.curve("start")
+            data[f"{name}/{label}"] = {"kwargs": {k: str(v) for k, v in kw.items()}, "curve": c.tolist(),
+                                       "ms_per_step": res.ms_per_step}
+            md.append(f"| {name} | {label} | {n} | {c[4]:.3f} | {c[9]:.3f} | {c[19]:.3f} | {res.ms_per_step:.1f} |")
+            print(md[-1], flush=True)
+        for legend, c in {BOUNDS["twins"]: ref.bound("start", "twins"), **ref.references("start")}.items():
+            md.append(f"| {name} | *{legend}* | {n} | {c[4]:.3f} | {c[9]:.3f} | {c[19]:.3f} | |")
+        _save(out, "variants", data, "\n".join(md) + "\n", echo=False)
+    print("\n".join(md))
+
+
 def _slug(name: str) -> str:
     return name.replace(", ", "_").replace(" ", "")
 
@@ -265,19 +320,22 @@ def replot(out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all", "replot", "bounds"])
+    ap.add_argument("what", choices=["oneshot", "dense", "tracking", "all", "replot", "bounds", "variants"])
     ap.add_argument("--out", default="benchmarks/results/markov")
     ap.add_argument("--n", type=int, default=2000, help="one-shot poses")
     ap.add_argument("--n-fine", type=int, default=200, help="poses for the finer dense check (0: skip)")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--maps", nargs="*", default=None)
     ap.add_argument("--only", nargs="*", default=None, help="tracking: localizer labels to run")
+    ap.add_argument("--scale", type=float, default=1.0, help="variants: fraction of the episodes to run")
     args = ap.parse_args(argv)
     out = Path(args.out)
     if args.what == "replot":
         replot(out)
     if args.what == "bounds":
         run_bounds(out)
+    if args.what == "variants":
+        run_variants(out, args.scale)
     if args.what in ("oneshot", "all"):
         run_oneshot(out, args.n, args.maps or list(MAPS))
     if args.what in ("dense", "all"):
