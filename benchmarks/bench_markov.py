@@ -9,7 +9,9 @@ Prints, for ``paper-50x50`` (56 x 56 cells, 720 beams):
 * expected-scan precomputation for 8 headings (target: <= 1 s);
 * paper mode against a straightforward per-beam loop of the same algorithm, measured
   here (target: >= 100x), on ``paper-10x10`` and ``paper-50x50``;
-* the motion update and the default one-shot configuration on ``paper-10x10``.
+* the tracking step and its motion update on ``paper-50x50``, the motion kernels against
+  numpy baselines (per-tap slice sums, ``np.roll``) of the same plan;
+* the default one-shot configuration on ``paper-10x10``.
 
 Timings are medians over scans that have returns (an all -1 scan is cached). The CPU
 may be shared: the baselines are measured in the same run, so the ratios are the
@@ -29,6 +31,7 @@ from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import BeamModel, MarkovLocalizer, PaperModel
 from localizers.markov.model import normal_interval
+from localizers.markov.motion import rotate_headings, rotation_taps, translate_layers, translate_plan
 from _timing import median_time
 
 
@@ -129,6 +132,52 @@ def bench_beam(reps: int, n_scans: int) -> None:
     ms_motion = _median_ms(lambda s: loc._predict(loc._bel, odo), scans[:3], reps)
     print(f"tracking step, paper-50x50, default (K={loc.K}, subcell {loc.lattice.n}, {loc.model.n_beams} beams): "
           f"{ms_track:.1f} ms (motion update {ms_motion:.1f} ms)")
+    bench_motion_kernels(loc, odo, reps)
+
+
+# ---------------------------------------------------------------------- motion baselines
+def translate_numpy(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """translate_layers as numpy would say it: per layer and kernel tap, one shifted slice sum."""
+    base, kernels, half = translate_plan(shift_rc, covs)
+    K, H, W = bel.shape
+    out = np.zeros_like(bel)
+    L = 2 * half + 1
+    for k in range(K):
+        for a, b in itertools.product(range(L), range(L)):
+            dr, dc = base[k, 0] + a - half, base[k, 1] + b - half
+            r0, r1, c0, c1 = max(0, dr), min(H, H + dr), max(0, dc), min(W, W + dc)
+            if r1 > r0 and c1 > c0:
+                out[k, r0:r1, c0:c1] += kernels[k, a, b] * bel[k, r0 - dr:r1 - dr, c0 - dc:c1 - dc]
+    out[:, ~valid] = 0.0
+    return out
+
+
+def rotate_numpy(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
+    """rotate_headings as a weighted sum of ``np.roll`` of the whole belief."""
+    out = np.zeros_like(bel)
+    for s, w in zip(*rotation_taps(shift, var, bel.shape[0])):
+        out += w * np.roll(bel, int(s), axis=0)
+    return out
+
+
+def bench_motion_kernels(loc: MarkovLocalizer, odo: np.ndarray, reps: int) -> None:
+    """The two motion kernels on the tracking step's own belief, against the numpy forms."""
+    lat = loc.lattice
+    dense = lat.scatter(loc._bel)
+    K = dense.shape[0]
+    th = 2.0 * math.pi * np.arange(K) / K
+    shift = np.stack([np.sin(th) * odo[0] + np.cos(th) * odo[1], np.cos(th) * odo[0] - np.sin(th) * odo[1]], -1)
+    covs = np.tile(np.diag([0.01, 0.012]), (K, 1, 1))
+    rot = (odo[2] / (2.0 * math.pi / K), 0.05)
+    n = 3 * max(reps, 1)
+    cases = [("translate", lambda: translate_layers(dense, lat.valid, shift / lat.spacing, covs),
+              lambda: translate_numpy(dense, lat.valid, shift / lat.spacing, covs)),
+             ("rotate   ", lambda: rotate_headings(dense, *rot), lambda: rotate_numpy(dense, *rot))]
+    for name, fast, slow in cases:
+        diff = float(np.max(np.abs(fast() - slow())))
+        t_fast, t_slow = (1e3 * median_time(f, n) for f in (fast, slow))
+        print(f"motion kernel {name} (K={K}, {dense.shape[1]}x{dense.shape[2]} lattice): {t_fast:6.2f} ms vs numpy "
+              f"{t_slow:6.2f} ms = {t_slow / t_fast:.1f}x | max |diff| {diff:.1e}")
 
 
 def bench_oneshot_default(reps: int, n_scans: int) -> None:

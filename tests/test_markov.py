@@ -409,6 +409,66 @@ def test_translate_layers_handles_fractional_shifts():
     assert out.sum() == pytest.approx(1.0)
 
 
+def _translate_reference(bel, valid, shift_rc, covs):
+    """translate_layers from its definition: every source point spreads its mass over the
+    window of integer offsets around it, with Gaussian weights normalized on that window."""
+    K, H, W = bel.shape
+    base = np.floor(shift_rc)
+    frac = shift_rc - base
+    full = [covs[k] + np.diag(frac[k] * (1 - frac[k]) + 1e-4) for k in range(K)]
+    half = int(math.ceil(4.0 * math.sqrt(max(np.linalg.eigvalsh(c).max() for c in full)))) + 1
+    out = np.zeros_like(bel)
+    for k in range(K):
+        inv = np.linalg.inv(full[k])
+        offsets = [(a, b) for a in range(-half, half + 1) for b in range(-half, half + 1)]
+        g = {}
+        for a, b in offsets:
+            d = np.array([a - frac[k, 0], b - frac[k, 1]])
+            g[a, b] = math.exp(-0.5 * d @ inv @ d)
+        z = sum(g.values())
+        for i in range(H):
+            for j in range(W):
+                for a, b in offsets:
+                    ti, tj = i + int(base[k, 0]) + a, j + int(base[k, 1]) + b
+                    if 0 <= ti < H and 0 <= tj < W and valid[ti, tj]:
+                        out[k, ti, tj] += bel[k, i, j] * g[a, b] / z
+    return out
+
+
+def _rotate_reference(bel, shift, var):
+    """rotate_headings from its definition: layer k receives layer k - base - o with weight
+    N(o; f, var + f (1 - f) + 1e-4) over the window o in [-half, half] (taps <= 1e-12 dropped)."""
+    K = bel.shape[0]
+    base = math.floor(shift)
+    f = shift - base
+    v = var + f * (1 - f) + 1e-4
+    half = min(int(math.ceil(4.0 * math.sqrt(v))) + 1, K)
+    w = {o: math.exp(-0.5 * (o - f) ** 2 / v) for o in range(-half, half + 1)}
+    z = sum(w.values())
+    out = np.zeros_like(bel)
+    for k in range(K):
+        for o, wo in w.items():
+            if wo / z > 1e-12:
+                out[k] += wo / z * bel[(k - base - o) % K]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_motion_kernels_match_the_reference_loops(seed):
+    rng = np.random.default_rng(seed)
+    K, H, W = int(rng.integers(1, 9)), int(rng.integers(1, 12)), int(rng.integers(1, 12))
+    bel = rng.random((K, H, W)) * (rng.random((K, H, W)) < 0.7)     # zeros, as a scattered lattice has
+    valid = rng.random((H, W)) < 0.8
+    shift = rng.normal(0.0, 3.0, (K, 2))
+    a = rng.normal(0.0, 0.8, (K, 2, 2))
+    covs = a @ a.transpose(0, 2, 1)                                   # anisotropic, rotated
+    np.testing.assert_allclose(translate_layers(bel, valid, shift, covs),
+                               _translate_reference(bel, valid, shift, covs), rtol=1e-12, atol=1e-15)
+    for shift_k, var in ((float(rng.normal(0.0, 4.0)), 0.0), (-2.5, 0.3), (1.25, 4.0)):
+        np.testing.assert_allclose(rotate_headings(bel, shift_k, var), _rotate_reference(bel, shift_k, var),
+                                   rtol=1e-12, atol=1e-15)
+
+
 # ---------------------------------------------------------------------- tracking
 def _run_walk(loc, env, steps, kidnap_at=None, seed=0):
     obs, info = env.reset(seed=seed)

@@ -26,36 +26,57 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-__all__ = ["MotionModel", "translate_layers", "rotate_headings"]
+__all__ = ["MotionModel", "translate_layers", "rotate_headings", "translate_plan", "rotation_taps"]
 
 
 @nb.njit(cache=True, nogil=True)
 def _translate(bel, valid, base_r, base_c, kernels, half, out):
-    """out[k, i + base_r[k] + a, j + base_c[k] + b] += bel[k, i, j] * kernels[k, a + half, b + half]."""
+    """out[k, i + base_r[k] + a - half, j + base_c[k] + b - half] += bel[k, i, j] * kernels[k, a, b],
+    then zero on ``~valid``.
+
+    Each output row gathers whole shifted source rows, one kernel tap at a time, so the
+    inner loop runs over contiguous memory. The taps go in descending (a, b), which adds the
+    sources of every output point in ascending (i, j): the order of the plain scatter over
+    sources, so the result is the same to the last bit."""
     K, H, W = bel.shape
     L = 2 * half + 1
     for k in range(K):
-        br = base_r[k]
-        bc = base_c[k]
-        for i in range(H):
-            for j in range(W):
-                m = bel[k, i, j]
-                if m == 0.0:
+        for ti in range(H):
+            out_row = out[k, ti]
+            for a in range(L - 1, -1, -1):
+                i = ti - (base_r[k] + a - half)
+                if i < 0 or i >= H:
                     continue
-                for a in range(L):
-                    ti = i + br + a - half
-                    if ti < 0 or ti >= H:
+                src_row = bel[k, i]
+                for b in range(L - 1, -1, -1):
+                    dc = base_c[k] + b - half
+                    c0 = max(0, dc)
+                    n = min(W, W + dc) - c0
+                    if n <= 0:
                         continue
-                    for b in range(L):
-                        tj = j + bc + b - half
-                        if tj < 0 or tj >= W:
-                            continue
-                        out[k, ti, tj] += m * kernels[k, a, b]
-    for k in range(K):
-        for i in range(H):
+                    w = kernels[k, a, b]
+                    dst = out_row[c0:c0 + n]
+                    src = src_row[c0 - dc:c0 - dc + n]
+                    for t in range(n):  # 1-D slices by a range index: no wrap-around checks (measured ~3x)
+                        dst[t] += src[t] * w
             for j in range(W):
-                if not valid[i, j]:
-                    out[k, i, j] = 0.0
+                if not valid[ti, j]:
+                    out_row[j] = 0.0
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def _roll_sum(bel, shifts, weights, out):
+    """out[k] += sum_o weights[o] * bel[(k - shifts[o]) mod K] (heading axis 0, in the order of o)."""
+    K, H, W = bel.shape
+    for k in range(K):
+        for o in range(shifts.shape[0]):
+            src = bel[(k - shifts[o]) % K]
+            w = weights[o]
+            dst = out[k]
+            for i in range(H):
+                for j in range(W):
+                    dst[i, j] += w * src[i, j]
     return out
 
 
@@ -71,11 +92,11 @@ def _gauss2(frac_r: float, frac_c: float, cov: np.ndarray, half: int) -> np.ndar
     return w / w.sum()
 
 
-def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
-    """Move layer k of ``bel`` ``(K, H, W)`` by ``shift_rc[k]`` = (rows, cols) lattice units
-    with a Gaussian blur of covariance ``covs[k]`` (2x2, lattice units², the fractional
-    discretization term is added here); zero on ``~valid``. Not renormalized."""
-    K = bel.shape[0]
+def translate_plan(shift_rc: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Integer shifts ``(K, 2)``, kernels ``(K, L, L)`` and half-width of
+    :func:`translate_layers`: the fractional part of each shift goes into its kernel, whose
+    window reaches 4 standard deviations (of the widest direction) plus one point."""
+    K = shift_rc.shape[0]
     base = np.floor(shift_rc).astype(np.int64)
     frac = shift_rc - base
     full = covs.copy()
@@ -84,15 +105,21 @@ def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, c
     sd = math.sqrt(float(np.max(np.linalg.eigvalsh(full))))
     half = int(math.ceil(4.0 * sd)) + 1
     kernels = np.stack([_gauss2(frac[k, 0], frac[k, 1], full[k], half) for k in range(K)])
-    out = np.zeros_like(bel)
+    return base, kernels, half
+
+
+def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """Move layer k of ``bel`` ``(K, H, W)`` by ``shift_rc[k]`` = (rows, cols) lattice units
+    with a Gaussian blur of covariance ``covs[k]`` (2x2, lattice units², the fractional
+    discretization term is added here); zero on ``~valid``. Not renormalized."""
+    base, kernels, half = translate_plan(shift_rc, covs)
     return _translate(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(),
-                      kernels, half, out)
+                      kernels, half, np.zeros_like(bel))
 
 
-def rotate_headings(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
-    """Circularly shift the heading axis (0) of ``bel`` by ``shift`` layers (float) with a
-    Gaussian blur of variance ``var`` (layers²) plus the fractional discretization term."""
-    K = bel.shape[0]
+def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer layer shifts and weights of :func:`rotate_headings` (window of 4 standard
+    deviations plus one layer; taps of weight <= 1e-12 dropped)."""
     base = math.floor(shift)
     f = shift - base
     v = var + f * (1 - f) + 1e-4
@@ -100,11 +127,15 @@ def rotate_headings(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
     o = np.arange(-half, half + 1)
     w = np.exp(-0.5 * (o - f) ** 2 / v)
     w /= w.sum()
-    out = np.zeros_like(bel)
-    for oi, wi in zip(o, w):  # a few circular rolls of the whole array, not a per-cell loop
-        if wi > 1e-12:
-            out += wi * np.roll(bel, base + int(oi), axis=0)
-    return out
+    keep = w > 1e-12
+    return (base + o[keep]).astype(np.int64), w[keep]
+
+
+def rotate_headings(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
+    """Circularly shift the heading axis (0) of ``bel`` by ``shift`` layers (float) with a
+    Gaussian blur of variance ``var`` (layers²) plus the fractional discretization term."""
+    shifts, weights = rotation_taps(shift, var, bel.shape[0])
+    return _roll_sum(np.ascontiguousarray(bel), shifts, weights, np.zeros_like(bel))
 
 
 @dataclass(frozen=True)
