@@ -2,7 +2,7 @@
 
     python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~10 min)
     python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
-    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~20 min)
+    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~45 min; resumes)
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
@@ -97,7 +97,7 @@ def run_oneshot(out: Path, n: int, maps: list[str]) -> None:
         m = lse_arena() if src is None else builtin_map(src)
         ep = oneshot_episode(m, n=n, seed=SEED, lidar=spec)
         empty = float(np.mean(np.all(ep.scans < 0, axis=1)))
-        _, rows = oneshot_study(oneshot_localizers(name), episode=ep, progress=False)
+        _, rows = oneshot_study(oneshot_localizers(name), episode=ep, progress=True)
         md = _table(rows, f"One-shot, {name} ({m.shape[0]}x{m.shape[1]} cells of {m.cell_size} m, "
                           f"max range {spec.max_range} m), {n} poses, seed {SEED}; "
                           f"{100 * empty:.0f} % of scans have no return")
@@ -114,7 +114,7 @@ def run_dense(out: Path, n: int, n_fine: int) -> None:
         "dense 6x6 pts x 360 headings, 720 beams, weight 0.1": dense_reference(0.1),
         "dense 6x6 x 360, weight 1 (untempered)": dense_reference(1.0),
     }
-    _, rows = oneshot_study(locs, episode=ep, progress=False)
+    _, rows = oneshot_study(locs, episode=ep, progress=True)
     md = _table(rows, f"paper-10x10 against the dense reference, {n} poses, seed {SEED}")
     data: dict[str, Any] = {"n": n, "rows": rows}
     if n_fine > 0:
@@ -125,7 +125,7 @@ def run_dense(out: Path, n: int, n_fine: int) -> None:
             "dense 6x6 x 360, weight 0.1": dense_reference(0.1),
             "dense 8x8 x 720, weight 0.1": dense_reference(0.1, subcell=8, headings=72, heading_samples=10),
         }
-        _, rows_fine = oneshot_study(fine, episode=sub, progress=False)
+        _, rows_fine = oneshot_study(fine, episode=sub, progress=True)
         md += "\n" + _table(rows_fine, f"Convergence of the dense reference: first {n_fine} of the same poses")
         data["fine"] = {"n": n_fine, "rows": rows_fine}
     _save(out, "dense_paper-10x10", data, md)
@@ -140,35 +140,59 @@ TRACKING = {
 }
 
 
-def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None) -> None:
-    """Tracking tables and curves; saved after every map (``tracking.json``/``.md`` in
-    ``out``), so an interrupted run keeps what it finished. ``only``: localizer labels
-    to run (default: all). The bounds for any localizer come from the first localizer's
-    episodes (the default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
-    data: dict[str, Any] = {}
+def _stored_tracking(out: Path, episodes: int, fresh: bool) -> dict[str, Any]:
+    """The runs already in ``out/tracking.json`` (none with ``fresh``). A map whose stored
+    runs are for another number of episodes is refused rather than overwritten."""
+    path = out / "tracking.json"
+    if fresh or not path.exists():
+        return {}
+    data = json.loads(path.read_text())
+    for key, val in data.items():
+        if "far" not in val:
+            continue
+        name, label = key.split("/", 1)
+        expected = episodes if label != "paper" else max(1, episodes // 4)
+        if name in TRACKING and len(val["far"]) != expected:
+            raise SystemExit(f"{path} holds {len(val['far'])} episodes of {key!r}, this run asks for {expected}: "
+                             f"pass another --out, or --fresh to replace the stored runs")
+    return data
+
+
+def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None,
+                 fresh: bool = False) -> None:
+    """Tracking tables and curves (``tracking.json``/``.md`` and figures in ``out``), saved
+    after every localizer's run. Runs already stored in ``out`` are kept and not run again,
+    so an interrupted run resumes (``fresh``: start over). ``only``: localizer labels to run
+    (default: all). The bounds for any localizer come from the first run's episodes (the
+    default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
+    data = _stored_tracking(out, episodes, fresh)
     for name in maps:
         src, spec, steps, kidnap = TRACKING[name]
-        results = []
         configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"))]
         if spec is None:
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72)),
                         ("paper", lambda: MarkovLocalizer("paper"))]
         for label, make in configs:
+            key = f"{name}/{label}"
             if only and label not in only:
                 continue
+            if key in data:
+                print(f"{key}: stored in {out / 'tracking.json'}, kept", flush=True)
+                continue
             eps_ = episodes if label != "paper" else max(1, episodes // 4)
-            # The bounds depend only on the episodes: the first run's serve them all.
+            # The bounds depend only on the episodes: the first run's serve them all (a
+            # later run over more episodes, the default after `--only paper`, replaces them).
+            stored = data.get(f"{name}/twins")
+            first = stored is None or len(next(iter(stored["twins"].values()))) < eps_
             res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
-                                 lidar=spec, progress=False, bounds=not results)
-            results.append(res)
-            data[f"{name}/{label}"] = {"summary": res.summary(), "far": res.far.tolist()}
+                                 lidar=spec, progress=True, bounds=first)
+            data[key] = {"summary": res.summary(), "far": res.far.tolist()}
+            if first:
+                data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in res.first_return.items()}
+                data[f"{name}/twins"] = {kind: {ph: v.tolist() for ph, v in per.items()}
+                                         for kind, per in res.twins.items()}
             print(name, label, {k: round(v, 3) for k, v in res.summary().items() if "within_10" in k}, flush=True)
-        if not results:
-            continue
-        data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in results[0].first_return.items()}
-        data[f"{name}/twins"] = {kind: {ph: v.tolist() for ph, v in per.items()}
-                                 for kind, per in results[0].twins.items()}
-        render_tracking(out, data)
+            render_tracking(out, data)
 
 
 def run_bounds(out: Path) -> None:
@@ -296,7 +320,7 @@ def run_variants(out: Path, scale: float = 1.0) -> None:
         for label, kwargs in tracking_variants().items():
             kw = kwargs(name)
             res = tracking_study(lambda: MarkovLocalizer("beam", **kw), name, episodes=n, steps=steps,
-                                 kidnap_at=None, label=label, progress=False, bounds=ref is None)
+                                 kidnap_at=None, label=label, progress=True, bounds=ref is None)
             ref = ref or res
             c = res.curve("start")
             data[f"{name}/{label}"] = {"kwargs": {k: str(v) for k, v in kw.items()}, "curve": c.tolist(),
@@ -327,6 +351,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--maps", nargs="*", default=None)
     ap.add_argument("--only", nargs="*", default=None, help="tracking: localizer labels to run")
+    ap.add_argument("--fresh", action="store_true",
+                    help="tracking: replace the runs stored in --out instead of resuming")
     ap.add_argument("--scale", type=float, default=1.0, help="variants: fraction of the episodes to run")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -341,7 +367,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.what in ("dense", "all"):
         run_dense(out, args.n, args.n_fine)
     if args.what in ("tracking", "all"):
-        run_tracking(out, args.episodes, args.maps or list(TRACKING), args.only)
+        run_tracking(out, args.episodes, args.maps or list(TRACKING), args.only, args.fresh)
 
 
 if __name__ == "__main__":

@@ -254,7 +254,8 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     first: dict[str, list[float]] = {name: [] for name in phases}
     twins: dict[str, dict[str, list[np.ndarray]]] = {k: {name: [] for name in phases} for k in ("twins", "twins_walk")}
     total = 0.0
-    for e in tqdm(range(episodes), desc=label or "tracking", disable=not progress, leave=False):
+    for e in tqdm(range(episodes), desc=label or "tracking", unit="episode", disable=not progress,
+                  leave=False):
         ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
         for name, f in first_returns(ep.scans, phases).items():
             first[name].append(f)
