@@ -2,7 +2,7 @@
 
     python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~10 min)
     python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
-    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~45 min; resumes)
+    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~40 min; resumes)
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
@@ -191,7 +191,9 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
                 data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in res.first_return.items()}
                 data[f"{name}/twins"] = {kind: {ph: v.tolist() for ph, v in per.items()}
                                          for kind, per in res.twins.items()}
-            print(name, label, {k: round(v, 3) for k, v in res.summary().items() if "within_10" in k}, flush=True)
+            _resummarize(data, name)
+            print(name, label, {k: round(v, 3) for k, v in data[key]["summary"].items() if "within_10" in k},
+                  flush=True)
             render_tracking(out, data)
 
 
@@ -219,11 +221,16 @@ def run_bounds(out: Path) -> None:
                     twins.setdefault(kind, {}).setdefault(ph, []).append(r.tolist())
         data[f"{name}/twins"] = twins
         print(name, "twin bounds for", len(twins["twins"]["start"]), "episodes", flush=True)
-        # The localizers' summaries gain the bound columns too.
-        for key, val in data.items():
-            if key.startswith(f"{name}/") and "far" in val:
-                val["summary"] = _result(data, key).summary()
+        _resummarize(data, name)
         render_tracking(out, data)
+
+
+def _resummarize(data: dict[str, Any], name: str) -> None:
+    """Every stored run on map ``name`` gets its summary from its episodes and the map's
+    twins, so that each has the bound columns, whichever run computed the twins."""
+    for key, val in data.items():
+        if key.startswith(f"{name}/") and "far" in val:
+            val["summary"] = _result(data, key).summary()
 
 
 def _result(data: dict[str, Any], key: str) -> TrackingResult:
