@@ -6,7 +6,7 @@
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
-    python benchmarks/eval_markov.py variants             # filter variants vs the default (~20 min)
+    python benchmarks/eval_markov.py variants             # filter variants vs the default (~19 min)
     python benchmarks/eval_markov.py oneshot --n 200      # quick look
 
 Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
@@ -306,6 +306,8 @@ def tracking_variants() -> dict[str, Any]:
             headings=72, subcell=2 * auto_subcell(builtin_map(name).cell_size, LidarSpec().max_range)),
         "the simulator's own odometry noise": lambda name: dict(motion=asdict(OdometryNoise())),
         "range sigma halved": lambda name: dict(sigma=0.5 * default_sigma(name)),
+        "range sigma x1.5": lambda name: dict(sigma=1.5 * default_sigma(name)),
+        "120 beams (twice the default)": lambda name: dict(beams=120),
         "robust: p_rand 0.2, beam weight 0.4": lambda name: dict(p_rand=0.2, beam_weight=0.4),
     }
 
