@@ -132,13 +132,6 @@ def bench_beam(reps: int, n_scans: int) -> None:
     ms_motion = _median_ms(lambda s: loc._predict(loc._bel, odo), scans[:3], reps)
     print(f"tracking step, paper-50x50, default (K={loc.K}, subcell {loc.lattice.n}, {loc.model.n_beams} beams): "
           f"{ms_track:.1f} ms (motion update {ms_motion:.1f} ms)")
-    par = MarkovLocalizer("beam", parallel=True)
-    par.reset(m, spec)
-    par.update(scans[0], (0.0, 0.0, 0.0))
-    ms_par = _median_ms(lambda s: par.update(s, odo), scans, reps)
-    ms_par_motion = _median_ms(lambda s: par._predict(par._bel, odo), scans[:3], reps)
-    print(f"tracking step, paper-50x50, default with parallel=True: {ms_par:.1f} ms (motion update "
-          f"{ms_par_motion:.1f} ms) = {ms_track / ms_par:.2f}x / {ms_motion / ms_par_motion:.2f}x the serial")
     bench_motion_kernels(loc, odo, reps)
 
 
@@ -168,24 +161,20 @@ def rotate_numpy(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
 
 
 def bench_motion_kernels(loc: MarkovLocalizer, odo: np.ndarray, reps: int) -> None:
-    """The two motion kernels on the tracking step's own belief, against the numpy forms."""
+    """The two motion kernels on the tracking step's own belief and motion plan, against
+    the numpy forms."""
     lat = loc.lattice
     dense = lat.scatter(loc._bel)
     K = dense.shape[0]
-    th = 2.0 * math.pi * np.arange(K) / K
-    shift = np.stack([np.sin(th) * odo[0] + np.cos(th) * odo[1], np.cos(th) * odo[0] - np.sin(th) * odo[1]], -1)
-    covs = np.tile(np.diag([0.01, 0.012]), (K, 1, 1))
-    rot = (odo[2] / (2.0 * math.pi / K), 0.05)
-    n = 3 * max(reps, 1)
-    cases = [("translate", lambda p: translate_layers(dense, lat.valid, shift / lat.spacing, covs, p),
-              lambda: translate_numpy(dense, lat.valid, shift / lat.spacing, covs)),
-             ("rotate   ", lambda p: rotate_headings(dense, *rot, p), lambda: rotate_numpy(dense, *rot))]
+    move, turn = loc.motion.translation(odo, K, lat.spacing), loc.motion.rotation(odo, K)
+    cases = [("translate", lambda: translate_layers(dense, lat.valid, *move),
+              lambda: translate_numpy(dense, lat.valid, *move)),
+             ("rotate   ", lambda: rotate_headings(dense, *turn), lambda: rotate_numpy(dense, *turn))]
     for name, fast, slow in cases:
-        diff = float(np.max(np.abs(fast(False) - slow())))
-        t_fast, t_par, t_slow = (1e3 * median_time(f, n) for f in (lambda: fast(False), lambda: fast(True), slow))
-        print(f"motion kernel {name} (K={K}, {dense.shape[1]}x{dense.shape[2]} lattice): serial {t_fast:6.2f} ms, "
-              f"parallel {t_par:6.2f} ms vs numpy {t_slow:6.2f} ms = {t_slow / t_fast:.1f}x / {t_slow / t_par:.1f}x "
-              f"| max |diff| {diff:.1e}")
+        diff = float(np.max(np.abs(fast() - slow())))
+        t_fast, t_slow = (1e3 * median_time(f, 3 * max(reps, 1)) for f in (fast, slow))
+        print(f"motion kernel {name} (K={K}, {dense.shape[1]}x{dense.shape[2]} lattice): {t_fast:6.2f} ms vs numpy "
+              f"{t_slow:6.2f} ms = {t_slow / t_fast:.1f}x | max |diff| {diff:.1e}")
 
 
 def bench_oneshot_default(reps: int, n_scans: int) -> None:

@@ -140,50 +140,37 @@ TRACKING = {
 }
 
 
-def _stored_tracking(out: Path, episodes: int, fresh: bool) -> dict[str, Any]:
-    """The runs already in ``out/tracking.json`` (none with ``fresh``). A map whose stored
-    runs are for another number of episodes is refused rather than overwritten."""
-    path = out / "tracking.json"
-    if fresh or not path.exists():
-        return {}
-    data = json.loads(path.read_text())
-    for key, val in data.items():
-        if "far" not in val:
-            continue
-        name, label = key.split("/", 1)
-        expected = episodes if label != "paper" else max(1, episodes // 4)
-        if name in TRACKING and len(val["far"]) != expected:
-            raise SystemExit(f"{path} holds {len(val['far'])} episodes of {key!r}, this run asks for {expected}: "
-                             f"pass another --out, or --fresh to replace the stored runs")
-    return data
-
-
 def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None,
                  fresh: bool = False) -> None:
     """Tracking tables and curves (``tracking.json``/``.md`` and figures in ``out``), saved
     after every localizer's run. Runs already stored in ``out`` are kept and not run again,
-    so an interrupted run resumes (``fresh``: start over). ``only``: localizer labels to run
+    so an interrupted run resumes (``fresh``: start over); a stored run over another number
+    of episodes is refused rather than overwritten. ``only``: localizer labels to run
     (default: all). The bounds for any localizer come from the first run's episodes (the
     default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
-    data = _stored_tracking(out, episodes, fresh)
+    path = out / "tracking.json"
+    data: dict[str, Any] = {} if fresh or not path.exists() else json.loads(path.read_text())
     for name in maps:
         src, spec, steps, kidnap = TRACKING[name]
-        configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"))]
+        # (label, localizer, episodes): paper mode is slow to converge and not the point here
+        configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
         if spec is None:
-            configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72)),
-                        ("paper", lambda: MarkovLocalizer("paper"))]
-        for label, make in configs:
+            configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
+                        ("paper", lambda: MarkovLocalizer("paper"), max(1, episodes // 4))]
+        for label, make, eps_ in configs:
             key = f"{name}/{label}"
             if only and label not in only:
                 continue
             if key in data:
-                print(f"{key}: stored in {out / 'tracking.json'}, kept", flush=True)
+                if len(data[key]["far"]) != eps_:
+                    raise SystemExit(f"{path} holds {len(data[key]['far'])} episodes of {key!r}, this run asks "
+                                     f"for {eps_}: pass another --out, or --fresh to replace the stored runs")
+                print(f"{key}: stored in {path}, kept", flush=True)
                 continue
-            eps_ = episodes if label != "paper" else max(1, episodes // 4)
             # The bounds depend only on the episodes: the first run's serve them all (a
             # later run over more episodes, the default after `--only paper`, replaces them).
             stored = data.get(f"{name}/twins")
-            first = stored is None or len(next(iter(stored["twins"].values()))) < eps_
+            first = stored is None or len(stored["twins"]["start"]) < eps_
             res = tracking_study(make, src, episodes=eps_, steps=steps, kidnap_at=kidnap, label=label,
                                  lidar=spec, progress=True, bounds=first)
             data[key] = {"summary": res.summary(), "far": res.far.tolist()}

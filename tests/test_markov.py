@@ -462,13 +462,11 @@ def test_motion_kernels_match_the_reference_loops(seed):
     shift = rng.normal(0.0, 3.0, (K, 2))
     a = rng.normal(0.0, 0.8, (K, 2, 2))
     covs = a @ a.transpose(0, 2, 1)                                   # anisotropic, rotated
-    moved = translate_layers(bel, valid, shift, covs)
-    np.testing.assert_allclose(moved, _translate_reference(bel, valid, shift, covs), rtol=1e-12, atol=1e-15)
-    np.testing.assert_array_equal(translate_layers(bel, valid, shift, covs, parallel=True), moved)
+    np.testing.assert_allclose(translate_layers(bel, valid, shift, covs),
+                               _translate_reference(bel, valid, shift, covs), rtol=1e-12, atol=1e-15)
     for shift_k, var in ((float(rng.normal(0.0, 4.0)), 0.0), (-2.5, 0.3), (1.25, 4.0)):
-        turned = rotate_headings(bel, shift_k, var)
-        np.testing.assert_allclose(turned, _rotate_reference(bel, shift_k, var), rtol=1e-12, atol=1e-15)
-        np.testing.assert_array_equal(rotate_headings(bel, shift_k, var, parallel=True), turned)
+        np.testing.assert_allclose(rotate_headings(bel, shift_k, var), _rotate_reference(bel, shift_k, var),
+                                   rtol=1e-12, atol=1e-15)
 
 
 # ---------------------------------------------------------------------- tracking
@@ -495,18 +493,6 @@ def test_tracking_converges_and_recovers_after_kidnap():
         # within one cell for the last steps of both halves
         good += (far[12:18] <= 1).mean() >= 0.8 and (far[30:] <= 1).mean() >= 0.8
     assert good >= 2
-
-
-def test_parallel_tracking_gives_the_serial_beliefs():
-    env = gym.make("GridLidarLoc-v0", motion="random_walk")
-    serial, parallel = (localizers.make("markov", headings=16, subcell=2, parallel=p) for p in (False, True))
-    obs, _ = env.reset(seed=4)
-    serial.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
-    parallel.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
-    for _ in range(5):
-        belief = serial.update(obs["scan"], obs["odometry"])
-        np.testing.assert_array_equal(parallel.update(obs["scan"], obs["odometry"]), belief)
-        obs, *_ = env.step(belief)
 
 
 def test_tracking_without_motion_is_one_shot_repeated():

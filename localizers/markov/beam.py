@@ -165,8 +165,7 @@ class BeamModel:
     beams: number of beams used (every ``bins/beams``-th bin); ``None`` = all; ``"auto"`` =
         :func:`auto_beams` (60 of 720).
     range_resolution: quantization step of ranges (m).
-    parallel: split the likelihood kernel over numba's threads (worth it on idle cores);
-        :class:`.localizer.MarkovLocalizer` splits its motion kernels too.
+    parallel: split the likelihood kernel over numba's threads (worth it on idle cores).
     """
 
     def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, headings: int = 48,

@@ -252,7 +252,7 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
     first: dict[str, list[float]] = {name: [] for name in phases}
-    twins: dict[str, dict[str, list[np.ndarray]]] = {k: {name: [] for name in phases} for k in ("twins", "twins_walk")}
+    twins: dict[str, dict[str, list[np.ndarray]]] = {k: {name: [] for name in phases} for k in BOUNDS}
     total = 0.0
     for e in tqdm(range(episodes), desc=label or "tracking", unit="episode", disable=not progress,
                   leave=False):

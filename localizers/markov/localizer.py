@@ -171,8 +171,7 @@ class MarkovLocalizer(Localizer):
         assert lat is not None
         if np.any(odometry != 0):
             dense = lat.scatter(bel)
-            moved = self.motion.apply(dense, lat.valid, lat.spacing, odometry,
-                                      bool(self.model_kwargs.get("parallel", False)))
+            moved = self.motion.apply(dense, lat.valid, lat.spacing, odometry)
             bel = moved.reshape(self.K, -1)[:, lat.flat]
         total = bel.sum()
         bel = bel / total if total > 0 and math.isfinite(total) else self._prior

@@ -29,82 +29,56 @@ import numpy as np
 __all__ = ["MotionModel", "translate_layers", "rotate_headings", "translate_plan", "rotation_taps"]
 
 
-def _translate_layer(bel, valid, base_r, base_c, kernels, half, out, k):
-    """Layer k of out[k, i + base_r[k] + a - half, j + base_c[k] + b - half] += bel[k, i, j] *
-    kernels[k, a, b], then zero on ``~valid``.
+@nb.njit(cache=True, nogil=True)
+def _translate(bel, valid, base_r, base_c, kernels, half, out):
+    """out[k, i + base_r[k] + a - half, j + base_c[k] + b - half] += bel[k, i, j] * kernels[k, a, b],
+    then zero on ``~valid``.
 
     Each output row gathers whole shifted source rows, one kernel tap at a time, so the
     inner loop runs over contiguous memory. The taps go in descending (a, b), which adds the
     sources of every output point in ascending (i, j): the order of the plain scatter over
     sources, so the result is the same to the last bit."""
-    _, H, W = bel.shape
-    L = 2 * half + 1
-    for ti in range(H):
-        out_row = out[k, ti]
-        for a in range(L - 1, -1, -1):
-            i = ti - (base_r[k] + a - half)
-            if i < 0 or i >= H:
-                continue
-            src_row = bel[k, i]
-            for b in range(L - 1, -1, -1):
-                dc = base_c[k] + b - half
-                c0 = max(0, dc)
-                n = min(W, W + dc) - c0
-                if n <= 0:
-                    continue
-                w = kernels[k, a, b]
-                dst = out_row[c0:c0 + n]
-                src = src_row[c0 - dc:c0 - dc + n]
-                for t in range(n):  # 1-D slices by a range index: no wrap-around checks (measured ~3x)
-                    dst[t] += src[t] * w
-        for j in range(W):
-            if not valid[ti, j]:
-                out_row[j] = 0.0
-
-
-def _roll_layer(bel, shifts, weights, out, k):
-    """out[k] += sum_o weights[o] * bel[(k - shifts[o]) mod K] (heading axis 0, in the order of o)."""
     K, H, W = bel.shape
-    dst = out[k]
-    for o in range(shifts.shape[0]):
-        src = bel[(k - shifts[o]) % K]
-        w = weights[o]
-        for i in range(H):
+    L = 2 * half + 1
+    for k in range(K):
+        for ti in range(H):
+            out_row = out[k, ti]
+            for a in range(L - 1, -1, -1):
+                i = ti - (base_r[k] + a - half)
+                if i < 0 or i >= H:
+                    continue
+                src_row = bel[k, i]
+                for b in range(L - 1, -1, -1):
+                    dc = base_c[k] + b - half
+                    c0 = max(0, dc)
+                    n = min(W, W + dc) - c0
+                    if n <= 0:
+                        continue
+                    w = kernels[k, a, b]
+                    dst = out_row[c0:c0 + n]
+                    src = src_row[c0 - dc:c0 - dc + n]
+                    # 1-D slices indexed by a range: numba drops its negative-index checks
+                    # (indexing the 3-D arrays here was slower than the old scatter)
+                    for t in range(n):
+                        dst[t] += src[t] * w
             for j in range(W):
-                dst[i, j] += w * src[i, j]
-
-
-_translate_k = nb.njit(cache=True, nogil=True, inline="always")(_translate_layer)
-_roll_k = nb.njit(cache=True, nogil=True, inline="always")(_roll_layer)
-
-
-# Serial by default for the reason given in .beam (a shared core stalls a static split);
-# the parallel twins split the heading layers over numba's threads, with the same bits.
-@nb.njit(cache=True, nogil=True)
-def _translate(bel, valid, base_r, base_c, kernels, half, out):
-    for k in range(bel.shape[0]):
-        _translate_k(bel, valid, base_r, base_c, kernels, half, out, k)
-    return out
-
-
-@nb.njit(cache=True, nogil=True, parallel=True)
-def _translate_parallel(bel, valid, base_r, base_c, kernels, half, out):
-    for k in nb.prange(bel.shape[0]):
-        _translate_k(bel, valid, base_r, base_c, kernels, half, out, k)
+                if not valid[ti, j]:
+                    out_row[j] = 0.0
     return out
 
 
 @nb.njit(cache=True, nogil=True)
 def _roll_sum(bel, shifts, weights, out):
-    for k in range(bel.shape[0]):
-        _roll_k(bel, shifts, weights, out, k)
-    return out
-
-
-@nb.njit(cache=True, nogil=True, parallel=True)
-def _roll_sum_parallel(bel, shifts, weights, out):
-    for k in nb.prange(bel.shape[0]):
-        _roll_k(bel, shifts, weights, out, k)
+    """out[k] += sum_o weights[o] * bel[(k - shifts[o]) mod K] (heading axis 0, in the order of o)."""
+    K, H, W = bel.shape
+    for k in range(K):
+        dst = out[k]
+        for o in range(shifts.shape[0]):
+            src = bel[(k - shifts[o]) % K]
+            w = weights[o]
+            for i in range(H):
+                for j in range(W):
+                    dst[i, j] += w * src[i, j]
     return out
 
 
@@ -136,16 +110,13 @@ def translate_plan(shift_rc: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, 
     return base, kernels, half
 
 
-def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray,
-                     parallel: bool = False) -> np.ndarray:
+def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
     """Move layer k of ``bel`` ``(K, H, W)`` by ``shift_rc[k]`` = (rows, cols) lattice units
     with a Gaussian blur of covariance ``covs[k]`` (2x2, lattice units², the fractional
-    discretization term is added here); zero on ``~valid``. Not renormalized.
-    ``parallel``: layers split over numba's threads (same result)."""
+    discretization term is added here); zero on ``~valid``. Not renormalized."""
     base, kernels, half = translate_plan(shift_rc, covs)
-    kernel = _translate_parallel if parallel else _translate
-    return kernel(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(), kernels, half,
-                  np.zeros_like(bel))
+    return _translate(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(), kernels, half,
+                      np.zeros_like(bel))
 
 
 def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndarray]:
@@ -162,13 +133,11 @@ def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndar
     return (base + o[keep]).astype(np.int64), w[keep]
 
 
-def rotate_headings(bel: np.ndarray, shift: float, var: float, parallel: bool = False) -> np.ndarray:
+def rotate_headings(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
     """Circularly shift the heading axis (0) of ``bel`` by ``shift`` layers (float) with a
-    Gaussian blur of variance ``var`` (layers²) plus the fractional discretization term.
-    ``parallel``: layers split over numba's threads (same result)."""
+    Gaussian blur of variance ``var`` (layers²) plus the fractional discretization term."""
     shifts, weights = rotation_taps(shift, var, bel.shape[0])
-    kernel = _roll_sum_parallel if parallel else _roll_sum
-    return kernel(np.ascontiguousarray(bel), shifts, weights, np.zeros_like(bel))
+    return _roll_sum(np.ascontiguousarray(bel), shifts, weights, np.zeros_like(bel))
 
 
 @dataclass(frozen=True)
@@ -188,29 +157,45 @@ class MotionModel:
     floor_trans: float = 0.0
     floor_rot: float = 0.0
 
-    def apply(self, bel: np.ndarray, valid: np.ndarray, spacing: float, odometry: np.ndarray,
-              parallel: bool = False) -> np.ndarray:
-        """The motion update of ``bel`` ``(K, Hn, Wn)`` (lattice ``spacing`` m) by
-        ``odometry`` (dx, dy, dtheta); returns the unnormalized moved belief. ``parallel``:
-        the kernels split the heading layers over numba's threads (same result)."""
-        K = bel.shape[0]
+    def translation(self, odometry: np.ndarray, K: int, spacing: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per heading layer ``theta_k``, the shift ``(K, 2)`` (rows, cols; lattice units of
+        ``spacing`` m) and blur covariance ``(K, 2, 2)`` of :func:`translate_layers` for
+        ``odometry`` (dx, dy, dtheta); None when it does not translate."""
+        dx, dy = float(odometry[0]), float(odometry[1])
+        dist = math.hypot(dx, dy)
+        if dist == 0:
+            return None
+        th = 2.0 * math.pi * np.arange(K) / K
+        wx = np.cos(th) * dx - np.sin(th) * dy                      # world displacement (m)
+        wy = np.sin(th) * dx + np.cos(th) * dy
+        shift = np.stack([wy, wx], axis=-1) / spacing               # (rows, cols)
+        s_iso = (self.trans_per_m * dist + self.floor_trans) / spacing
+        s_lat = dist * (2.0 * math.pi / K) / math.sqrt(12.0) / spacing
+        ux, uy = wx / dist, wy / dist                               # motion direction
+        # lateral unit vector (row, col) = (ux, -uy) for direction (row, col) = (uy, ux)
+        lat = np.stack([ux, -uy], axis=-1)
+        covs = s_iso ** 2 * np.eye(2)[None] + s_lat ** 2 * lat[:, :, None] * lat[:, None, :]
+        return shift, covs
+
+    def rotation(self, odometry: np.ndarray, K: int) -> tuple[float, float] | None:
+        """The heading shift (layers) and blur variance (layers²) of :func:`rotate_headings`
+        for ``odometry``; None when the robot did not move."""
         dx, dy, dth = (float(v) for v in odometry)
         dist = math.hypot(dx, dy)
-        moved = dist > 0 or dth != 0
-        if dist > 0:
-            th = 2.0 * math.pi * np.arange(K) / K
-            wx = np.cos(th) * dx - np.sin(th) * dy                      # world displacement (m)
-            wy = np.sin(th) * dx + np.cos(th) * dy
-            shift = np.stack([wy, wx], axis=-1) / spacing               # (rows, cols)
-            s_iso = (self.trans_per_m * dist + self.floor_trans) / spacing
-            s_lat = dist * (2.0 * math.pi / K) / math.sqrt(12.0) / spacing
-            ux, uy = wx / dist, wy / dist                               # motion direction
-            # lateral unit vector (row, col) = (ux, -uy) for direction (row, col) = (uy, ux)
-            lat = np.stack([ux, -uy], axis=-1)
-            covs = s_iso ** 2 * np.eye(2)[None] + s_lat ** 2 * lat[:, :, None] * lat[:, None, :]
-            bel = translate_layers(bel, valid, shift, covs, parallel)
-        if moved:
-            s_rot = self.rot_per_rad * abs(dth) + self.rot_per_m * dist + self.floor_rot
-            step = 2.0 * math.pi / K
-            bel = rotate_headings(bel, dth / step, (s_rot / step) ** 2, parallel)
+        if dist == 0 and dth == 0:
+            return None
+        s_rot = self.rot_per_rad * abs(dth) + self.rot_per_m * dist + self.floor_rot
+        step = 2.0 * math.pi / K
+        return dth / step, (s_rot / step) ** 2
+
+    def apply(self, bel: np.ndarray, valid: np.ndarray, spacing: float, odometry: np.ndarray) -> np.ndarray:
+        """The motion update of ``bel`` ``(K, Hn, Wn)`` (lattice ``spacing`` m) by
+        ``odometry`` (dx, dy, dtheta); returns the unnormalized moved belief."""
+        K = bel.shape[0]
+        move = self.translation(odometry, K, spacing)
+        if move is not None:
+            bel = translate_layers(bel, valid, *move)
+        turn = self.rotation(odometry, K)
+        if turn is not None:
+            bel = rotate_headings(bel, *turn)
         return bel
