@@ -224,13 +224,40 @@ def _result(data: dict[str, Any], key: str) -> TrackingResult:
     name, label = key.split("/", 1)
     _, _, steps, kidnap = TRACKING[name]
     val = data[key]
+    far = np.array(val["far"])
+    n = far.shape[0]         # a run over fewer episodes (paper mode) ran the first n of them
     first = data.get(f"{name}/ceiling")
     twins = data.get(f"{name}/twins")
     return TrackingResult.from_far(
-        label, np.array(val["far"]), tracking_phases(steps, kidnap), val["summary"]["ms_per_step"],
-        first_return=None if first is None else {ph: np.asarray(v, dtype=float) for ph, v in first.items()},
-        twins=None if twins is None else {k: {ph: np.asarray(v, dtype=float) for ph, v in per.items()}
+        label, far, tracking_phases(steps, kidnap), val["summary"]["ms_per_step"],
+        first_return=None if first is None else {ph: np.asarray(v[:n], dtype=float) for ph, v in first.items()},
+        twins=None if twins is None else {k: {ph: np.asarray(v[:n], dtype=float) for ph, v in per.items()}
                                           for k, per in twins.items()})
+
+
+def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str]:
+    """Markdown: each beam filter against a localizer that keeps exact ties and is otherwise
+    perfect (:meth:`TrackingResult.lag_behind_lone_twins`), start phase."""
+    md = [f"### The filters against a tie-keeping localizer, episode by episode (start phase, within {n} scans)", "",
+          "| map | localizer | episodes | twins in one block | filter localized | both | filter only "
+          "(broke a tie) | lag in scans, median / 90th pct | in one block in the phase, never localized |",
+          "|" + "---|" * 9]
+    for name, results in by_map.items():
+        for res in results:
+            lag = res.lag_behind_lone_twins(n)
+            if lag is None or not res.label.startswith("beam"):
+                continue
+            md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {lag['lone_within']:.3f} | "
+                      f"{lag['own_within']:.3f} | {lag['both_within']:.3f} | {lag['own_only_within']:.3f} | "
+                      f"{lag['lag_median']:.0f} / {lag['lag_p90']:.0f} | "
+                      f"{lag['lone_never_localized']} of {lag['lone_in_phase']} |")
+    md += ["", "\"Twins in one block\": from that scan on, the episode's exact twins lie in one 3 x 3 block at "
+           "every later scan of the phase, so a localizer that keeps exact ties is localized (the reference "
+           "line of the table above). The lag is over the episodes both localize in the phase. Exact twins "
+           "are bit-identical views only: where views differ a little (a straight wall seen along its "
+           "length, walls just inside or just beyond max range) a filter on a lattice can still be misled, "
+           "so the tie-keeping localizer is a reference, not a bound."]
+    return md
 
 
 def render_tracking(out: Path, data: dict[str, Any]) -> None:
@@ -261,6 +288,7 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
                     cells = " | ".join(f"{c[min(n, c.size) - 1]:.3f}" for n in (5, 10, 20))
                     md.append(f"| {name} | *{legend}* | {ref.far.shape[0]} | {phase} | | {cells} | | | | |")
         plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
+    md += ["", *_lag_table(by_map)]
     md += ["", "The bounds hold for *any* localizer on these episodes (`beliefloc_gym.evaluation.twins`; "
            "means over the 200 episodes, standard error at most 0.03): \"exact twins\" — poses that a "
            "quarter turn plus a whole-cell shift of the map maps onto each other and that get bit-identical "
@@ -268,8 +296,9 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
            "can be localized; \"walk's steering known too\" — twins that also make the same escape choice "
            "wherever the walk could be blocked (valid even for a localizer that models the env's steering "
            "rule, which looks beyond the sensor's range). Not strict, for reading the curves: \"twins all "
-           "in one block\" (start phase) — what a localizer that keeps exact ties can reach; a filter's cell "
-           "mass also integrates nearby poses, which can break a tie; \"a return seen\" — the share with a "
+           "in one block\" (start phase) — the share of episodes whose twins stay in one block from scan n "
+           "on, what a localizer that keeps exact ties can reach; a filter's cell mass also integrates "
+           "nearby poses, which can break a tie; \"a return seen\" — the share with a "
            "return by then (a run of empty scans also tells where the robot is not)."]
     _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
 
@@ -334,8 +363,12 @@ def _slug(name: str) -> str:
 
 
 def replot(out: Path) -> None:
-    """Redraw the tracking tables and figures from ``tracking.json`` (no re-running)."""
-    render_tracking(out, json.loads((out / "tracking.json").read_text()))
+    """Redraw the tracking tables and figures from ``tracking.json`` (no re-running), the
+    stored summaries recomputed from the stored episodes."""
+    data = json.loads((out / "tracking.json").read_text())
+    for name in {key.split("/", 1)[0] for key in data}:
+        _resummarize(data, name)
+    render_tracking(out, data)
 
 
 def main(argv: list[str] | None = None) -> None:

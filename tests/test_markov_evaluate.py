@@ -104,3 +104,48 @@ def test_tracking_bound_matches_the_episodes():
         ep = trajectory_episode("paper-50x50", n=12, seed=10_000 + e)
         hit = np.flatnonzero(np.any(ep.scans >= 0, axis=1))
         assert res.first_return["start"][e] == (hit[0] + 1 if hit.size else np.inf)
+
+
+def _synthetic(far, lone_rows):
+    """A TrackingResult over a 4-scan start phase whose twins are alone in their block
+    exactly where ``lone_rows`` says (ratio 1), split elsewhere (ratio 0.5)."""
+    ratios = np.where(np.asarray(lone_rows, dtype=bool), 1.0, 0.5)
+    phases = tracking_phases(4, None)
+    return TrackingResult.from_far("syn", np.asarray(far), phases, 1.0,
+                                   twins={"twins": {"start": ratios}, "twins_walk": {"start": ratios}})
+
+
+def test_lone_twins_line_is_per_episode_and_the_lag_compares_episode_by_episode():
+    lone = [[0, 1, 1, 1],      # alone in one block from scan 2
+            [1, 1, 0, 1],      # alone at scan 1 and 2, split at 3: a tie-keeper is localized from 4
+            [1, 0, 0, 0],      # never from some scan on
+            [0, 0, 0, 1]]      # from the last scan
+    far = [[5, 0, 0, 0],       # filter localized at 2: lag 0
+           [4, 4, 4, 0],       # at 4: lag 0
+           [0, 0, 0, 0],       # at 1 although the twins split: it broke a tie
+           [3, 3, 3, 3]]       # never: lone in the phase, never localized
+    res = _synthetic(far, lone)
+    np.testing.assert_array_equal(res.lone_twins_from("start"), [2, 4, np.inf, 4])
+    assert res.lone_twins_from("kidnap") is None
+    # By hand: share of episodes alone in one block at every scan from n on.
+    np.testing.assert_allclose(res.references("start")[LONE_TWINS], [0, 0.25, 0.25, 0.75])
+    # The per-scan share would overstate it (0.75 at scans 1 and 2, 0.25 at 3).
+    assert res.references("start")[LONE_TWINS][0] < np.mean(np.asarray(lone)[:, 0])
+    lag = res.lag_behind_lone_twins(n=2)
+    assert lag["lone_within"] == 0.25 and lag["own_within"] == 0.5 and lag["both_within"] == 0.25
+    assert lag["own_only_within"] == 0.25
+    assert lag["both_in_phase"] == 2 and lag["lag_median"] == 0.0
+    assert lag["lone_never_localized"] == 1 and lag["lone_in_phase"] == 3
+    late = _synthetic([[5, 5, 5, 0]], [[1, 1, 1, 1]]).lag_behind_lone_twins()
+    assert late["lag_median"] == 3.0 and late["lag_p90"] == 3.0
+    assert TrackingResult.from_far("x", np.zeros((1, 4), int), tracking_phases(4, None), 1.0) \
+        .lag_behind_lone_twins() is None
+
+
+def test_tracking_result_refuses_rows_of_other_episodes():
+    with pytest.raises(ValueError, match="3 episodes, far holds 2"):
+        TrackingResult.from_far("x", np.zeros((2, 4), int), tracking_phases(4, None), 1.0,
+                                twins={"twins": {"start": np.ones((3, 4))}})
+    with pytest.raises(ValueError, match="first_return"):
+        TrackingResult.from_far("x", np.zeros((2, 4), int), tracking_phases(4, None), 1.0,
+                                first_return={"start": np.ones(1)})

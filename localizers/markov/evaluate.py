@@ -132,6 +132,16 @@ class TrackingResult:
     first_return: dict[str, np.ndarray] | None = None
     twins: dict[str, dict[str, np.ndarray]] | None = None
 
+    def __post_init__(self) -> None:
+        n = np.asarray(self.far).shape[0]
+        per_episode = {f"first_return[{ph!r}]": v for ph, v in (self.first_return or {}).items()}
+        per_episode.update({f"twins[{k!r}][{ph!r}]": v for k, per in (self.twins or {}).items()
+                            for ph, v in per.items()})
+        for what, v in per_episode.items():
+            if np.shape(v)[0] != n:
+                raise ValueError(f"{what} holds {np.shape(v)[0]} episodes, far holds {n}: "
+                                 "pass the rows of the same episodes")
+
     @classmethod
     def from_far(cls, label: str, far: np.ndarray, phases: dict[str, tuple[int, int]], ms_per_step: float,
                  **kwargs: Any) -> "TrackingResult":
@@ -164,24 +174,59 @@ class TrackingResult:
     def references(self, phase: str) -> dict[str, np.ndarray]:
         """Lines to read the curves against that are *not* strict bounds, by legend:
 
-        * :data:`LONE_TWINS` (start phase): the share of episodes whose exact twins all lie
-          in one 3 x 3 block. A filter from a uniform prior gives twins (nearly) the same
-          mass, so they tie, and a tie with a twin more than a cell away is not localized;
-          but a cell's mass also integrates nearby poses, whose scans can differ between
-          twins, so a filter can break a tie (the default did in 1 of 200 episodes).
-          After a kidnapping the belief carries the old place and breaks ties more often.
+        * :data:`LONE_TWINS` (start phase): the share of episodes whose exact twins lie in
+          one 3 x 3 block from scan n on (:meth:`lone_twins_from`). A filter from a uniform
+          prior gives twins (nearly) the same mass, so they tie, and a tie with a twin more
+          than a cell away is not localized; but a cell's mass also integrates nearby
+          poses, whose scans can differ between twins, so a filter can break a tie
+          (:meth:`lag_behind_lone_twins` counts how often). After a kidnapping the belief
+          carries the old place and breaks ties more often.
         * :data:`RETURN_SEEN`: the share of episodes with a return by scan n (a run of
           empty scans also says where the robot is not; see the module docstring).
         """
         out: dict[str, np.ndarray] = {}
-        if phase == "start" and self.twins is not None and phase in self.twins.get("twins", {}):
-            lone = np.asarray(self.twins["twins"][phase], dtype=float) == 1.0
-            out[LONE_TWINS] = _suffix_min(np.mean(lone, axis=0))
+        lone = self.lone_twins_from(phase)
+        if lone is not None:
+            a, b = self.phases[phase]
+            out[LONE_TWINS] = np.array([np.mean(lone <= k) for k in range(1, b - a + 1)])
         if self.first_return is not None and phase in self.first_return:
             a, b = self.phases[phase]
             f = np.asarray(self.first_return[phase], dtype=float)
             out[RETURN_SEEN] = np.array([np.mean(f <= k) for k in range(1, b - a + 1)])
         return out
+
+    def lone_twins_from(self, phase: str = "start") -> np.ndarray | None:
+        """(E,) per episode, the first scan of the ``start`` phase from which its exact twins
+        lie in one 3 x 3 block at *every* later scan of the phase (``inf``: never), i.e.
+        when a localizer that keeps exact ties and is otherwise perfect is localized (the
+        tolerance of :func:`localization_steps`); None for other phases or without twins.
+        Twins move apart or together as the robot moves, so "in one block at scan n" alone
+        is not enough."""
+        if phase != "start" or self.twins is None or phase not in self.twins.get("twins", {}):
+            return None
+        lone = np.asarray(self.twins["twins"][phase], dtype=float) == 1.0
+        ever_after = np.minimum.accumulate(lone[:, ::-1], axis=1)[:, ::-1]
+        return np.where(ever_after.any(axis=1), np.argmax(ever_after, axis=1) + 1.0, np.inf)
+
+    def lag_behind_lone_twins(self, n: int = 10) -> dict[str, float] | None:
+        """This localizer against the tie-keeping one of :meth:`lone_twins_from`, episode by
+        episode (start phase): the shares localized within ``n`` scans by each, by both, and
+        by this one alone (it broke a tie), and, over the episodes both localize in the
+        phase, the quantiles of the scans this one takes after the tie-keeping one
+        (negative: before it)."""
+        lone = self.lone_twins_from("start")
+        if lone is None:
+            return None
+        own = self.steps["start"]["converged"]
+        both = np.isfinite(lone) & np.isfinite(own)
+        lag = own[both] - lone[both]
+        q = np.percentile(lag, [50, 90]) if lag.size else (np.nan, np.nan)
+        return {"lone_within": float(np.mean(lone <= n)), "own_within": float(np.mean(own <= n)),
+                "both_within": float(np.mean((lone <= n) & (own <= n))),
+                "own_only_within": float(np.mean((lone > n) & (own <= n))),
+                "lag_median": float(q[0]), "lag_p90": float(q[1]), "both_in_phase": int(both.sum()),
+                "lone_never_localized": int(np.sum(np.isfinite(lone) & ~np.isfinite(own))),
+                "lone_in_phase": int(np.isfinite(lone).sum())}
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"episodes": int(self.far.shape[0]), "ms_per_step": self.ms_per_step}
