@@ -6,7 +6,7 @@
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
-    python benchmarks/eval_markov.py variants             # filter variants vs the default (~19 min)
+    python benchmarks/eval_markov.py variants             # filter variants vs the default (~20-30 min)
     python benchmarks/eval_markov.py oneshot --n 200      # quick look
 
 Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
