@@ -2,7 +2,7 @@
 
     python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~10 min)
     python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
-    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~40 min; resumes)
+    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~80 min; resumes)
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
@@ -140,6 +140,9 @@ TRACKING = {
 }
 
 
+HEADING_SAMPLES_5 = "beam K=48, 5 heading samples per state"
+
+
 def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None,
                  fresh: bool = False) -> None:
     """Tracking tables and curves (``tracking.json``/``.md`` and figures in ``out``), saved
@@ -156,6 +159,8 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
         configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
         if spec is None:
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
+                        # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
+                        (HEADING_SAMPLES_5, lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
                         ("paper", lambda: MarkovLocalizer("paper"), max(1, episodes // 4))]
         for label, make, eps_ in configs:
             key = f"{name}/{label}"
