@@ -140,9 +140,6 @@ TRACKING = {
 }
 
 
-HEADING_SAMPLES_5 = "beam K=48, 5 heading samples per state"
-
-
 def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None,
                  fresh: bool = False) -> None:
     """Tracking tables and curves (``tracking.json``/``.md`` and figures in ``out``), saved
@@ -160,7 +157,7 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
         if spec is None:
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
                         # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
-                        (HEADING_SAMPLES_5, lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
+                        ("beam K=48, 5 heading samples per state", lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
                         ("paper", lambda: MarkovLocalizer("paper"), max(1, episodes // 4))]
         for label, make, eps_ in configs:
             key = f"{name}/{label}"
@@ -183,10 +180,9 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
                 data[f"{name}/ceiling"] = {ph: v.tolist() for ph, v in res.first_return.items()}
                 data[f"{name}/twins"] = {kind: {ph: v.tolist() for ph, v in per.items()}
                                          for kind, per in res.twins.items()}
-            _resummarize(data, name)
+            render_tracking(out, data)
             print(name, label, {k: round(v, 3) for k, v in data[key]["summary"].items() if "within_10" in k},
                   flush=True)
-            render_tracking(out, data)
 
 
 def run_bounds(out: Path) -> None:
@@ -213,16 +209,7 @@ def run_bounds(out: Path) -> None:
                     twins.setdefault(kind, {}).setdefault(ph, []).append(r.tolist())
         data[f"{name}/twins"] = twins
         print(name, "twin bounds for", len(twins["twins"]["start"]), "episodes", flush=True)
-        _resummarize(data, name)
         render_tracking(out, data)
-
-
-def _resummarize(data: dict[str, Any], name: str) -> None:
-    """Every stored run on map ``name`` gets its summary from its episodes and the map's
-    twins, so that each has the bound columns, whichever run computed the twins."""
-    for key, val in data.items():
-        if key.startswith(f"{name}/") and "far" in val:
-            val["summary"] = _result(data, key).summary()
 
 
 def _result(data: dict[str, Any], key: str) -> TrackingResult:
@@ -250,7 +237,7 @@ def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str
     for name, results in by_map.items():
         for res in results:
             lag = res.lag_behind_lone_twins(n)
-            if lag is None or not res.label.startswith("beam"):
+            if lag is None:
                 continue
             md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {lag['lone_within']:.3f} | "
                       f"{lag['own_within']:.3f} | {lag['both_within']:.3f} | {lag['own_only_within']:.3f} | "
@@ -266,7 +253,9 @@ def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str
 
 
 def render_tracking(out: Path, data: dict[str, Any]) -> None:
-    """``tracking.md`` and the figures from the tracking ``data`` (also saved as JSON)."""
+    """``tracking.md`` and the figures from the tracking ``data``, saved as JSON with every
+    stored run's summary recomputed from its episodes and the map's twins (so each has the
+    bound columns, whichever run computed the twins)."""
     md = ["### Tracking (random_walk, odometry noise = env default; silent kidnapping mid-episode)", "",
           "| map | localizer | episodes | phase | median scans (converged) | within 5 | within 10 | "
           "within 20 | strict within 10 | strict within 20 | argmax exact, last 5 scans | ms/step |",
@@ -274,10 +263,12 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
     by_map: dict[str, list[TrackingResult]] = {}
     for key, val in data.items():
         if "far" in val:
-            by_map.setdefault(key.split("/", 1)[0], []).append(_result(data, key))
+            res = _result(data, key)
+            val["summary"] = res.summary()
+            by_map.setdefault(key.split("/", 1)[0], []).append(res)
     for name, results in by_map.items():
         for res in results:
-            summ = res.summary()
+            summ = data[f"{name}/{res.label}"]["summary"]
             for phase in res.phases:
                 md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {phase} | "
                           f"{summ[f'{phase}_converged_median']:.0f} | {summ[f'{phase}_converged_within_5']:.3f} | "
@@ -368,12 +359,8 @@ def _slug(name: str) -> str:
 
 
 def replot(out: Path) -> None:
-    """Redraw the tracking tables and figures from ``tracking.json`` (no re-running), the
-    stored summaries recomputed from the stored episodes."""
-    data = json.loads((out / "tracking.json").read_text())
-    for name in {key.split("/", 1)[0] for key in data}:
-        _resummarize(data, name)
-    render_tracking(out, data)
+    """Redraw the tracking tables and figures from ``tracking.json`` (no re-running)."""
+    render_tracking(out, json.loads((out / "tracking.json").read_text()))
 
 
 def main(argv: list[str] | None = None) -> None:
