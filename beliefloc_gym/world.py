@@ -22,7 +22,7 @@ import pymunk
 
 from .maps.occupancy import OccupancyMap
 
-__all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "relative_motion", "clear_points"]
+__all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points"]
 
 Pose = tuple[float, float, float]
 
@@ -35,6 +35,12 @@ def wrap_angle(a: float) -> float:
     if a <= 0.0:
         a += 2.0 * math.pi
     return a - math.pi
+
+
+def wrap_angles(a: np.ndarray) -> np.ndarray:
+    """:func:`wrap_angle` of every element of ``a`` (rad), bit for bit the same."""
+    a = np.fmod(np.asarray(a, dtype=np.float64) + math.pi, 2.0 * math.pi)
+    return np.where(a <= 0.0, a + 2.0 * math.pi, a) - math.pi
 
 
 def relative_motion(p0: Pose, p1: Pose) -> tuple[float, float, float]:

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from beliefloc_gym import OccupancyMap, OdometryNoise, World, builtin_map, generate_map
-from beliefloc_gym.world import merge_rectangles, relative_motion, wrap_angle
+from beliefloc_gym.world import merge_rectangles, relative_motion, wrap_angle, wrap_angles
 
 
 def clearance(m: OccupancyMap, x: float, y: float) -> float:
@@ -143,6 +143,17 @@ def test_wrap_angle():
         assert -math.pi < b <= math.pi
         assert math.isclose(math.cos(a), math.cos(b), abs_tol=1e-9)
         assert math.isclose(math.sin(a), math.sin(b), abs_tol=1e-9)
+
+
+def test_wrap_angles_is_wrap_angle_elementwise_to_the_bit():
+    rng = np.random.default_rng(3)
+    edges = [0.0, -0.0, math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 3 * math.pi, math.pi / 2, 1e-300, -1e-300,
+             np.nextafter(math.pi, 0), np.nextafter(-math.pi, 0), 1e6, -1e6]
+    a = np.concatenate([edges, rng.normal(0.0, 10.0, 2000), 0.2 + np.arange(4) * math.pi / 2])
+    got = wrap_angles(a)
+    want = np.array([wrap_angle(float(v)) for v in a])
+    assert got.tobytes() == want.tobytes()
+    assert wrap_angles(a.reshape(2, -1)).shape == (2, a.size // 2)
 
 
 # ---------------------------------------------------------------------- motion

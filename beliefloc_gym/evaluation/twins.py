@@ -54,7 +54,7 @@ import numpy as np
 from ..envs.passive import ESCAPE_DIRECTIONS, walk_escape, walk_max_step, walk_reach
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..maps import OccupancyMap
-from ..world import wrap_angle
+from ..world import wrap_angles
 
 __all__ = ["twin_ratio", "find_twins", "patch_cells", "apply_twin", "steering_signature"]
 
@@ -111,7 +111,7 @@ def _move(occupancy_map: OccupancyMap, poses: np.ndarray, r: np.ndarray, t_r: np
     u, v = (p[:, 0] - x0) / s, (p[:, 1] - y0) / s
     x = p[:, 0] + (c * u - sn * v - u + t_c) * s
     y = p[:, 1] + (sn * u + c * v - v + t_r) * s
-    th = np.where(r == 0, p[:, 2], [wrap_angle(t + q * math.pi / 2) for t, q in np.broadcast(p[:, 2], r)])
+    th = np.where(r == 0, p[:, 2], wrap_angles(p[:, 2] + r * (math.pi / 2)))
     return np.stack(np.broadcast_arrays(x, y, th), axis=1)
 
 
