@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from ..atomic import atomic_write
+from ..progress import progress_bar
 
 __all__ = ["add_arguments", "run"]
 
@@ -28,7 +29,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import gymnasium as gym
     from PIL import Image
-    from tqdm import tqdm
 
     import beliefloc_gym  # noqa: F401  (registers the env ids)
     import localizers
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     loc.reset(base.occupancy_map, base.lidar)
     odom = None
     errors = []
-    for t in tqdm(range(args.steps), desc="demo", unit="step"):
+    for t in progress_bar(range(args.steps), desc="demo", unit="step"):
         _save(Image.fromarray(env.render()), out / f"frame_{t:03d}.png")
         belief = loc.update(obs["scan"], odom)
         obs, reward, terminated, truncated, info = env.step(belief)

@@ -32,6 +32,7 @@ import numpy as np
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map, load_map
+from ..progress import progress_bar
 from ..world import World
 from .format import (MANIFEST, FORMAT, FORMAT_VERSION, atomic_write_text, load_dataset, read_shard,
                      save_shard, write_manifest, Dataset)
@@ -318,8 +319,7 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
 
     bar = None
     if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=cfg.n, initial=done_n, unit="sample", desc="collect", smoothing=0.1)
+        bar = progress_bar(total=cfg.n, initial=done_n, unit="sample", desc="collect", smoothing=0.1)
     try:
         if workers == 1:
             for k in todo:

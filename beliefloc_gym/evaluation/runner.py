@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from ..metrics import cell_error, entropy, log_likelihood, top_k
+from ..progress import progress_bar
 from .episodes import Episode
 
 __all__ = ["LocalizerRun", "run_localizer", "parse_localizer_spec", "build_localizer", "LL_FLOOR"]
@@ -93,8 +94,6 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
     vectorized chunks of ``chunk`` so the harness stays out of the localizer's way.
     ``warmup`` runs one untimed update first (JIT compilation, lazy initialisation), then
     resets the localizer, so the timings are steady-state costs."""
-    from tqdm import tqdm
-
     label = label or getattr(localizer, "name", type(localizer).__name__)
     keep = set(int(k) for k in keep)
     n = len(episode)
@@ -109,7 +108,7 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
     clock = time.perf_counter
     update, scans, odometry, seconds = localizer.update, episode.scans, episode.odometry, out["update_seconds"]
     start = 0
-    for i in tqdm(range(n), desc=label, unit="scan", disable=not progress, leave=False):
+    for i in progress_bar(range(n), enabled=progress, desc=label, unit="scan", leave=False):
         odom = odometry[i] if (tracking and i > 0) else None
         t0 = clock()
         belief = update(scans[i], odom)

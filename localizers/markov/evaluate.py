@@ -35,6 +35,7 @@ import numpy as np
 
 from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
 from beliefloc_gym.evaluation.twins import twin_ratio
+from beliefloc_gym.progress import progress_bar
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
            "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
@@ -292,15 +293,13 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     ``update(scan, odometry)`` every step (zero odometry on the first scan and after the
     kidnapping, as the env reports). ``bounds=False`` skips the exact twins (about 0.1-1 s
     per episode on the paper maps, more on large open maps)."""
-    from tqdm import tqdm
-
     phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
     first: dict[str, list[float]] = {name: [] for name in phases}
     twins: dict[str, dict[str, list[np.ndarray]]] = {k: {name: [] for name in phases} for k in BOUNDS}
     total = 0.0
-    for e in tqdm(range(episodes), desc=label or "tracking", unit="episode", disable=not progress,
-                  leave=False):
+    for e in progress_bar(range(episodes), enabled=progress, desc=label or "tracking", unit="episode",
+                          leave=False):
         ep = trajectory_episode(map, n=steps, seed=seed0 + e, lidar=lidar, kidnap_at=kidnap_at, **env_kwargs)
         for name, f in first_returns(ep.scans, phases).items():
             first[name].append(f)

@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from beliefloc_gym.atomic import atomic_write_json, atomic_write_text
+from beliefloc_gym.progress import progress_bar
 
 __all__ = ["evaluate_heldout", "paper_tables", "main"]
 
 
 def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, seed: int = 777,
                      family: dict | None = None, exclude: str | None = None, progress: bool = True) -> dict:
-    from tqdm import tqdm
 
     from beliefloc_gym.data import MapFamily, load_dataset
     from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_localizer
@@ -40,7 +40,7 @@ def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, se
                                                     "ms_per_update": []} for lab, _ in locs}
     rng = np.random.default_rng(seed)
     overlap = 0
-    for i in tqdm(range(n_maps), desc="held-out maps", unit="map", disable=not progress):
+    for i in progress_bar(range(n_maps), enabled=progress, desc="held-out maps", unit="map"):
         m = fam.sample(rng)
         if m.grid.tobytes() + bytes(str(m.grid.shape), "ascii") in seen:
             overlap += 1

@@ -29,6 +29,7 @@ from torch.nn import functional as F
 
 from beliefloc_gym.data.format import Dataset
 from beliefloc_gym.metrics import cell_error
+from beliefloc_gym.progress import progress_bar
 
 from .checkpoint import git_version, load_checkpoint, save_checkpoint
 from .features import normalize_scans, polar_map_features, scan_norm_config, scan_sector_features
@@ -152,15 +153,14 @@ class _Loop:
 
     def run(self, train_epoch: Callable[[], float], validate: Callable[[], dict[str, float]],
             n_steps: int) -> TrainResult:
-        from tqdm import tqdm
 
         opts = self.opts
         t0 = time.monotonic()
         stopped = "epochs"
         if self.bad >= opts.patience:
             stopped = "early-stopping"
-        bar = tqdm(total=opts.epochs, initial=self.epoch, unit="epoch", desc="train",
-                   disable=not opts.progress, dynamic_ncols=True)
+        bar = progress_bar(total=opts.epochs, initial=self.epoch, unit="epoch", desc="train",
+                           enabled=opts.progress, dynamic_ncols=True)
         try:
             while self.epoch < opts.epochs and self.bad < opts.patience:
                 self.model.train()
@@ -368,14 +368,13 @@ class _PolarData:
     """Per-map cached polar features (uint8) and per-sample free-cell labels."""
 
     def __init__(self, ds: Dataset, sectors: int, sub: int, progress: bool) -> None:
-        from tqdm import tqdm
 
         self.ds = ds
         self.feats: list[torch.Tensor] = []
         self.free_index: list[np.ndarray] = []
         self.free_flat: list[np.ndarray] = []
         lookup = []
-        for k in tqdm(range(ds.n_maps), desc="map features", unit="map", disable=not progress, leave=False):
+        for k in progress_bar(range(ds.n_maps), enabled=progress, desc="map features", unit="map", leave=False):
             g = ds.grids[k]
             pf = polar_map_features(g, ds.cell_size, ds.spec.max_range, sectors, sub, tuple(ds.origins[k]))
             free = np.flatnonzero(g.ravel() == 0)
