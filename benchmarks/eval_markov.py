@@ -305,12 +305,20 @@ def tracking_variants() -> dict[str, Any]:
     from dataclasses import asdict
 
     from beliefloc_gym import OdometryNoise
-    from localizers.markov.beam import auto_subcell
+    from localizers.markov.beam import auto_sigma, auto_subcell
 
     def default_sigma(name: str) -> float:
         loc = MarkovLocalizer("beam")
         loc.reset(builtin_map(name), LidarSpec())
         return loc.model.sigma
+
+    def range_grown_sigma(name: str) -> dict[str, float]:
+        # auto_sigma's heading term taken at each beam's expected range instead of at a
+        # quarter of the max range: sigma(zhat)^2 = sigma(0)^2 + (zhat * step / sqrt(12))^2
+        spec, step = LidarSpec(), 2.0 * math.pi / 48
+        spacing = builtin_map(name).cell_size / auto_subcell(builtin_map(name).cell_size, spec.max_range)
+        return dict(sigma=auto_sigma(spacing, 0.0, spec.max_range, spec.noise_std),
+                    sigma_slope=step / math.sqrt(12.0))
 
     return {
         "beam K=48 (default)": lambda name: {},
@@ -319,6 +327,7 @@ def tracking_variants() -> dict[str, Any]:
         "the simulator's own odometry noise": lambda name: dict(motion=asdict(OdometryNoise())),
         "range sigma halved": lambda name: dict(sigma=0.5 * default_sigma(name)),
         "range sigma x1.5": lambda name: dict(sigma=1.5 * default_sigma(name)),
+        "range sigma growing with the expected range": range_grown_sigma,
         "120 beams (twice the default)": lambda name: dict(beams=120),
         "robust: p_rand 0.2, beam weight 0.4": lambda name: dict(p_rand=0.2, beam_weight=0.4),
     }

@@ -175,14 +175,21 @@ def test_paper_rotation_sense_finds_the_heading():
 
 
 # ---------------------------------------------------------------------- brute force: beam
-def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance=0.0):
+def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance=0.0, slope=0.0, band=0.25):
     """The beam model straight from its equations, one state and one beam at a time."""
+
+    def sigma_of(lz):  # the std at the centre of the expected range's band
+        if slope == 0:
+            return sigma
+        nb_ = round(band / res)
+        return math.sqrt(sigma ** 2 + (slope * (lz // nb_ + 0.5) * nb_ * res) ** 2)
+
     grid = np.ascontiguousarray(m.grid)
     h, w = grid.shape
     s = m.cell_size
     x0, y0 = m.origin
     R, r0, q = spec.max_range, spec.min_range, spec.dropout
-    r_ext = R + 5 * sigma
+    r_ext = R + 5 * math.sqrt(sigma ** 2 + (slope * R) ** 2)
     Q = math.floor(R / res + 0.5)
     u = eps * 0.5 / (R - r0)
     points = []
@@ -225,14 +232,16 @@ def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance
                             prob = u
                         else:
                             d = (qz - lz) * res
-                            prob = ((1 - eps) * (1 - q) * math.exp(-0.5 * (d / sigma) ** 2)
-                                    / (sigma * math.sqrt(2 * math.pi)) + u)
+                            sg = sigma_of(lz)
+                            prob = ((1 - eps) * (1 - q) * math.exp(-0.5 * (d / sg) ** 2)
+                                    / (sg * math.sqrt(2 * math.pi)) + u)
                     else:
                         if lz is None:
                             prob = (1 - eps) + eps * 0.5
                         else:
                             zh = lz * res
-                            p_in = (1 - q) * (_phi((R - zh) / sigma) - _phi((r0 - zh) / sigma))
+                            sg = sigma_of(lz)
+                            p_in = (1 - q) * (_phi((R - zh) / sg) - _phi((r0 - zh) / sg))
                             prob = (1 - eps) * (1 - p_in) + eps * 0.5
                     ll += math.log(prob)
                 terms.append(tau * ll)
@@ -252,6 +261,8 @@ BEAM_CASES = [
     dict(K=4, J=3, n=2, beams=36, sigma=0.3, eps=0.05, tau=0.5, clearance=0.0),
     dict(K=8, J=1, n=1, beams=72, sigma=0.15, eps=0.02, tau=1.0, clearance=0.0),
     dict(K=3, J=2, n=3, beams=24, sigma=0.4, eps=0.1, tau=0.3, clearance=0.2),
+    dict(K=4, J=3, n=2, beams=36, sigma=0.1, eps=0.05, tau=0.5, clearance=0.0, slope=0.1, band=0.25),
+    dict(K=8, J=1, n=1, beams=72, sigma=0.15, eps=0.02, tau=1.0, clearance=0.0, slope=0.04, band=0.1),
 ]
 
 
@@ -261,7 +272,8 @@ def test_beam_mode_matches_brute_force(case):
     spec = LidarSpec(bins=72, max_range=2.5, min_range=0.1, dropout=0.02)
     loc = MarkovLocalizer("beam", headings=case["K"], heading_samples=case["J"], subcell=case["n"],
                           beams=case["beams"], sigma=case["sigma"], p_rand=case["eps"],
-                          beam_weight=case["tau"], clearance=case["clearance"])
+                          beam_weight=case["tau"], clearance=case["clearance"],
+                          sigma_slope=case.get("slope", 0.0), sigma_band=case.get("band", 0.25))
     loc.reset(SMALL, spec)
     assert loc.model.shift_mode
     for _ in range(2):
@@ -271,7 +283,8 @@ def test_beam_mode_matches_brute_force(case):
         marginal = loc.update(scan)
         ref = brute_beam(SMALL, spec, scan, K=case["K"], J=case["J"], n=case["n"], beams=case["beams"],
                          sigma=case["sigma"], eps=case["eps"], tau=case["tau"], res=0.01,
-                         clearance=case["clearance"])
+                         clearance=case["clearance"], slope=case.get("slope", 0.0),
+                         band=case.get("band", 0.25))
         free = SMALL.free_mask
         np.testing.assert_allclose(np.log(loc.belief_full[:, free]), np.log(ref[:, free]), atol=1e-9, rtol=0)
         np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)

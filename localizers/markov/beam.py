@@ -66,8 +66,8 @@ _body = nb.njit(cache=True, nogil=True, inline="always")(_kernel_body)
 def beam_loglik_kernel(q0, scan_of, phase_of, offset_of, base, table, out):
     """out[h, p] = sum_i table[base[i] - q0[p, scan_of[h], phase_of[h], i + offset_of[h]]].
 
-    q0: (P, S, stride, 2*nb) int16 expected-range levels of the used beams: expected scan
-    ``s`` of point ``p`` decimated by the beam stride, one row per phase, stored twice so
+    q0: (P, S, stride, 2*nb) int16 (or int32) expected-range levels of the used beams
+    (less ``band * table stride`` with several sigma bands): expected scan ``s`` of point ``p`` decimated by the beam stride, one row per phase, stored twice so
     that a heading shift never wraps; a shift of ``sh`` bins reads phase ``sh % stride`` from
     ``sh // stride``, so the inner loop is contiguous. base: (nb,) int64 measured level +
     table offset. Serial: on a machine whose cores are shared, the static split of a
@@ -158,7 +158,13 @@ class BeamModel:
         ``"auto"``: :func:`auto_heading_samples` (K·J ≥ 36).
     subcell: points per cell axis (the lattice); ``"auto"``: :func:`auto_subcell`.
     clearance: lattice points closer than this to a wall are not valid (e.g. robot radius).
-    sigma: range std of the hit term; ``None`` = :func:`auto_sigma`.
+    sigma: range std of the hit term (m) at zero expected range; ``None`` = :func:`auto_sigma`.
+    sigma_slope: growth of that std with the expected range ``zhat`` (m per m):
+        ``sigma(zhat) = sqrt(sigma^2 + (sigma_slope * zhat)^2)``, evaluated at the centre of
+        ``zhat``'s band of ``sigma_band`` metres (one table per band). 0 = one std for all
+        ranges. A heading offset ``delta`` moves a return at range ``zhat`` sideways by
+        ``zhat * delta``, so far returns are the less certain ones.
+    sigma_band: width (m) of the expected-range bands of ``sigma_slope``.
     p_rand: weight ``eps`` of the uniform term.
     beam_weight: exponent of each beam's likelihood (``< 1`` tempers the product of
         correlated beams); ``None`` = ``min(1, 72 / beams)``, as if 72 beams were independent.
@@ -170,7 +176,8 @@ class BeamModel:
 
     def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, headings: int = 48,
                  heading_samples: int | str = "auto", subcell: int | str = "auto", clearance: float = 0.0,
-                 sigma: float | None = None, p_rand: float = 0.05, beam_weight: float | None = None,
+                 sigma: float | None = None, sigma_slope: float = 0.0, sigma_band: float = 0.25,
+                 p_rand: float = 0.05, beam_weight: float | None = None,
                  beams: int | str | None = "auto", range_resolution: float = 0.01,
                  parallel: bool = False) -> None:
         bins = spec.bins
@@ -209,6 +216,11 @@ class BeamModel:
         if not (math.isfinite(sigma) and sigma > 0):
             raise ValueError(f"sigma must be a positive number of metres, got {sigma!r}")
         self.sigma = float(sigma)
+        if not (math.isfinite(sigma_slope) and sigma_slope >= 0):
+            raise ValueError(f"sigma_slope must be a non-negative number (m per m), got {sigma_slope!r}")
+        if not (math.isfinite(sigma_band) and sigma_band > 0):
+            raise ValueError(f"sigma_band must be a positive number of metres, got {sigma_band!r}")
+        self.sigma_slope = float(sigma_slope)
         self.p_rand = float(p_rand)
         if beam_weight is None:
             beam_weight = min(1.0, 72.0 / self.n_beams)
@@ -216,6 +228,7 @@ class BeamModel:
             raise ValueError(f"beam_weight must be positive, got {beam_weight!r}")
         self.beam_weight = float(beam_weight)
         self.res = float(range_resolution)
+        self.band_levels = max(1, int(round(sigma_band / self.res)))
         self._kernel = beam_loglik_kernel_parallel if parallel else beam_loglik_kernel
 
         # Heading samples theta_kj, k-major, at offsets (j - J//2) / J of the heading bin:
@@ -231,29 +244,50 @@ class BeamModel:
         self._empty_ll: np.ndarray | None = None
 
     # ------------------------------------------------------------------ precomputation
+    def sigma_at(self, zhat_level: np.ndarray | int) -> np.ndarray:
+        """Range std (m) of the hit term for expected-range level(s) ``zhat_level``
+        (``zhat / range_resolution``): :attr:`sigma` grown by ``sigma_slope`` at the centre
+        of the level's band."""
+        centre = (np.floor_divide(zhat_level, self.band_levels) + 0.5) * self.band_levels * self.res
+        return np.sqrt(self.sigma ** 2 + (self.sigma_slope * centre) ** 2)
+
     def _build_table(self) -> None:
-        """The lookup table of per-beam log-likelihoods (module docstring), in float64."""
-        spec, res, sig, eps = self.spec, self.res, self.sigma, self.p_rand
+        """The lookup tables of per-beam log-likelihoods (module docstring), in float64:
+        one per expected-range band (one in all when ``sigma_slope == 0``), ``stride``
+        entries apart, so a stored level ``level(zhat) - band * stride`` selects its band's
+        table with the same single look-up."""
+        spec, res, eps = self.spec, self.res, self.p_rand
         R, r0, q = spec.max_range, spec.min_range, spec.dropout
-        self.r_ext = R + 5.0 * sig                      # expected ranges beyond this: no return
+        sig_R = math.sqrt(self.sigma ** 2 + (self.sigma_slope * R) ** 2)
+        self.r_ext = R + 5.0 * sig_R                    # expected ranges beyond this: no return
         Q = int(math.floor(R / res + 0.5))
         Qe = int(math.ceil(self.r_ext / res))
         M = Q + Qe + 1                                  # level of "nothing within r_ext"
         D = M + Q + Qe + 2                              # level of a measured -1
         self.Q, self.Qe, self.level_miss, self.level_none = Q, Qe, M, D
         self.offset = M                                 # table index = offset + d, d in [-M, D]
-        table = np.full(M + D + 1, np.nan)
+        T = M + D + 1
+        levels = np.arange(Qe + 1)
+        bands = levels // self.band_levels if self.sigma_slope > 0 else np.zeros_like(levels)
+        n_bands = int(bands[-1]) + 1
+        self.band_of_level = bands
+        self.table_stride = T
         u_hit = eps * 0.5 / (R - r0)
         d = np.arange(-Qe, Q + 1)
-        dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
-        table[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
-        table[self.offset - M: self.offset - Qe] = math.log(u_hit) if eps > 0 else -np.inf
-        zhat = np.arange(Qe + 1) * res
-        p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
-        with np.errstate(divide="ignore"):
-            table[self.offset + D - np.arange(Qe + 1)] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
-            table[self.offset + D - M] = math.log((1 - eps) + eps * 0.5)
-        self.table = table
+        table = np.full((n_bands, T), np.nan)
+        for b in range(n_bands):
+            sig = float(self.sigma_at(b * self.band_levels)) if self.sigma_slope > 0 else self.sigma
+            t = table[b]
+            dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
+            t[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
+            t[self.offset - M: self.offset - Qe] = math.log(u_hit) if eps > 0 else -np.inf
+            mine = levels[bands == b]
+            zhat = mine * res
+            p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
+            with np.errstate(divide="ignore"):
+                t[self.offset + D - mine] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
+                t[self.offset + D - M] = math.log((1 - eps) + eps * 0.5)
+        self.table = table.ravel()
 
     def _precompute(self, shifts: np.ndarray) -> None:
         """Cast the expected scans (m) of every lattice point and quantize them to levels."""
@@ -287,7 +321,13 @@ class BeamModel:
         ranges = caster.cast_poses(poses.reshape(-1, 3), rel, self.r_ext).reshape(P, S, bins)
         self.expected = ranges                          # (P, S, bins) m, inf = nothing in reach
         levels = np.where(np.isfinite(ranges), np.round(ranges / self.res), self.level_miss)
-        levels = np.minimum(levels, self.level_miss).astype(np.int16)
+        levels = np.minimum(levels, self.level_miss).astype(np.int64)
+        if self.band_of_level[-1] > 0:
+            # Several bands: the stored value also selects the band's table.
+            hit = levels < self.level_miss
+            levels[hit] -= self.band_of_level[levels[hit]] * self.table_stride
+        small = levels.min() >= np.iinfo(np.int16).min
+        levels = levels.astype(np.int16 if small else np.int32)
         twice = np.concatenate([levels, levels], axis=-1)                 # (P, S, 2*bins)
         # phase f, element i  <-  bin f + i*stride of the doubled scan
         self.q0 = np.ascontiguousarray(

@@ -51,7 +51,7 @@ from .paper import PaperModel
 
 __all__ = ["MarkovLocalizer"]
 
-_BEAM_ONLY = ("heading_samples", "subcell", "clearance", "p_rand", "beam_weight", "beams",
+_BEAM_ONLY = ("heading_samples", "subcell", "clearance", "sigma_slope", "sigma_band", "p_rand", "beam_weight", "beams",
               "range_resolution", "parallel")
 _PAPER_ONLY = ("n_bins", "bin_width", "original_binning")
 
