@@ -232,8 +232,9 @@ def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str
     perfect (:meth:`TrackingResult.lag_behind_lone_twins`), start phase."""
     md = [f"### The filters against a tie-keeping localizer, episode by episode (start phase, within {n} scans)", "",
           "| map | localizer | episodes | twins in one block | filter localized | both | filter only "
-          "(broke a tie) | lag in scans, median / 90th pct | in one block in the phase, never localized |",
-          "|" + "---|" * 9]
+          "(broke a tie) | lag in scans, median / 90th pct | in one block in the phase, never localized | "
+          "tie-keeper only: filter within a cell / farther |",
+          "|" + "---|" * 10]
     for name, results in by_map.items():
         for res in results:
             lag = res.lag_behind_lone_twins(n)
@@ -242,10 +243,15 @@ def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str
             md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {lag['lone_within']:.3f} | "
                       f"{lag['own_within']:.3f} | {lag['both_within']:.3f} | {lag['own_only_within']:.3f} | "
                       f"{lag['lag_median']:.0f} / {lag['lag_p90']:.0f} | "
-                      f"{lag['lone_never_localized']} of {lag['lone_in_phase']} |")
+                      f"{lag['lone_never_localized']} of {lag['lone_in_phase']} | "
+                      f"{lag['missed_near']} / {lag['missed_far']} |")
     md += ["", "\"Twins in one block\": from that scan on, the episode's exact twins lie in one 3 x 3 block at "
            "every later scan of the phase, so a localizer that keeps exact ties is localized (the reference "
-           "line of the table above). The lag is over the episodes both localize in the phase. Exact twins "
+           "line of the table above). The lag is over the episodes both localize in the phase. \"Tie-keeper "
+           "only\" counts the episodes the tie-keeper is localized in within the scans and the filter is not: "
+           "\"within a cell\" if the filter's argmax stayed within one cell of the true cell from the "
+           "tie-keeper's scan on (it had the neighbouring cell: where in the block, not which twin), "
+           "\"farther\" if it strayed. Exact twins "
            "are bit-identical views only: where views differ a little (a straight wall seen along its "
            "length, walls just inside or just beyond max range) a filter on a lattice can still be misled, "
            "so the tie-keeping localizer is a reference, not a bound."]

@@ -136,6 +136,12 @@ def test_lone_twins_line_is_per_episode_and_the_lag_compares_episode_by_episode(
     assert lag["own_only_within"] == 0.25
     assert lag["both_in_phase"] == 2 and lag["lag_median"] == 0.0
     assert lag["lone_never_localized"] == 1 and lag["lone_in_phase"] == 3
+    assert lag["missed_near"] == 0 and lag["missed_far"] == 0
+    # Tie-keeper localized at scan 1 in both; the filter, only at 3 in both: first it
+    # holds the neighbouring cell (near), then its argmax jumps 3 cells away (far).
+    missed = _synthetic([[1, 1, 0, 0], [0, 3, 0, 0]], [[1, 1, 1, 1], [1, 1, 1, 1]]).lag_behind_lone_twins(n=2)
+    assert missed["lone_within"] == 1.0 and missed["own_within"] == 0.0
+    assert missed["missed_near"] == 1 and missed["missed_far"] == 1
     late = _synthetic([[5, 5, 5, 0]], [[1, 1, 1, 1]]).lag_behind_lone_twins()
     assert late["lag_median"] == 3.0 and late["lag_p90"] == 3.0
     assert TrackingResult.from_far("x", np.zeros((1, 4), int), tracking_phases(4, None), 1.0) \

@@ -20,7 +20,10 @@ min range ``R``, ``r0``, dropout ``q`` and random-measurement weight ``eps``:
 i.e. a Gaussian range, censored at the sensor's range limits exactly as the sensor turns
 out-of-range returns into -1 (so a wall just beyond ``R`` makes -1 likely but not certain),
 plus a small uniform term (half on -1, half spread over ``[r0, R]``). With nothing within
-reach (``zhat = inf``) ``p(-1) = 1 - eps/2``.
+reach (``zhat = inf``) ``p(-1) = 1 - eps/2``. ``sigma`` is one number by default; with
+``sigma_slope > 0`` it grows with the expected range, ``sigma(zhat)^2 = sigma^2 +
+(sigma_slope * zhat)^2`` (per 25 cm band of ``zhat``), since a heading error moves far
+returns more than near ones (measured: no gain in tracking, so it is off).
 
 Computation (why it is fast): ranges are quantized to ``range_resolution`` (1 cm), so a
 beam's log-likelihood is a lookup ``table[base(z) - level(zhat)]`` in one small table

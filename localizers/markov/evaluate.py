@@ -212,9 +212,12 @@ class TrackingResult:
     def lag_behind_lone_twins(self, n: int = 10) -> dict[str, float] | None:
         """This localizer against the tie-keeping one of :meth:`lone_twins_from`, episode by
         episode (start phase): the shares localized within ``n`` scans by each, by both, and
-        by this one alone (it broke a tie), and, over the episodes both localize in the
-        phase, the quantiles of the scans this one takes after the tie-keeping one
-        (negative: before it)."""
+        by this one alone (it broke a tie); over the episodes both localize in the phase,
+        the quantiles of the scans this one takes after the tie-keeping one (negative:
+        before it); and the episodes the tie-keeper is localized in within ``n`` scans but
+        this one is not, split by whether this one's argmax stayed within one cell of the
+        true cell from the tie-keeper's scan to scan ``n`` (``missed_near``: it only had
+        the neighbouring cell, a sub-cell question) or strayed farther (``missed_far``)."""
         lone = self.lone_twins_from("start")
         if lone is None:
             return None
@@ -222,12 +225,16 @@ class TrackingResult:
         both = np.isfinite(lone) & np.isfinite(own)
         lag = own[both] - lone[both]
         q = np.percentile(lag, [50, 90]) if lag.size else (np.nan, np.nan)
+        a, _ = self.phases["start"]
+        missed = np.flatnonzero((lone <= n) & (own > n))
+        near = sum(bool(np.all(self.far[e, a + int(lone[e]) - 1: a + n] <= 1)) for e in missed)
         return {"lone_within": float(np.mean(lone <= n)), "own_within": float(np.mean(own <= n)),
                 "both_within": float(np.mean((lone <= n) & (own <= n))),
                 "own_only_within": float(np.mean((lone > n) & (own <= n))),
                 "lag_median": float(q[0]), "lag_p90": float(q[1]), "both_in_phase": int(both.sum()),
                 "lone_never_localized": int(np.sum(np.isfinite(lone) & ~np.isfinite(own))),
-                "lone_in_phase": int(np.isfinite(lone).sum())}
+                "lone_in_phase": int(np.isfinite(lone).sum()),
+                "missed_near": int(near), "missed_far": int(missed.size - near)}
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"episodes": int(self.far.shape[0]), "ms_per_step": self.ms_per_step}
