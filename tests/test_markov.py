@@ -372,6 +372,12 @@ def test_bad_options_give_clear_errors():
     loc = localizers.make("markov", beams=7)
     with pytest.raises(ValueError, match="divisor of the bin count"):
         loc.reset(SMALL, SPEC)
+    for key, bad, what in (("sigma_slope", -0.1, "non-negative"), ("sigma_slope", float("nan"), "non-negative"),
+                           ("sigma_band", 0.0, "positive number of metres")):
+        with pytest.raises(ValueError, match=f"{key} must be a {what}"):
+            localizers.make("markov", **{key: bad}).reset(SMALL, SPEC)
+    with pytest.raises(TypeError, match="beam-mode option"):
+        localizers.make("markov", mode="paper", sigma_slope=0.1)
 
 
 def test_registry_errors():

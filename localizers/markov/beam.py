@@ -23,7 +23,8 @@ plus a small uniform term (half on -1, half spread over ``[r0, R]``). With nothi
 reach (``zhat = inf``) ``p(-1) = 1 - eps/2``. ``sigma`` is one number by default; with
 ``sigma_slope > 0`` it grows with the expected range, ``sigma(zhat)^2 = sigma^2 +
 (sigma_slope * zhat)^2`` (per 25 cm band of ``zhat``), since a heading error moves far
-returns more than near ones (measured: no gain in tracking, so it is off).
+returns more than near ones (off by default: it gained no more than noise in tracking,
+see the variants table of ``benchmarks/results/markov``).
 
 Computation (why it is fast): ranges are quantized to ``range_resolution`` (1 cm), so a
 beam's log-likelihood is a lookup ``table[base(z) - level(zhat)]`` in one small table
@@ -70,8 +71,9 @@ def beam_loglik_kernel(q0, scan_of, phase_of, offset_of, base, table, out):
     """out[h, p] = sum_i table[base[i] - q0[p, scan_of[h], phase_of[h], i + offset_of[h]]].
 
     q0: (P, S, stride, 2*nb) int16 (or int32) expected-range levels of the used beams
-    (less ``band * table stride`` with several sigma bands): expected scan ``s`` of point ``p`` decimated by the beam stride, one row per phase, stored twice so
-    that a heading shift never wraps; a shift of ``sh`` bins reads phase ``sh % stride`` from
+    (less ``band * table_stride`` with several sigma bands): expected scan ``s`` of point
+    ``p`` decimated by the beam stride, one row per phase, stored twice so that a heading
+    shift never wraps; a shift of ``sh`` bins reads phase ``sh % stride`` from
     ``sh // stride``, so the inner loop is contiguous. base: (nb,) int64 measured level +
     table offset. Serial: on a machine whose cores are shared, the static split of a
     parallel loop waits for the busiest core (measured 2x slower than serial under load)."""
@@ -256,8 +258,8 @@ class BeamModel:
 
     def _build_table(self) -> None:
         """The lookup tables of per-beam log-likelihoods (module docstring), in float64:
-        one per expected-range band (one in all when ``sigma_slope == 0``), ``stride``
-        entries apart, so a stored level ``level(zhat) - band * stride`` selects its band's
+        one per expected-range band (one in all when ``sigma_slope == 0``),
+        ``table_stride`` entries apart, so a stored level ``level(zhat) - band * stride`` selects its band's
         table with the same single look-up."""
         spec, res, eps = self.spec, self.res, self.p_rand
         R, r0, q = spec.max_range, spec.min_range, spec.dropout
@@ -279,6 +281,7 @@ class BeamModel:
         d = np.arange(-Qe, Q + 1)
         table = np.full((n_bands, T), np.nan)
         for b in range(n_bands):
+            # (sqrt(sigma^2) may differ from sigma in the last bit: keep the one-band table exact)
             sig = float(self.sigma_at(b * self.band_levels)) if self.sigma_slope > 0 else self.sigma
             t = table[b]
             dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
