@@ -14,11 +14,13 @@ class _Lines:
 
     def __init__(self, stream: TextIO) -> None:
         self.stream = stream
+        self.last = ""
 
     def write(self, text: str) -> None:
         line = text.replace("\r", "").strip()
-        if line:
+        if line and line != self.last:  # closing redraws the last state once more
             self.stream.write(line + "\n")
+            self.last = line
 
     def flush(self) -> None:
         self.stream.flush()
@@ -47,6 +49,8 @@ def progress_bar(iterable: Iterable[Any] | None = None, *, enabled: bool = True,
         return tqdm(iterable, file=stream, **kwargs)
     kwargs.setdefault("delay", LOG_INTERVAL_S)
     kwargs.setdefault("mininterval", LOG_INTERVAL_S)
+    # tqdm's monitor thread also redraws a stalled bar every maxinterval (10 s): one line per interval
+    kwargs.setdefault("maxinterval", max(kwargs["mininterval"], LOG_INTERVAL_S))
     kwargs.pop("dynamic_ncols", None)
     total = kwargs.get("total", len(iterable) if hasattr(iterable, "__len__") else None)  # type: ignore[arg-type]
     if total is not None:  # a log line needs no bar graphic

@@ -25,6 +25,7 @@ def test_bar_in_a_log_writes_plain_lines_and_only_for_long_work():
     assert "\r" not in text and text.endswith("\n")
     lines = text.splitlines()
     assert len(lines) >= 2 and all(line.startswith("x:") for line in lines) and "3/3" in lines[-1]
+    assert len(set(lines)) == len(lines)             # the closing redraw is not repeated
 
 
 def test_disabled_bar_is_silent_everywhere():
