@@ -29,6 +29,7 @@ import localizers
 from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
+from localizers.markov.beam import auto_sigma, auto_subcell
 from beliefloc_gym.atomic import atomic_write_text
 from localizers.markov.evaluate import (BOUNDS, TRACKING_SEED0, TrackingResult, oneshot_study, plot_tracking,
                                         tracking_phases, tracking_study)
@@ -154,10 +155,14 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
         src, spec, steps, kidnap = TRACKING[name]
         # (label, localizer, episodes): paper mode is slow to converge and not the point here
         configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
+        fine = 2 * auto_subcell(builtin_map(src).cell_size, LidarSpec().max_range)
         if spec is None:
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
                         # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
                         ("beam K=48, 5 heading samples per state", lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
+                        # a lattice twice as fine per axis (4x the points; 12 per 10 m cell, 4 per 2 m cell)
+                        ("beam K=48, twice the points per cell axis",
+                         lambda: MarkovLocalizer("beam", subcell=fine), episodes),
                         ("paper", lambda: MarkovLocalizer("paper"), max(1, episodes // 4))]
         for label, make, eps_ in configs:
             key = f"{name}/{label}"
@@ -311,7 +316,6 @@ def tracking_variants() -> dict[str, Any]:
     from dataclasses import asdict
 
     from beliefloc_gym import OdometryNoise
-    from localizers.markov.beam import auto_sigma, auto_subcell
 
     def default_sigma(name: str) -> float:
         loc = MarkovLocalizer("beam")
