@@ -2,11 +2,11 @@
 
     python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~10 min)
     python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
-    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~80 min; resumes)
+    python benchmarks/eval_markov.py tracking             # 200 episodes per map (~2.5 h; resumes)
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
     python benchmarks/eval_markov.py replot               # redraw tracking.md and figures from the JSON
-    python benchmarks/eval_markov.py variants             # filter variants vs the default (~20-30 min)
+    python benchmarks/eval_markov.py variants             # filter variants vs the default (~25-35 min)
     python benchmarks/eval_markov.py oneshot --n 200      # quick look
 
 Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
