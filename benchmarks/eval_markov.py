@@ -155,8 +155,8 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
         src, spec, steps, kidnap = TRACKING[name]
         # (label, localizer, episodes): paper mode is slow to converge and not the point here
         configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
-        fine = 2 * auto_subcell(builtin_map(src).cell_size, LidarSpec().max_range)
         if spec is None:
+            fine = 2 * auto_subcell(builtin_map(src).cell_size, LidarSpec().max_range)
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
                         # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
                         ("beam K=48, 5 heading samples per state", lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
