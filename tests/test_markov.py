@@ -13,6 +13,7 @@ from beliefloc_gym import LidarSpec, OccupancyMap, builtin_map
 from beliefloc_gym.lidar import GridRaycaster
 from beliefloc_gym.lidar.grid_cast import cast_ray
 from localizers.markov import MarkovLocalizer
+from localizers.markov.beam import BeamModel
 from localizers.markov.motion import MotionModel, rotate_headings, translate_layers
 from localizers.markov.paper import PaperModel, compass_ranges, paper_sections
 
@@ -322,6 +323,20 @@ def test_beam_finds_an_exact_lattice_pose():
         # happen, and a twin without walls just beyond max range explains -1 slightly better.
         ok += full[k, rows[i], cols[i]] >= 0.9 * full.max()
     assert ok == 10
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.3])
+def test_parallel_kernel_equals_the_serial_one(slope):
+    """The threaded kernel sums the same look-ups in the same order per state, so it is
+    bit-identical; with several sigma bands the levels are int32."""
+    rng = np.random.default_rng(3)
+    spec = LidarSpec(bins=72, max_range=2.5)
+    models = [BeamModel(SMALL, spec, headings=4, subcell=2, beams=36, sigma=0.1, sigma_slope=slope,
+                        parallel=par) for par in (False, True)]
+    assert models[0].q0.dtype == models[1].q0.dtype == (np.int16 if slope == 0 else np.int32)
+    for _ in range(3):
+        scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
+        np.testing.assert_array_equal(models[0].loglik(scan), models[1].loglik(scan))
 
 
 def test_empty_scan_cache_is_exact():
