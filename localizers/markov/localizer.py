@@ -31,6 +31,11 @@ Design of the ``beam`` default (see :mod:`.beam`; chosen on validation seed 7):
 * **motion**: per heading layer, translation by the odometry rotated into that heading,
   Gaussian blur (odometry noise + the heading bin's lateral spread + the fractional-shift
   discretization), heading rotation with blur, then a 1e-3 uniform floor (kidnapping).
+
+The defaults are sized for the one-shot cost budget. A filter used for tracking alone gains
+from a finer lattice: ``subcell=12`` (twice ``auto``) on paper-10x10 is localized within 10
+scans in 77.5 % of the tracking study's episodes against 71.5 %, at about 6x the time per
+step (``benchmarks/results/markov/README.md``).
 """
 
 from __future__ import annotations
