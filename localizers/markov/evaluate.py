@@ -158,9 +158,7 @@ class TrackingResult:
 
     def curve(self, phase: str, kind: str = "converged") -> np.ndarray:
         """Fraction of episodes localized within 1, 2, ... scans of the phase."""
-        a, b = self.phases[phase]
-        s = self.steps[phase][kind]
-        return np.array([np.mean(s <= k) for k in range(1, b - a + 1)])
+        return self._share_within(phase, self.steps[phase][kind])
 
     def bound(self, phase: str, kind: str = "twins") -> np.ndarray | None:
         """Upper bound on :meth:`curve` for any localizer (``kind`` in :data:`BOUNDS`), or
@@ -188,13 +186,17 @@ class TrackingResult:
         out: dict[str, np.ndarray] = {}
         lone = self.lone_twins_from(phase)
         if lone is not None:
-            a, b = self.phases[phase]
-            out[LONE_TWINS] = np.array([np.mean(lone <= k) for k in range(1, b - a + 1)])
+            out[LONE_TWINS] = self._share_within(phase, lone)
         if self.first_return is not None and phase in self.first_return:
-            a, b = self.phases[phase]
-            f = np.asarray(self.first_return[phase], dtype=float)
-            out[RETURN_SEEN] = np.array([np.mean(f <= k) for k in range(1, b - a + 1)])
+            out[RETURN_SEEN] = self._share_within(phase, self.first_return[phase])
         return out
+
+    def _share_within(self, phase: str, steps: np.ndarray) -> np.ndarray:
+        """Share of episodes whose ``steps`` (E,) (scans, ``inf`` = never) are at most 1, 2,
+        ... up to the phase's length: the form of every curve and reference line."""
+        a, b = self.phases[phase]
+        s = np.asarray(steps, dtype=float)
+        return np.mean(s[:, None] <= np.arange(1, b - a + 1)[None, :], axis=0)
 
     def lone_twins_from(self, phase: str = "start") -> np.ndarray | None:
         """(E,) per episode, the first scan of the ``start`` phase from which its exact twins
