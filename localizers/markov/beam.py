@@ -252,19 +252,18 @@ class BeamModel:
     def sigma_at(self, zhat_level: np.ndarray | int) -> np.ndarray:
         """Range std (m) of the hit term for expected-range level(s) ``zhat_level``
         (``zhat / range_resolution``): :attr:`sigma` grown by ``sigma_slope`` at the centre
-        of the level's band."""
+        of the level's band (exactly :attr:`sigma` when ``sigma_slope == 0``)."""
         centre = (np.floor_divide(zhat_level, self.band_levels) + 0.5) * self.band_levels * self.res
-        return np.sqrt(self.sigma ** 2 + (self.sigma_slope * centre) ** 2)
+        return np.hypot(self.sigma, self.sigma_slope * centre)
 
     def _build_table(self) -> None:
         """The lookup tables of per-beam log-likelihoods (module docstring), in float64:
-        one per expected-range band (one in all when ``sigma_slope == 0``),
-        ``table_stride`` entries apart, so a stored level ``level(zhat) - band * stride`` selects its band's
-        table with the same single look-up."""
+        one per expected-range band (one in all when ``sigma_slope == 0``), ``table_stride``
+        entries apart, so a stored level ``level(zhat) - band * table_stride`` selects its
+        band's table with the same single look-up."""
         spec, res, eps = self.spec, self.res, self.p_rand
         R, r0, q = spec.max_range, spec.min_range, spec.dropout
-        sig_R = math.sqrt(self.sigma ** 2 + (self.sigma_slope * R) ** 2)
-        self.r_ext = R + 5.0 * sig_R                    # expected ranges beyond this: no return
+        self.r_ext = R + 5.0 * math.hypot(self.sigma, self.sigma_slope * R)  # beyond: no return
         Q = int(math.floor(R / res + 0.5))
         Qe = int(math.ceil(self.r_ext / res))
         M = Q + Qe + 1                                  # level of "nothing within r_ext"
@@ -273,7 +272,8 @@ class BeamModel:
         self.offset = M                                 # table index = offset + d, d in [-M, D]
         T = M + D + 1
         levels = np.arange(Qe + 1)
-        bands = levels // self.band_levels if self.sigma_slope > 0 else np.zeros_like(levels)
+        width = self.band_levels if self.sigma_slope > 0 else Qe + 1   # a constant sigma: one band
+        bands = levels // width
         n_bands = int(bands[-1]) + 1
         self.band_of_level = bands
         self.table_stride = T
@@ -281,8 +281,7 @@ class BeamModel:
         d = np.arange(-Qe, Q + 1)
         table = np.full((n_bands, T), np.nan)
         for b in range(n_bands):
-            # (sqrt(sigma^2) may differ from sigma in the last bit: keep the one-band table exact)
-            sig = float(self.sigma_at(b * self.band_levels)) if self.sigma_slope > 0 else self.sigma
+            sig = float(self.sigma_at(b * width))
             t = table[b]
             dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
             t[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
