@@ -18,6 +18,7 @@ chosen on seed 7, never on these.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 from pathlib import Path
@@ -29,7 +30,7 @@ import localizers
 from beliefloc_gym import LidarSpec, builtin_map
 from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
-from localizers.markov.beam import auto_sigma, auto_subcell
+from localizers.markov.beam import BeamModel, auto_sigma
 from beliefloc_gym.atomic import atomic_write_text
 from localizers.markov.evaluate import (BOUNDS, TRACKING_SEED0, TrackingResult, oneshot_study, plot_tracking,
                                         tracking_phases, tracking_study)
@@ -156,7 +157,7 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
         # (label, localizer, episodes): paper mode is slow to converge and not the point here
         configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
         if spec is None:
-            fine = 2 * auto_subcell(builtin_map(src).cell_size, LidarSpec().max_range)
+            fine = 2 * default_beam_model(src).lattice.n
             configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
                         # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
                         ("beam K=48, 5 heading samples per state", lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
@@ -310,6 +311,16 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
     _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
 
 
+@functools.lru_cache(maxsize=None)
+def default_beam_model(name: str) -> BeamModel:
+    """The default beam model on built-in map ``name`` with the default LiDAR: the variants
+    and the tracking rows derive their settings (lattice, sigma) from it."""
+    loc = MarkovLocalizer("beam")
+    loc.reset(builtin_map(name), LidarSpec())
+    assert isinstance(loc.model, BeamModel)
+    return loc.model
+
+
 def tracking_variants() -> dict[str, Any]:
     """Label -> function (map name -> MarkovLocalizer kwargs) of the filter variants that
     :func:`run_variants` compares with the default."""
@@ -318,22 +329,20 @@ def tracking_variants() -> dict[str, Any]:
     from beliefloc_gym import OdometryNoise
 
     def default_sigma(name: str) -> float:
-        loc = MarkovLocalizer("beam")
-        loc.reset(builtin_map(name), LidarSpec())
-        return loc.model.sigma
+        return default_beam_model(name).sigma
 
     def range_grown_sigma(name: str) -> dict[str, float]:
         # auto_sigma's heading term taken at each beam's expected range instead of at a
         # quarter of the max range: sigma(zhat)^2 = sigma(0)^2 + (zhat * step / sqrt(12))^2
-        spec, step = LidarSpec(), 2.0 * math.pi / 48
-        spacing = builtin_map(name).cell_size / auto_subcell(builtin_map(name).cell_size, spec.max_range)
-        return dict(sigma=auto_sigma(spacing, 0.0, spec.max_range, spec.noise_std),
+        model = default_beam_model(name)
+        step = 2.0 * math.pi / (model.K * model.J)
+        return dict(sigma=auto_sigma(model.lattice.spacing, 0.0, model.spec.max_range, model.spec.noise_std),
                     sigma_slope=step / math.sqrt(12.0))
 
     return {
         "beam K=48 (default)": lambda name: {},
         "K=72, twice the points per cell axis": lambda name: dict(
-            headings=72, subcell=2 * auto_subcell(builtin_map(name).cell_size, LidarSpec().max_range)),
+            headings=72, subcell=2 * default_beam_model(name).lattice.n),
         "the simulator's own odometry noise": lambda name: dict(motion=asdict(OdometryNoise())),
         "range sigma halved": lambda name: dict(sigma=0.5 * default_sigma(name)),
         "range sigma x1.5": lambda name: dict(sigma=1.5 * default_sigma(name)),
