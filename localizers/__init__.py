@@ -8,10 +8,10 @@
     localizers.register("mine", MyLocalizer); localizers.available()
 """
 
-from .base import Localizer, check_odometry, check_scan, check_scans, normalize_belief
+from .base import Localizer, NotResetError, check_odometry, check_scan, check_scans, normalize_belief
 from .registry import ENTRY_POINT_GROUP, available, make, register, resolve
 
 __all__ = [
-    "Localizer", "make", "register", "available", "resolve", "ENTRY_POINT_GROUP",
+    "Localizer", "NotResetError", "make", "register", "available", "resolve", "ENTRY_POINT_GROUP",
     "check_scan", "check_scans", "check_odometry", "normalize_belief",
 ]

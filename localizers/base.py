@@ -18,7 +18,13 @@ import numpy as np
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
-__all__ = ["Localizer", "check_scan", "check_scans", "check_odometry", "normalize_belief"]
+__all__ = ["Localizer", "NotResetError", "check_scan", "check_scans", "check_odometry", "normalize_belief"]
+
+
+class NotResetError(RuntimeError, ValueError):
+    """A localizer was used before :meth:`Localizer.reset` bound it to a map and sensor (or
+    after a reset that failed). A ``RuntimeError`` for the usual "wrong state" handling, and
+    a ``ValueError`` like every other bad call of the API."""
 
 
 def _check_scan_array(scan: Any, spec: LidarSpec, batch: bool) -> np.ndarray:
@@ -99,16 +105,22 @@ class Localizer(ABC):
         """Bind to ``occupancy_map`` and ``lidar_spec``; returns the ``(H, W)`` prior."""
         if not isinstance(occupancy_map, OccupancyMap):
             raise TypeError(f"reset needs an OccupancyMap, got {type(occupancy_map).__name__}")
-        self.map = occupancy_map
-        self.spec = LidarSpec.coerce(lidar_spec)
-        prior = self._reset(occupancy_map, self.spec)
-        self.belief = self._check_output(prior, "prior")
+        spec = LidarSpec.coerce(lidar_spec)
+        self.map, self.spec = occupancy_map, spec
+        try:
+            prior = self._reset(occupancy_map, spec)
+            self.belief = self._check_output(prior, "prior")
+        except BaseException:
+            # _reset may have rebuilt part of its state: a half-bound localizer must not
+            # answer scans of the new sensor with the old model.
+            self.map = self.spec = self.belief = None
+            raise
         return self.belief
 
     def update(self, scan: Any, odometry: Any = None) -> np.ndarray:
         """Incorporate one scan (``(bins,)``, -1 = no return) and optional odometry."""
-        if self.map is None or self.spec is None:
-            raise RuntimeError(f"{type(self).__name__}.update called before reset(occupancy_map, lidar_spec)")
+        self._require_reset("update")
+        assert self.spec is not None
         s = check_scan(scan, self.spec)
         o = check_odometry(odometry)
         self.belief = self._check_output(self._update(s, o), "belief")
@@ -116,10 +128,9 @@ class Localizer(ABC):
 
     def update_batch(self, scans: np.ndarray) -> np.ndarray:
         """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)``. Subclasses with a
-        batched model override this; the default loops over :meth:`update`."""
-        scans = np.asarray(scans, dtype=np.float64)
-        if scans.ndim != 2:
-            raise ValueError(f"scans must have shape (N, bins), got {scans.shape}")
+        batched model override this (after :meth:`_checked_batch`); the default loops over
+        :meth:`update`, so the tracking state afterwards is the last scan's one-shot posterior."""
+        scans = self._checked_batch(scans)
         return np.stack([self.update(s) for s in scans])
 
     @property
@@ -140,6 +151,17 @@ class Localizer(ABC):
         """Return the new ``(H, W)`` belief (unnormalized is fine)."""
 
     # ------------------------------------------------------------------ helpers
+    def _require_reset(self, what: str) -> None:
+        if self.map is None or self.spec is None:
+            raise NotResetError(f"{type(self).__name__}.{what} called before reset(occupancy_map, lidar_spec) "
+                                f"(or after a reset that failed)")
+
+    def _checked_batch(self, scans: Any) -> np.ndarray:
+        """``scans`` as a checked float64 ``(N, bins)`` array for :meth:`update_batch`."""
+        self._require_reset("update_batch")
+        assert self.spec is not None
+        return check_scans(scans, self.spec)
+
     def _check_output(self, belief: Any, what: str) -> np.ndarray:
         assert self.map is not None
         b = np.asarray(belief, dtype=np.float64)

@@ -25,6 +25,6 @@ class UniformLocalizer(Localizer):
         return self.map.free_mask.astype(np.float64)
 
     def update_batch(self, scans: np.ndarray) -> np.ndarray:
+        n = self._checked_batch(scans).shape[0]
         assert self.map is not None
-        n = np.asarray(scans).shape[0]
         return np.broadcast_to(self.belief, (n,) + self.map.shape).copy()

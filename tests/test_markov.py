@@ -264,6 +264,8 @@ BEAM_CASES = [
     dict(K=3, J=2, n=3, beams=24, sigma=0.4, eps=0.1, tau=0.3, clearance=0.2),
     dict(K=4, J=3, n=2, beams=36, sigma=0.1, eps=0.05, tau=0.5, clearance=0.0, slope=0.1, band=0.25),
     dict(K=8, J=1, n=1, beams=72, sigma=0.15, eps=0.02, tau=1.0, clearance=0.0, slope=0.04, band=0.1),
+    # 0.1 mm levels: the "nothing in reach" level (2 R / res = 50,000) does not fit int16
+    dict(K=4, J=1, n=1, beams=36, sigma=0.2, eps=0.05, tau=1.0, clearance=0.0, res=1e-4),
 ]
 
 
@@ -274,16 +276,19 @@ def test_beam_mode_matches_brute_force(case):
     loc = MarkovLocalizer("beam", headings=case["K"], heading_samples=case["J"], subcell=case["n"],
                           beams=case["beams"], sigma=case["sigma"], p_rand=case["eps"],
                           beam_weight=case["tau"], clearance=case["clearance"],
-                          sigma_slope=case.get("slope", 0.0), sigma_band=case.get("band", 0.25))
+                          sigma_slope=case.get("slope", 0.0), sigma_band=case.get("band", 0.25),
+                          range_resolution=case.get("res", 0.01))
     loc.reset(SMALL, spec)
     assert loc.model.shift_mode
+    if "res" in case:
+        assert loc.model.level_miss > np.iinfo(np.int16).max and loc.model.q0.dtype == np.int32
     for _ in range(2):
         scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
         scan[rng.integers(0, 72, 5)] = -1.0              # spurious dropouts
         scan[3] = 0.05                                   # a return below min_range
         marginal = loc.update(scan)
         ref = brute_beam(SMALL, spec, scan, K=case["K"], J=case["J"], n=case["n"], beams=case["beams"],
-                         sigma=case["sigma"], eps=case["eps"], tau=case["tau"], res=0.01,
+                         sigma=case["sigma"], eps=case["eps"], tau=case["tau"], res=case.get("res", 0.01),
                          clearance=case["clearance"], slope=case.get("slope", 0.0),
                          band=case.get("band", 0.25))
         free = SMALL.free_mask
@@ -354,7 +359,7 @@ def test_empty_scan_cache_is_exact():
 # ---------------------------------------------------------------------- errors
 def test_bad_inputs_give_clear_errors():
     loc = localizers.make("markov", mode="beam", headings=4, subcell=1)
-    with pytest.raises(RuntimeError, match="before reset"):
+    with pytest.raises(RuntimeError, match="before reset"):   # also a ValueError: see below
         loc.update(np.zeros(72))
     loc.reset(SMALL, SPEC)
     with pytest.raises(ValueError, match=r"shape \(72,\)"):
@@ -375,6 +380,54 @@ def test_bad_inputs_give_clear_errors():
         paper.update(np.zeros(720))
 
 
+def test_use_before_reset_is_a_value_error_too():
+    loc = localizers.make("markov", headings=4, subcell=1)
+    for call in (lambda: loc.update(np.zeros(72)), lambda: loc.update_batch(np.zeros((2, 72)))):
+        with pytest.raises(ValueError, match="before reset"):
+            call()
+        with pytest.raises(localizers.NotResetError):
+            call()
+
+
+def test_a_failed_reset_leaves_no_half_bound_localizer():
+    loc = localizers.make("markov", headings=8, subcell=1, beams=60)
+    loc.reset(builtin_map("paper-10x10"), LidarSpec())
+    with pytest.raises(ValueError, match="divisor of the bin count"):
+        loc.reset(SMALL, SPEC)                       # 60 beams do not divide 72 bins
+    with pytest.raises(ValueError, match="before reset.*failed"):
+        loc.update(np.full(72, -1.0))
+    loc.reset(builtin_map("paper-10x10"), LidarSpec())
+    assert loc.update(np.full(720, -1.0)).shape == (12, 12)
+
+
+@pytest.mark.parametrize("name", ["uniform", "markov"])
+def test_update_batch_checks_its_scans(name):
+    loc = localizers.make(name, **({"headings": 4, "subcell": 1} if name == "markov" else {}))
+    loc.reset(SMALL, SPEC)
+    with pytest.raises(ValueError, match=r"shape \(N, 72\)"):
+        loc.update_batch(np.full(72, -1.0))          # one scan is not 72 scans
+    with pytest.raises(ValueError, match="NaN or inf"):
+        loc.update_batch(np.full((3, 72), np.nan))
+    assert loc.update_batch(np.full((3, 72), -1.0)).shape == (3,) + SMALL.shape
+
+
+def test_auto_beams_never_starves_a_bin_count_without_divisors():
+    from localizers.markov.beam import auto_beams
+
+    assert auto_beams(720) == 60 and auto_beams(1000) == 50 and auto_beams(36) == 36
+    assert auto_beams(541) == 541 and auto_beams(359) == 359      # primes: every bin
+    assert auto_beams(128) == 32
+    loc = localizers.make("markov", headings=8, subcell=1)
+    loc.reset(SMALL, LidarSpec(bins=541, max_range=2.5))
+    assert loc.model.n_beams == 541
+
+
+def test_memory_guard_names_the_right_remedy():
+    big = OccupancyMap(np.zeros((600, 600), np.uint8), cell_size=0.05)
+    with pytest.raises(ValueError, match="smaller subcell"):
+        BeamModel(big, LidarSpec(), headings=48, subcell=1)
+
+
 def test_bad_options_give_clear_errors():
     with pytest.raises(ValueError, match="mode must be"):
         localizers.make("markov", mode="particles")
@@ -393,6 +446,12 @@ def test_bad_options_give_clear_errors():
             localizers.make("markov", **{key: bad}).reset(SMALL, SPEC)
     with pytest.raises(TypeError, match="beam-mode option"):
         localizers.make("markov", mode="paper", sigma_slope=0.1)
+    with pytest.raises(TypeError, match="floor must be a number"):
+        localizers.make("markov", floor="0.1")
+    for bad, err in (({"trans_per_m": float("nan")}, ValueError), ({"rot_per_rad": float("inf")}, ValueError),
+                     ({"trans_per_m": -5.0}, ValueError), ({"rot_per_m": "0.1"}, TypeError)):
+        with pytest.raises(err, match=f"MotionModel.{next(iter(bad))} must be"):
+            localizers.make("markov", motion=bad)
 
 
 def test_registry_errors():
@@ -501,6 +560,24 @@ def test_motion_kernels_match_the_reference_loops(seed):
     for shift_k, var in ((float(rng.normal(0.0, 4.0)), 0.0), (-2.5, 0.3), (1.25, 4.0)):
         np.testing.assert_allclose(rotate_headings(bel, shift_k, var), _rotate_reference(bel, shift_k, var),
                                    rtol=1e-12, atol=1e-15)
+
+
+def test_huge_odometry_is_cheap_and_leaves_only_the_prior():
+    loc = localizers.make("markov", headings=8, subcell=2)
+    m = builtin_map("paper-10x10")
+    loc.reset(m, LidarSpec())
+    scan = _scan(m, LidarSpec(), _free_pose(m, np.random.default_rng(1)))
+    one_shot = loc.update(scan)
+    for odo in ((3000.0, 0.0, 0.0), (1e300, -1e300, 0.5)):   # every hypothesis leaves the map
+        loc.update(scan)
+        np.testing.assert_allclose(loc.update(scan, odo), one_shot, rtol=1e-12, atol=1e-15)
+    turn = MotionModel().rotation(np.array([0.0, 0.0, 1e25]), 8)
+    assert turn is not None and abs(turn[0]) <= 4 and math.isfinite(turn[1])
+    assert loc.update(scan, (0.0, 0.0, 1e25)).shape == m.shape
+    # a whole turn more changes the shift not at all
+    a = MotionModel().rotation(np.array([0.1, 0.0, 0.4]), 8)[0]
+    b = MotionModel().rotation(np.array([0.1, 0.0, 0.4 + 4 * math.pi]), 8)[0]
+    assert a == pytest.approx(b, abs=1e-12)
 
 
 # ---------------------------------------------------------------------- tracking

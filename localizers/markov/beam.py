@@ -150,8 +150,15 @@ def auto_beams(bins: int, target: int = 60) -> int:
     """The largest divisor of ``bins`` that is at most ``target`` (every 12th of 720 bins):
     neighbouring 0.5° beams carry nearly the same information, so the budget is better
     spent on a finer lattice (on validation seed 7, 60, 72 and 90 beams gave the same
-    one-shot accuracy within noise on both paper maps; 60 is the cheapest)."""
-    return max(d for d in _divisors(bins) if d <= target)
+    one-shot accuracy within noise on both paper maps; 60 is the cheapest). The beams are
+    every ``bins / beams``-th bin, so a count with no divisor in ``[target / 2, target]``
+    (a prime such as 541) takes the smallest divisor above ``target``: fewer beams would
+    leave too little of the scan (541 bins: all 541, not 1)."""
+    divs = _divisors(bins)
+    below = max(d for d in divs if d <= target)
+    if 2 * below >= min(target, bins):
+        return below
+    return min(d for d in divs if d >= target)
 
 
 class BeamModel:
@@ -314,6 +321,11 @@ class BeamModel:
         self.offset_of = self.shift_of // self.stride
         S = thetas.size
         if P * S * bins > 200_000_000:
+            if self.shift_mode:
+                raise ValueError(
+                    f"{P} lattice points x {bins} beams of expected scans is too much memory; "
+                    f"choose a smaller subcell, a coarser map (load_map(..., cell_size=...)) or "
+                    f"fewer scan bins")
             raise ValueError(
                 f"{self.K} headings x {self.J} heading samples do not fall on whole scan bins "
                 f"({bins} bins), so every heading needs its own expected scan: {P} points x {S} "
@@ -331,7 +343,8 @@ class BeamModel:
             # Several bands: the stored value also selects the band's table.
             hit = levels < self.level_miss
             levels[hit] -= self.band_of_level[levels[hit]] * self.table_stride
-        small = levels.min() >= np.iinfo(np.int16).min
+        i16 = np.iinfo(np.int16)
+        small = levels.min() >= i16.min and levels.max() <= i16.max   # e.g. 1 cm levels beyond ~160 m
         levels = levels.astype(np.int16 if small else np.int32)
         twice = np.concatenate([levels, levels], axis=-1)                 # (P, S, 2*bins)
         # phase f, element i  <-  bin f + i*stride of the doubled scan

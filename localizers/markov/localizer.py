@@ -67,8 +67,8 @@ class MarkovLocalizer(Localizer):
 
     Common parameters: ``headings`` K (paper: 8 only), ``sigma`` (m; paper default 30,
     beam default :func:`.beam.auto_sigma`), ``motion`` (a :class:`.motion.MotionModel` or a
-    dict of its fields), ``floor`` (weight of the uniform mixed in after each motion update,
-    so a kidnapped robot is found again). Beam-mode parameters are those of
+    dict of its fields), ``floor`` (weight of the prior mixed into the prediction of every
+    update with odometry, zero motion included, so a kidnapped robot is found again). Beam-mode parameters are those of
     :class:`.beam.BeamModel`; paper-mode ones those of :class:`.paper.PaperModel`.
     """
 
@@ -92,6 +92,8 @@ class MarkovLocalizer(Localizer):
             raise ValueError(f"paper mode has exactly 8 headings (N, NE, ..., NW), got headings={headings!r}")
         if isinstance(headings, bool) or not isinstance(headings, (int, np.integer)) or headings < 1:
             raise ValueError(f"headings must be a positive integer, got {headings!r}")
+        if isinstance(floor, bool) or not isinstance(floor, (int, float, np.integer, np.floating)):
+            raise TypeError(f"floor must be a number in [0, 1), got {type(floor).__name__} {floor!r}")
         if not 0.0 <= floor < 1.0:
             raise ValueError(f"floor must be in [0, 1), got {floor!r}")
         if motion is None:

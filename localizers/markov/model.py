@@ -87,8 +87,9 @@ class Lattice:
             clear_points(np.ascontiguousarray(occupancy_map.grid), x0, y0, s, xs.ravel().copy(),
                           ys.ravel().copy(), float(clearance), ok)
             valid &= ok.reshape(self.shape)
-            # A free cell whose every sample is too close to a wall keeps its centre point:
-            # the model must never rule out a free cell on geometry alone.
+            # A free cell whose every sample is too close to a wall keeps its middle sample
+            # (the centre for odd n, the one up and right of it for even n): the model must
+            # never rule out a free cell on geometry alone.
             has = valid.reshape(h, self.n, w, self.n).any(axis=(1, 3))
             lonely = occupancy_map.free_mask & ~has
             if lonely.any():

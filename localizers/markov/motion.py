@@ -21,7 +21,7 @@ headings ``theta_k = 2 pi k / K``. Odometry ``(dx, dy, dtheta)`` is the motion i
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numba as nb
 import numpy as np
@@ -157,6 +157,14 @@ class MotionModel:
     floor_trans: float = 0.0
     floor_rot: float = 0.0
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"MotionModel.{f.name} must be a number, got {type(v).__name__} {v!r}")
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"MotionModel.{f.name} must be a finite std >= 0, got {v!r}")
+
     def translation(self, odometry: np.ndarray, K: int, spacing: float) -> tuple[np.ndarray, np.ndarray] | None:
         """Per heading layer ``theta_k``, the shift ``(K, 2)`` (rows, cols; lattice units of
         ``spacing`` m) and blur covariance ``(K, 2, 2)`` of :func:`translate_layers` for
@@ -186,12 +194,19 @@ class MotionModel:
             return None
         s_rot = self.rot_per_rad * abs(dth) + self.rot_per_m * dist + self.floor_rot
         step = 2.0 * math.pi / K
-        return dth / step, (s_rot / step) ** 2
+        # Whole turns change nothing but the noise (math.remainder keeps dth in [-pi, pi]
+        # bit-identical and keeps the layer shift an exact small integer for any dth).
+        return math.remainder(dth, 2.0 * math.pi) / step, (s_rot / step) ** 2
 
     def apply(self, bel: np.ndarray, valid: np.ndarray, spacing: float, odometry: np.ndarray) -> np.ndarray:
         """The motion update of ``bel`` ``(K, Hn, Wn)`` (lattice ``spacing`` m) by
         ``odometry`` (dx, dy, dtheta); returns the unnormalized moved belief."""
         K = bel.shape[0]
+        if math.hypot(float(odometry[0]), float(odometry[1])) > math.hypot(*valid.shape) * spacing:
+            # Farther than across the map is no motion within it: every hypothesis is
+            # refuted (the caller restarts from the prior). The blur kernels, which grow with
+            # the distance, are not built.
+            return np.zeros_like(bel)
         move = self.translation(odometry, K, spacing)
         if move is not None:
             bel = translate_layers(bel, valid, *move)

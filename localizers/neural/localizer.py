@@ -289,9 +289,7 @@ class NeuralLocalizer(Localizer):
 
     def update_batch(self, scans: np.ndarray) -> np.ndarray:
         """One-shot beliefs for ``(N, bins)`` scans -> ``(N, H, W)`` float64 (batched)."""
-        if self.map is None or self.spec is None:
-            raise RuntimeError("NeuralLocalizer.update_batch called before reset(occupancy_map, lidar_spec)")
-        arr = check_scans(scans, self.spec)
+        arr = self._checked_batch(scans)
         with torch_threads(self.batch_threads):
             b = self.belief_batch(arr)
         self.belief = b[-1] if len(b) else self.belief
