@@ -143,6 +143,15 @@ def _feasible_cells(grid, x0, y0, s, radius, n):
     return out
 
 
+def _check_command(**values: float) -> None:
+    """A motion command must be finite numbers: NaN would put NaN into the robot's pose."""
+    for name, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{name} must be a number, got {type(v).__name__} {v!r}")
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+
+
 class World:
     """A pymunk space holding the map's walls and one circular robot.
 
@@ -155,6 +164,8 @@ class World:
 
     def __init__(self, occupancy_map: OccupancyMap, robot_radius: float,
                  odometry_noise: OdometryNoise | None = None) -> None:
+        if isinstance(robot_radius, bool) or not isinstance(robot_radius, (int, float, np.integer, np.floating)):
+            raise TypeError(f"robot_radius must be a number of metres, got {type(robot_radius).__name__}")
         if not math.isfinite(robot_radius) or robot_radius <= 0:
             raise ValueError(f"robot_radius must be a positive number of metres, got {robot_radius}")
         self.map = occupancy_map
@@ -177,6 +188,9 @@ class World:
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
         self.space.collision_slop = 1e-3 * self.robot_radius
+        # Chipmunk leaves contacts overlapping by up to its slop (a settled robot by up to
+        # twice that): the disc of this radius is what must be clear of walls.
+        self.contact_radius = self.robot_radius - 2.0 * self.space.collision_slop
         self._add_walls()
         self.body = pymunk.Body(1.0, math.inf)
         self.robot_shape = pymunk.Circle(self.body, self.robot_radius)
@@ -207,6 +221,13 @@ class World:
         return bool(_collides(self._grid, self._x0, self._y0, self._s, float(x), float(y),
                               self.robot_radius))
 
+    def placeable(self, x: float, y: float) -> bool:
+        """True when the robot may be placed at (x, y): it overlaps no wall by more than
+        the physics' contact tolerance (``robot_radius - contact_radius``, 0.2 % of the
+        radius), so every pose a drive ends in can be set again."""
+        return not _collides(self._grid, self._x0, self._y0, self._s, float(x), float(y),
+                             self.contact_radius)
+
     # ------------------------------------------------------------------ pose
     @property
     def pose(self) -> Pose:
@@ -214,11 +235,12 @@ class World:
         return (float(p.x), float(p.y), wrap_angle(float(self.body.angle)))
 
     def set_pose(self, pose: Pose) -> None:
-        """Place the robot (teleport); raises ValueError if the pose is not collision-free."""
+        """Place the robot (teleport); raises ValueError if the pose is not
+        :meth:`placeable`."""
         x, y, th = (float(v) for v in pose)
         if not all(math.isfinite(v) for v in (x, y, th)):
             raise ValueError(f"pose must be finite (x, y, theta), got {pose!r}")
-        if self.collides(x, y):
+        if not self.placeable(x, y):
             raise ValueError(
                 f"pose ({x:.3f}, {y:.3f}) is not collision-free for a robot of radius "
                 f"{self.robot_radius} m in map {self.map.name!r}"
@@ -255,6 +277,9 @@ class World:
         """Drive with forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s) for
         ``duration`` seconds, colliding with walls. Returns the new pose and the noisy
         odometry ``(dx, dy, dtheta)`` in the previous robot frame."""
+        _check_command(v=v, omega=omega, duration=duration)
+        if duration < 0:
+            raise ValueError(f"duration must be >= 0 seconds, got {duration!r}")
         start = self.pose
         self._integrate(v, omega, duration, substeps)
         end = self.pose
@@ -288,10 +313,9 @@ class World:
             # removes only gradually: let it settle to the contact slop (same dt: Chipmunk
             # scales its cached impulses by dt / previous dt, a larger dt would fling the
             # robot through the wall).
-            inner = self.robot_radius - 2.0 * self.space.collision_slop
             for _ in range(substeps):
                 x, y = body.position
-                if not _collides(self._grid, self._x0, self._y0, self._s, x, y, inner):
+                if self.placeable(x, y):
                     break
                 self.space.step(dt)
         finally:
@@ -303,6 +327,7 @@ class World:
              substeps: int = 10) -> np.ndarray:
         """Turn in place by ``turn`` (rad), then drive ``distance`` (m) forward through the
         physics (stopping at or sliding along walls). Returns the noisy odometry."""
+        _check_command(turn=turn, distance=distance)
         start = self.pose
         self.body.angle = wrap_angle(start[2] + turn)  # a disc turning in place cannot collide
         self._integrate(distance, 0.0, 1.0, substeps)

@@ -232,6 +232,26 @@ class TestResetAndKidnap:
             base.kidnap((5.0, 5.0, 0.0))
         env.close()
 
+    def test_every_pose_a_walk_produces_can_be_restored(self):
+        """After a wall contact the physics leaves the robot overlapping the wall by up to
+        its contact slop; reset(pose=...) and kidnap(pose) accept such poses."""
+        env = gym.make("GridLidarLoc-v0", motion="random_walk")
+        obs, info = env.reset(seed=0)
+        base = env.unwrapped
+        u = _uniform(obs["map"].shape)
+        touching = 0
+        for _ in range(300):
+            obs, *_, info = env.step(u)
+            x, y, th = info["pose"]
+            assert base.world.placeable(x, y)
+            if base.world.collides(x, y):
+                touching += 1
+                base.kidnap((x, y, th))
+        assert touching > 0                                  # the case was exercised
+        obs, info = env.reset(options={"pose": (x, y, th)})
+        assert info["pose"] == pytest.approx((x, y, th), abs=1e-12)
+        env.close()
+
     def test_teleport_mode_has_zero_odometry(self):
         env = gym.make(PASSIVE, motion="teleport")
         env.reset(seed=2)

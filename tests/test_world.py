@@ -131,6 +131,19 @@ def test_world_argument_errors():
         w.set_pose((5.0, 5.0, 0.0))  # cell (0, 0) is a border wall
     with pytest.raises(ValueError, match="finite"):
         w.set_pose((math.nan, 15.0, 0.0))
+    with pytest.raises(TypeError, match="robot_radius must be a number"):
+        World(m, robot_radius=True)
+    rng = np.random.default_rng(0)
+    w.kidnap(rng)
+    before = w.pose
+    for call, match in ((lambda: w.move(math.nan, 1.0, rng), "turn must be finite"),
+                        (lambda: w.move(0.0, math.inf, rng), "distance must be finite"),
+                        (lambda: w.drive(1.0, math.nan, 1.0, rng), "omega must be finite"),
+                        (lambda: w.drive(1.0, 0.0, -1.0, rng), "duration must be >= 0"),
+                        (lambda: w.move("1", 1.0, rng), "turn must be a number")):
+        with pytest.raises((ValueError, TypeError), match=match):
+            call()
+    assert w.pose == before                          # a refused command moves nothing
 
 
 def test_wrap_angle():

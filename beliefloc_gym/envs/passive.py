@@ -279,7 +279,7 @@ class GridLidarLocEnv(gym.Env):
             raise ValueError(f"pose must be (x, y, theta), got {pose!r}") from None
         if not all(math.isfinite(v) for v in (x, y, th)):
             raise ValueError(f"pose must be finite, got {pose!r}")
-        if self.world.collides(x, y):
+        if not self.world.placeable(x, y):
             raise ValueError(f"pose {pose!r} is inside or touching a wall of {self.occupancy_map.name!r} "
                              f"(robot radius {self.world.robot_radius} m)")
         return (x, y, wrap_angle(th))
