@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from beliefloc_gym import LidarSpec, OccupancyMap, World, generate_map, scan_from_points
+from beliefloc_gym import LidarSpec, OccupancyMap, World, builtin_map, generate_map, scan_from_points
 from beliefloc_gym.lidar import GridRaycaster, LidarSensor, PymunkRaycaster
 
 TOL = 1e-6  # metres
@@ -243,6 +243,85 @@ def test_backends_agree_on_random_grids(seed, shape, density, cell, origin):
     m = OccupancyMap(grid, cell_size=cell, origin=origin)
     _assert_backends_agree(m, rng, n_poses=2, max_range=float(rng.uniform(0.5, 20.0)) * cell,
                            expect_hits=False)
+
+
+# ---------------------------------------------------------------------- rays that touch walls
+def _closed_squares_range(grid, s, px, py, dx, dy, max_range):
+    """Reference for the grid caster: the first touch of the ray with any occupied cell
+    as a *closed* square (slab method) or with the grid's boundary, one cell at a time."""
+    h, w = grid.shape
+
+    def entry(x0, x1, y0, y1):
+        lo, hi = -math.inf, math.inf
+        for p, d, a, b in ((px, dx, x0, x1), (py, dy, y0, y1)):
+            if d == 0.0:
+                if not a <= p <= b:
+                    return math.inf
+            else:
+                t0, t1 = sorted(((a - p) / d, (b - p) / d))
+                lo, hi = max(lo, t0), min(hi, t1)
+        return max(lo, 0.0) if lo <= hi and hi >= 0.0 else math.inf
+
+    best = math.inf
+    for r in range(h):
+        for c in range(w):
+            if grid[r, c]:
+                best = min(best, entry(c * s, (c + 1) * s, r * s, (r + 1) * s))
+    exits = [((w * s if d > 0 else 0.0) - p) / d for p, d, size in ((px, dx, w), (py, dy, h)) if d != 0.0]
+    best = min(best, min(exits))
+    return best if best <= max_range else math.inf
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_grid_caster_treats_walls_as_closed_squares(seed):
+    """Starts on grid lines, corners and cell centres, rays along the axes (exactly) and in
+    generic directions: the caster's hit is the first touch of a closed occupied square."""
+    rng = np.random.default_rng(seed)
+    grid = (rng.random((6, 6)) < 0.3).astype(np.uint8)
+    m = OccupancyMap(grid, cell_size=1.0)
+    g = GridRaycaster(m)
+    phis = rng.uniform(-math.pi, math.pi, 6)
+    ca = np.concatenate([[1.0, 0.0, -1.0, 0.0], np.cos(phis)])
+    sa = np.concatenate([[0.0, 1.0, 0.0, -1.0], np.sin(phis)])
+    for _ in range(20):
+        px, py = (rng.integers(1, 12, 2) / 2.0).tolist()
+        got = g.cast_fan(px, py, 0.0, ca, sa, 4.0)
+        want = [_closed_squares_range(grid, 1.0, px, py, c, s_, 4.0) for c, s_ in zip(ca, sa)]
+        np.testing.assert_allclose(got, want, atol=1e-9, rtol=0, err_msg=f"start ({px}, {py})")
+
+
+def test_ray_exactly_through_a_corner_touches_both_side_cells():
+    d = math.sqrt(0.5)                                # (d, d): tx == ty to the last bit
+    for occupied in ((0, 1), (1, 0), (1, 1)):
+        grid = np.zeros((3, 3), np.uint8)
+        grid[occupied] = 1
+        got = GridRaycaster(OccupancyMap(grid, 1.0)).cast_fan(0.5, 0.5, 0.0, np.array([d]), np.array([d]), 5.0)
+        assert got[0] == pytest.approx(0.5 / d, abs=1e-12), occupied
+
+
+def test_backends_agree_on_a_face_at_exactly_max_range_and_along_faces():
+    m = builtin_map("paper-10x10")                   # 10 m cells, 10 m range
+    cs, _ = casters(m)
+    a = np.array([-math.pi / 2])
+    assert cs["grid"].cast(15.0, 20.0, a, 10.0)[0] == cs["pymunk"].cast(15.0, 20.0, a, 10.0)[0] == 10.0
+    g = np.zeros((5, 5), np.uint8)
+    g[2, 2] = 1
+    cs, _ = casters(OccupancyMap(g, 1.0))
+    one = (np.array([1.0]), np.array([0.0]))        # exactly along +x
+    for start, want in (((0.5, 3.0), 1.5), ((0.5, 2.0), 1.5), ((3.0, 2.5), 0.0), ((2.5, 3.0), 0.0)):
+        for name in ("grid", "pymunk"):
+            assert cs[name].cast_fan(*start, 0.0, *one, 10.0)[0] == pytest.approx(want, abs=TOL), (name, start)
+
+
+def test_pymunk_caster_with_unlimited_range():
+    m = builtin_map("paper-10x10")
+    cs, _ = casters(m)
+    angles = np.array([0.0, 0.3, math.pi / 2, 2.0])
+    want = cs["grid"].cast(15.0, 15.0, angles, math.inf)
+    assert np.isfinite(want).all()
+    np.testing.assert_allclose(cs["pymunk"].cast(15.0, 15.0, angles, math.inf), want, atol=TOL, rtol=0)
+    with pytest.raises(ValueError, match="max_range"):
+        cs["pymunk"].cast(15.0, 15.0, angles, math.nan)
 
 
 # ---------------------------------------------------------------------- scan_from_points

@@ -3,7 +3,9 @@
 A ray walks the grid cell by cell, always crossing the nearer of the next vertical or
 horizontal cell boundary (Amanatides & Woo, 1987), so it never skips a cell and the hit
 distance is the exact distance to the face of the first occupied cell. Cells outside the
-grid count as occupied, so every ray that starts inside the map hits something.
+grid count as occupied, so every ray that starts inside the map hits something. Occupied
+cells are closed squares, as pymunk's shapes are: a ray that only touches one (along a face,
+exactly through a corner, from a start point on its boundary) hits it.
 """
 
 from __future__ import annotations
@@ -19,17 +21,61 @@ __all__ = ["GridRaycaster", "cast_ray", "cast_rays", "cast_fan", "cast_poses", "
 
 
 @nb.njit(cache=True, nogil=True)
+def _blocked(grid, r, c):
+    h, w = grid.shape
+    return r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0
+
+
+@nb.njit(cache=True, nogil=True)
+def _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row):
+    """:func:`cast_ray` for a ray that runs exactly along a grid line (``on_row``: the
+    horizontal line at the bottom of row ``r``, else the vertical one left of column
+    ``c``): cells on both sides touch it."""
+    if on_row:
+        step = 1 if dx > 0.0 else -1
+        t = (x0 + (c + 1) * s - px) / dx if dx > 0.0 else (x0 + c * s - px) / dx
+        d = s / abs(dx)
+    else:
+        step = 1 if dy > 0.0 else -1
+        t = (y0 + (r + 1) * s - py) / dy if dy > 0.0 else (y0 + r * s - py) / dy
+        d = s / abs(dy)
+    while True:
+        if t > max_range:
+            return math.inf
+        if on_row:
+            c += step
+            if _blocked(grid, r, c) or _blocked(grid, r - 1, c):
+                return t
+        else:
+            r += step
+            if _blocked(grid, r, c) or _blocked(grid, r, c - 1):
+                return t
+        t += d
+
+
+@nb.njit(cache=True, nogil=True)
 def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
     """Distance (m) from (px, py) along unit direction (dx, dy) to the first occupied cell.
 
-    Returns 0 when the start cell is occupied or outside the grid, ``inf`` when nothing is
-    hit within ``max_range``.
+    Returns 0 when the start point is in or on an occupied cell or outside the grid,
+    ``inf`` when nothing is hit within ``max_range`` (a face at exactly ``max_range`` is a
+    hit). Walls are closed sets, as pymunk's shapes are: a ray that touches a wall (starts
+    on its face, runs along a face, passes exactly through a corner) hits it there.
     """
     h, w = grid.shape
     c = int(math.floor((px - x0) / s))
     r = int(math.floor((py - y0) / s))
     if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
         return 0.0
+    # On a grid line the point also touches the cells on the line's lower / left side.
+    on_col = px == x0 + c * s
+    on_row = py == y0 + r * s
+    if on_col or on_row:
+        if ((on_col and _blocked(grid, r, c - 1)) or (on_row and _blocked(grid, r - 1, c))
+                or (on_col and on_row and _blocked(grid, r - 1, c - 1))):
+            return 0.0
+        if (on_row and dy == 0.0) or (on_col and dx == 0.0):
+            return _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row and dy == 0.0)
     # t* = distance to the next vertical / horizontal boundary; d* = distance between them.
     if dx > 0.0:
         sc, tx, ddx = 1, (x0 + (c + 1) * s - px) / dx, s / dx
@@ -46,6 +92,12 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
     while True:
         if tx <= ty:
             t = tx
+            if tx == ty:
+                # Exactly through a corner: the ray touches both side cells there.
+                if t <= max_range and (_blocked(grid, r, c + sc) or _blocked(grid, r + sr, c)):
+                    return t
+                r += sr
+                ty += ddy
             c += sc
             tx += ddx
         else:
