@@ -266,6 +266,30 @@ class TestFileLoaders:
         assert m.cell_of(2.75, 3.25) == (2, 3) and not m.is_free_point(2.75, 3.25)
         assert m.cell_of(2.75, 2.75) == (1, 3) and m.is_free_point(2.75, 2.75)
 
+    def test_ascii_space_rows_are_free_rows(self):
+        # a space means free, so a row of spaces is a row of free cells, not a blank line
+        grid = parse_ascii("#####\n#   #\n     \n#   #\n#####")
+        assert grid.shape == (5, 5)
+        np.testing.assert_array_equal(grid[2], [0, 0, 0, 0, 0])
+        np.testing.assert_array_equal(grid[1], [1, 0, 0, 0, 1])
+
+    def test_ascii_only_empty_outer_lines_are_ignored(self):
+        grid = parse_ascii("\n\n#.#\r\n...\r\n\n")
+        np.testing.assert_array_equal(grid, [[0, 0, 0], [1, 0, 1]])  # bottom row first
+
+    @pytest.mark.parametrize("text, line", [("#####\n#..\n#####", 2),
+                                            ("###\n\n###", 2),
+                                            ("\n#.#\n#.#.\n", 3)])
+    def test_ascii_ragged_rows_raise(self, text, line):
+        # padding a short row (with free or occupied cells) would guess; free cells once
+        # opened gaps in walls
+        with pytest.raises(ValueError, match=f"same width.*line {line} has"):
+            parse_ascii(text)
+
+    def test_ascii_not_text(self):
+        with pytest.raises(TypeError, match="str"):
+            parse_ascii(b"#.#")
+
     def test_ascii_bad_characters_and_empty(self, tmp_path):
         (tmp_path / "bad.txt").write_text("#.x\n...\n")
         with pytest.raises(ValueError, match="ASCII"):
@@ -365,15 +389,25 @@ class TestGenerators:
         assert g[0].all() and g[-1].all() and g[:, 0].all() and g[:, -1].all()
         assert m.cell_size == 0.5
 
-    @pytest.mark.parametrize("seed", range(20))
-    def test_rooms_are_connected(self, seed):
-        # Every dividing wall gets a door two cells wide; a later wall inside a sub-room is
-        # one cell thick and at least min_room cells from the parent wall's ends, so it can
-        # block at most one column of a door on each side, and the two door cells are
-        # adjacent to each other: the free space stays one component.
-        m = random_rooms((24, 30), seed=seed)
-        assert _free_components(m.grid) == 1
-        assert m.grid[1:-1, 1:-1].sum() > 0  # it did divide the area
+    @pytest.mark.parametrize("door", [1, 2, 3])
+    @pytest.mark.parametrize("shape, min_room", [((24, 30), 4), ((24, 24), 3), ((17, 40), 3)])
+    def test_rooms_are_connected(self, door, shape, min_room):
+        # A later wall that ends in front of a door blocks one of its cells from that side.
+        # Doors of two or more cells keep a way through; a one-cell door is sealed unless
+        # the generator avoids such wall positions (it once sealed ~half the door=1 maps).
+        for seed in range(60):
+            m = random_rooms(shape, min_room=min_room, door=door, seed=seed)
+            assert _free_components(m.grid) == 1, f"door={door} seed={seed} has sealed rooms"
+            assert m.grid[1:-1, 1:-1].sum() > 0  # it did divide the area
+
+    @pytest.mark.parametrize("seed", range(10))
+    def test_rooms_doors_never_cut_the_walls_beside_them(self, seed):
+        # door == min_room is the widest allowed: a door fills a shortest wall but must not
+        # reach into the perpendicular walls at its ends, the border included
+        m = random_rooms((20, 20), min_room=2, door=2, seed=seed)
+        g = m.grid
+        assert g[0].all() and g[-1].all() and g[:, 0].all() and g[:, -1].all()
+        assert _free_components(g) == 1
 
     @pytest.mark.parametrize("seed", range(10))
     def test_clutter_density(self, seed):
@@ -419,3 +453,40 @@ class TestGenerators:
             random_clutter((10, 10), density=0.95, seed=0)
         with pytest.raises(ValueError, match="corridor"):
             kruskal_maze((3, 3), corridor=0, seed=0)
+
+    @pytest.mark.parametrize("make, kwargs, error, match", [
+        (kruskal_maze, dict(loops=-1), ValueError, r"loops must be in \[0\.0, 1\.0\]"),
+        (kruskal_maze, dict(loops=5), ValueError, "loops"),
+        (kruskal_maze, dict(loops="0.5"), TypeError, "loops"),
+        (kruskal_maze, dict(loops=math.nan), ValueError, "loops"),
+        (kruskal_maze, dict(corridor=1.5), TypeError, "corridor"),
+        (kruskal_maze, dict(cells=(3,)), TypeError, "cells"),
+        (kruskal_maze, dict(cells=(0, 3)), ValueError, "cells"),
+        (kruskal_maze, dict(cells=(3.5, 3)), TypeError, "cells"),
+        (random_clutter, dict(max_box=0), ValueError, "max_box must be >= 1"),
+        (random_clutter, dict(max_box=2.5), TypeError, "max_box"),
+        (random_clutter, dict(density=-0.1), ValueError, "density"),
+        (random_clutter, dict(density="0.2"), TypeError, "density"),
+        (random_clutter, dict(shape=(3, 10)), ValueError, "shape"),
+        (random_clutter, dict(shape=(10.5, 10)), TypeError, "shape"),
+        (random_clutter, dict(shape=None), TypeError, "shape"),
+        (random_rooms, dict(door=0), ValueError, "door"),
+        (random_rooms, dict(door=5), ValueError, r"door must be <= min_room \(4\)"),
+        (random_rooms, dict(door=True), TypeError, "door"),
+        (random_rooms, dict(min_room=0), ValueError, "min_room"),
+        (random_rooms, dict(shape=(24,)), TypeError, "shape"),
+        (random_rooms, dict(shape="24x24"), TypeError, "shape"),
+        (random_rooms, dict(seed="a"), TypeError, "seed"),
+        (random_rooms, dict(seed=1.5), TypeError, "seed"),
+        (random_rooms, dict(seed=True), TypeError, "seed"),
+        (kruskal_maze, dict(seed=-1), ValueError, "seed"),
+        (random_clutter, dict(cell_size=0), ValueError, "cell_size"),
+    ])
+    def test_generator_arguments_are_validated(self, make, kwargs, error, match):
+        kwargs = {"seed": 0, **kwargs}
+        with pytest.raises(error, match=match):
+            make(**kwargs)
+
+    def test_generate_map_kind_must_be_a_string(self):
+        with pytest.raises(TypeError, match="kind"):
+            generate_map(["rooms"], seed=0)

@@ -158,6 +158,16 @@ class TestModes:
                                       [expected_unknown_free])
         np.testing.assert_array_equal(load_ros_map(path).grid, [expected_unknown_occ])
 
+    def test_raw_ignores_negate_as_nav2_does(self, tmp_path):
+        # nav2's map_io uses the unnegated grey level in raw mode (ROS 1 map_server would
+        # negate it first); the loader follows nav2
+        px = np.array([[0, 19, 66, 100, 101, 255]], dtype=np.uint8)
+        plain = load_ros_map(_write_map(tmp_path / "a", px, mode="raw"), unknown="free")
+        negated = load_ros_map(_write_map(tmp_path / "b", px, mode="raw", negate=1),
+                               unknown="free")
+        np.testing.assert_array_equal(negated.grid, plain.grid)
+        np.testing.assert_array_equal(plain.grid, [[0, 0, 1, 1, 0, 0]])
+
     def test_bad_mode(self, tmp_path):
         with pytest.raises(ValueError, match="mode"):
             load_ros_map(_write_map(tmp_path, PIXELS, mode="fuzzy"))
@@ -306,6 +316,49 @@ class TestBadInput:
         path = _write_map(tmp_path, PIXELS, **{field: value})
         with pytest.raises(ValueError, match=match):
             load_ros_map(path)
+
+    @pytest.mark.parametrize("field, value", [
+        ("origin", "'12'"),              # a string is not a list (it once read as (1.0, 2.0))
+        ("origin", "{x: 1, y: 2}"),
+        ("origin", "[1.0, 2.0, 0.0, 4.0]"),
+        ("origin", "[1.0, true]"),
+        ("origin", "[1.0, east]"),
+        ("negate", "0.7"),               # once silently False
+        ("negate", "2"),
+        ("negate", "'1'"),
+        ("resolution", "true"),          # once 1.0
+        ("resolution", "[0.05]"),
+        ("resolution", ".inf"),
+        ("occupied_thresh", "true"),
+        ("free_thresh", "low"),
+        ("free_thresh", "-0.1"),
+        ("mode", "5"),
+        ("mode", "[trinary]"),
+        ("image", "123"),
+        ("image", "''"),
+        ("image", "[m.pgm]"),
+    ])
+    def test_wrongly_typed_fields_name_the_file_and_field(self, tmp_path, field, value):
+        path = _write_map(tmp_path, PIXELS, **{field: value})
+        with pytest.raises(ValueError, match=field) as info:
+            load_ros_map(path)
+        assert str(path) in str(info.value)
+
+    @pytest.mark.parametrize("negate, labels", [("true", LABELS_NEGATE), ("false", LABELS_DEFAULT),
+                                                ("1", LABELS_NEGATE), ("0", LABELS_DEFAULT)])
+    def test_negate_accepts_0_1_true_false(self, tmp_path, negate, labels):
+        m = load_ros_map(_write_map(tmp_path, PIXELS, negate=negate))
+        np.testing.assert_array_equal(m.grid, _grid_from_labels(labels))
+
+    def test_numbers_pyyaml_reads_as_text(self, tmp_path):
+        # PyYAML (YAML 1.1) loads 5e-2 and 1e0 as strings; map_server reads them as numbers
+        path = _write_map(tmp_path, PIXELS, resolution="5e-2", origin="[1e0, -2, 0]")
+        m = load_ros_map(path)
+        assert m.cell_size == pytest.approx(0.05) and m.origin == (1.0, -2.0)
+
+    def test_two_element_origin(self, tmp_path):
+        m = load_ros_map(_write_map(tmp_path, PIXELS, origin="[0.5, -1]"))
+        assert m.origin == (0.5, -1.0)
 
     def test_all_occupied_map(self, tmp_path):
         path = _write_map(tmp_path, np.zeros((3, 3), dtype=np.uint8))

@@ -1,11 +1,13 @@
 """Seeded map generators: recursive-division rooms, random clutter, Kruskal mazes.
 
-Every generator takes a ``seed`` (or a ``numpy.random.Generator``) and returns an
-:class:`OccupancyMap` with a one-cell border wall; the same seed gives the same map.
+Every generator takes a ``seed`` (a non-negative int, a ``numpy.random.Generator`` or
+None) and returns an :class:`OccupancyMap` with a one-cell border wall; the same seed gives
+the same map. Arguments of the wrong type raise ``TypeError``, out-of-range ones ``ValueError``.
 """
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, Callable
 
 import numpy as np
@@ -18,13 +20,38 @@ Seed = "int | np.random.Generator | None"
 
 
 def _rng(seed: "int | np.random.Generator | None") -> np.random.Generator:
-    return seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    if seed is not None and not isinstance(seed, np.random.Generator):
+        _check_int("seed", seed, 0)
+    return np.random.default_rng(seed)  # a Generator is returned as it is
 
 
-def _check_shape(shape: tuple[int, int], minimum: int) -> tuple[int, int]:
-    h, w = (int(v) for v in shape)
+def _check_int(name: str, value: object, minimum: int | None = None) -> int:
+    # bool is an Integral in Python, but door=True is a mistake rather than a width of 1
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def _check_fraction(name: str, value: object, low: float, high: float, *,
+                    high_open: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
+    v = float(value)
+    inside = low <= v < high if high_open else low <= v <= high
+    if not inside:
+        bracket = ")" if high_open else "]"
+        raise ValueError(f"{name} must be in [{low}, {high}{bracket}, got {value}")
+    return v
+
+
+def _check_shape(shape: object, minimum: int, name: str = "shape") -> tuple[int, int]:
+    if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
+        raise TypeError(f"{name} must be a pair (rows, cols) of ints, got {shape!r}")
+    h, w = (_check_int(f"{name}[{i}]", v) for i, v in enumerate(shape))
     if h < minimum or w < minimum:
-        raise ValueError(f"shape must be at least ({minimum}, {minimum}) cells, got {shape}")
+        raise ValueError(f"{name} must be at least ({minimum}, {minimum}) cells, got {(h, w)}")
     return h, w
 
 
@@ -34,34 +61,66 @@ def _bordered(h: int, w: int) -> np.ndarray:
     return grid
 
 
+def _wall_slots(lo: int, hi: int, end_a: np.ndarray, end_b: np.ndarray, door: int) -> np.ndarray:
+    """Positions in ``[lo, hi)`` for a new wall whose two ends abut the cells ``end_a[i]``
+    and ``end_b[i]`` of the enclosing walls.
+
+    A free cell there is a door of an enclosing wall, and a one-cell-thick wall ending in
+    front of it blocks that door cell from this side. A door of two or more cells always
+    keeps a way through: walls meeting the same side of an enclosing wall are at least
+    ``min_room + 1 >= 2`` cells apart, so each side blocks at most one of its cells, and the
+    door cells are adjacent to each other. A one-cell door would be sealed, so only then are
+    those positions excluded. Leaving wider doors unconstrained keeps their maps, and the
+    random draws they consume from a shared Generator, unchanged, so data sets collected
+    from generated maps still replay.
+    """
+    slots = np.arange(lo, hi)
+    if door == 1:
+        slots = slots[(end_a[lo:hi] != 0) & (end_b[lo:hi] != 0)]
+    return slots
+
+
 def random_rooms(shape: tuple[int, int] = (24, 24), *, min_room: int = 4, door: int = 2,
                  cell_size: float = 1.0, seed: "int | np.random.Generator | None" = None
                  ) -> OccupancyMap:
     """Rooms by recursive division: split the free area with a wall that has one door of
-    ``door`` cells, recurse until rooms are narrower than ``2 * min_room + 1`` cells."""
+    ``door`` cells, recurse until rooms are narrower than ``2 * min_room + 1`` cells.
+
+    ``shape`` must be at least ``2 * min_room + 3`` cells a side and ``1 <= door <= min_room``
+    (every room is at least ``min_room`` cells wide, so a door always fits in its wall). The
+    free space is always one 4-connected component: no wall is placed where it would seal
+    a one-cell door; a room that can only be split that way is left whole.
+    """
+    min_room = _check_int("min_room", min_room, 1)
+    door = _check_int("door", door, 1)
+    if door > min_room:
+        raise ValueError(
+            f"door must be <= min_room ({min_room}) so that it fits in the shortest wall, "
+            f"got {door}"
+        )
     h, w = _check_shape(shape, 2 * min_room + 3)
-    if min_room < 1 or door < 1:
-        raise ValueError("min_room and door must be >= 1")
     rng = _rng(seed)
     grid = _bordered(h, w)
     stack = [(1, h - 1, 1, w - 1)]  # free interior, half-open rows/cols
     while stack:
         r0, r1, c0, c1 = stack.pop()
         hh, ww = r1 - r0, c1 - c0
-        can_h, can_v = hh >= 2 * min_room + 1, ww >= 2 * min_room + 1
+        rows = _wall_slots(r0 + min_room, r1 - min_room, grid[:, c0 - 1], grid[:, c1], door)
+        cols = _wall_slots(c0 + min_room, c1 - min_room, grid[r0 - 1], grid[r1], door)
+        can_h, can_v = rows.size > 0, cols.size > 0
         if not (can_h or can_v):
             continue
         horizontal = can_h and (not can_v or (hh > ww) or (hh == ww and rng.random() < 0.5))
         if horizontal:
-            r = int(rng.integers(r0 + min_room, r1 - min_room))
+            r = int(rows[rng.integers(rows.size)])
             grid[r, c0:c1] = 1
-            d = int(rng.integers(c0, max(c0 + 1, c1 - door + 1)))
+            d = int(rng.integers(c0, c1 - door + 1))
             grid[r, d:d + door] = 0
             stack += [(r0, r, c0, c1), (r + 1, r1, c0, c1)]
         else:
-            c = int(rng.integers(c0 + min_room, c1 - min_room))
+            c = int(cols[rng.integers(cols.size)])
             grid[r0:r1, c] = 1
-            d = int(rng.integers(r0, max(r0 + 1, r1 - door + 1)))
+            d = int(rng.integers(r0, r1 - door + 1))
             grid[d:d + door, c] = 0
             stack += [(r0, r1, c0, c), (r0, r1, c + 1, c1)]
     return OccupancyMap(grid, cell_size=cell_size, name="rooms")
@@ -71,10 +130,11 @@ def random_clutter(shape: tuple[int, int] = (24, 24), *, density: float = 0.15,
                    max_box: int = 3, cell_size: float = 1.0,
                    seed: "int | np.random.Generator | None" = None) -> OccupancyMap:
     """A walled area with random axis-aligned boxes (1..``max_box`` cells a side) until
-    about ``density`` of the interior is covered."""
+    about ``density`` (in [0, 0.9)) of the interior is covered. ``shape`` is at least
+    (4, 4); ``max_box >= 1`` (boxes are clipped to the interior)."""
     h, w = _check_shape(shape, 4)
-    if not 0.0 <= density < 0.9:
-        raise ValueError(f"density must be in [0, 0.9), got {density}")
+    density = _check_fraction("density", density, 0.0, 0.9, high_open=True)
+    max_box = _check_int("max_box", max_box, 1)
     rng = _rng(seed)
     grid = _bordered(h, w)
     target = density * (h - 2) * (w - 2)
@@ -92,12 +152,13 @@ def random_clutter(shape: tuple[int, int] = (24, 24), *, density: float = 0.15,
 def kruskal_maze(cells: tuple[int, int] = (8, 8), *, corridor: int = 1, loops: float = 0.0,
                  cell_size: float = 1.0, seed: "int | np.random.Generator | None" = None
                  ) -> OccupancyMap:
-    """A perfect maze by randomized Kruskal on a ``cells`` lattice; corridors and walls are
-    ``corridor`` grid cells wide; ``loops`` in [0, 1] knocks out that fraction of the
-    remaining inner walls (0 = exactly one path between any two places)."""
-    ch, cw = _check_shape(cells, 1)
-    if corridor < 1:
-        raise ValueError("corridor must be >= 1")
+    """A perfect maze by randomized Kruskal on a ``cells`` lattice (at least 1 x 1);
+    corridors and walls are ``corridor`` (>= 1) grid cells wide; ``loops`` in [0, 1] knocks
+    out that fraction of the remaining inner walls (0 = exactly one path between any two
+    places). The grid has ``(2 * rows + 1) * corridor`` by ``(2 * cols + 1) * corridor`` cells."""
+    ch, cw = _check_shape(cells, 1, name="cells")
+    corridor = _check_int("corridor", corridor, 1)
+    loops = _check_fraction("loops", loops, 0.0, 1.0)
     rng = _rng(seed)
     parent = np.arange(ch * cw)
 
@@ -143,6 +204,8 @@ GENERATORS: dict[str, Callable[..., OccupancyMap]] = {
 def generate_map(kind: str, seed: "int | np.random.Generator | None" = None, **kwargs: Any
                  ) -> OccupancyMap:
     """``generate_map("rooms" | "clutter" | "maze", seed, **generator_kwargs)``."""
+    if not isinstance(kind, str):
+        raise TypeError(f"map generator kind must be a string, got {type(kind).__name__}")
     if kind not in GENERATORS:
         raise ValueError(f"unknown map generator {kind!r}; available: {sorted(GENERATORS)}")
     return GENERATORS[kind](seed=seed, **kwargs)

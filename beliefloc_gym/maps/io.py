@@ -62,8 +62,9 @@ def load_map(
 
     Sources: a built-in name (see :func:`builtin_names`), a ROS map_server ``.yaml``, an
     image (``.pgm .png .bmp .jpg``: dark = occupied, read with ROS default thresholds),
-    a ``.npy`` 0/1 array, or an ASCII ``.txt`` (``#`` occupied, ``.`` free, top row = highest
-    y). Files without their own resolution use ``source_cell_size`` and ``origin``.
+    a ``.npy`` 0/1 array, or an ASCII ``.txt`` (``#`` occupied, ``.`` or space free, rows of
+    equal width, top row = highest y; see :func:`parse_ascii`). Files without their own
+    resolution use ``source_cell_size`` and ``origin``.
     ``cell_size`` coarsens the map with :meth:`OccupancyMap.resample` and ``threshold``.
     """
     if isinstance(source, OccupancyMap):
@@ -105,17 +106,34 @@ def load_map(
 
 
 def parse_ascii(text: str) -> np.ndarray:
-    """ASCII art -> grid: ``#`` occupied, ``.`` (or space) free; first line is the top."""
-    lines = [ln.rstrip("\n") for ln in text.strip("\n").splitlines()]
-    lines = [ln for ln in lines if ln.strip()]
-    if not lines:
+    """ASCII art -> grid: ``#`` occupied, ``.`` or space free; first line is the top.
+
+    Empty lines before the first and after the last row are ignored; every other line is
+    a row, so a line of spaces is a row of free cells. All rows must have the same width:
+    a short row is ambiguous (a trimmed run of free spaces, or a missing wall), so it
+    raises ``ValueError`` instead of being padded.
+    """
+    if not isinstance(text, str):
+        raise TypeError(f"ASCII map must be a str, got {type(text).__name__}")
+    lines = text.splitlines()
+    filled = [i for i, ln in enumerate(lines) if ln]
+    if not filled:
         raise ValueError("ASCII map is empty")
-    width = max(len(ln) for ln in lines)
-    chars = np.array([list(ln.ljust(width)) for ln in lines])
+    first = filled[0]
+    lines = lines[first:filled[-1] + 1]
+    width = len(lines[0])
+    for i, ln in enumerate(lines):
+        if len(ln) != width:
+            raise ValueError(
+                f"ASCII map rows must all have the same width: the first row has {width} "
+                f"characters, line {first + i + 1} has {len(ln)}: {ln!r} (write free cells "
+                "as '.' and walls as '#' to the full width)"
+            )
+    chars = np.array([list(ln) for ln in lines])
     bad = ~np.isin(chars, ["#", ".", " "])
     if np.any(bad):
         raise ValueError(
-            f"ASCII map may contain only '#' (occupied) and '.' (free); found "
+            f"ASCII map may contain only '#' (occupied) and '.' or ' ' (free); found "
             f"{sorted(set(chars[bad].tolist()))}"
         )
     return (chars == "#").astype(np.uint8)[::-1].copy()
@@ -142,6 +160,19 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     return grey, alpha
 
 
+_MODES = ("trinary", "scale", "raw")
+
+
+def _check_classification(mode: object, occupied_thresh: float, free_thresh: float) -> None:
+    if mode not in _MODES:
+        raise ValueError(f"mode must be 'trinary', 'scale' or 'raw', got {mode!r}")
+    if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
+        raise ValueError(
+            f"need 0 <= free_thresh <= occupied_thresh <= 1, got free_thresh={free_thresh}, "
+            f"occupied_thresh={occupied_thresh}"
+        )
+
+
 def ros_occupancy(
     image: tuple[np.ndarray, np.ndarray | None],
     *,
@@ -158,21 +189,19 @@ def ros_occupancy(
     Mode ``scale``: in-between pixels are kept as occupancy ``99 (p - free)/(occ - free)``
     and count as occupied from 50 up; only (semi-)transparent ones are unknown.
     Mode ``raw``: the grey level *is* the occupancy in percent (0..100, other values
-    unknown), compared to the same thresholds. Unknown becomes ``unknown``.
+    unknown; ``negate`` is ignored, as in nav2), compared to the same thresholds. Unknown
+    becomes ``unknown``.
     """
     grey, alpha = image
-    if mode not in ("trinary", "scale", "raw"):
-        raise ValueError(f"mode must be 'trinary', 'scale' or 'raw', got {mode!r}")
+    _check_classification(mode, occupied_thresh, free_thresh)
     if unknown not in ("occupied", "free"):
         raise ValueError(f"unknown must be 'occupied' or 'free', got {unknown!r}")
-    if not (0.0 <= free_thresh <= occupied_thresh <= 1.0):
-        raise ValueError(
-            f"need 0 <= free_thresh <= occupied_thresh <= 1, got free_thresh={free_thresh}, "
-            f"occupied_thresh={occupied_thresh}"
-        )
     v = grey.astype(np.float64)
     if mode == "raw":
-        # ROS raw mode uses the grey level as-is; negate does not apply (as in map_server).
+        # Follows ROS 2 nav2 map_io: the grey level is the occupancy as-is (negate ignored)
+        # and levels above 100 are unknown. ROS 1 map_server's image_loader.cpp differs: it
+        # applies negate first and stores every level unchecked. Neither thresholds raw
+        # values; this binary grid needs it, so the same thresholds as trinary apply.
         p = v / 100.0
         known = v <= 100
         occupied = known & (p > occupied_thresh)
@@ -193,11 +222,35 @@ def ros_occupancy(
     return grid.astype(np.uint8)[::-1].copy()
 
 
+def _field_error(path: Path, key: str, expected: str, value: object) -> ValueError:
+    return ValueError(
+        f"{path}: malformed ROS map field {key!r}: expected {expected}, got {value!r}"
+    )
+
+
+def _yaml_number(path: Path, key: str, value: object, expected: str = "a number") -> float:
+    # Numeric text is accepted because PyYAML (YAML 1.1) reads exponents without a dot,
+    # such as 5e-2, as strings, while map_server's yaml-cpp reads them as numbers.
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise _field_error(path, key, expected, value)
+    try:
+        v = float(value)
+    except ValueError:
+        raise _field_error(path, key, expected, value) from None
+    if not math.isfinite(v):
+        raise _field_error(path, key, expected, value)
+    return v
+
+
 def load_ros_map(path: "str | Path", *, unknown: UnknownAs = "occupied") -> OccupancyMap:
-    """Load a ROS ``map_server`` map: a YAML file naming an image, its ``resolution``
-    (m/pixel), ``origin`` ``[x, y, yaw]`` of the lower-left pixel, ``negate``,
-    ``occupied_thresh``, ``free_thresh`` and optional ``mode``. Unknown pixels count as
-    occupied unless ``unknown="free"``."""
+    """Load a ROS ``map_server`` map: a YAML file naming an ``image`` (a path, relative to
+    the YAML's folder unless absolute), its ``resolution`` (m/pixel, > 0), ``origin``
+    ``[x, y]`` or ``[x, y, yaw]`` of the lower-left pixel (yaw must be 0), ``negate``
+    (0, 1, true or false; default 0), ``occupied_thresh`` and ``free_thresh`` (numbers,
+    ``0 <= free_thresh <= occupied_thresh <= 1``; defaults 0.65 and 0.196) and optional
+    ``mode`` (``trinary``, ``scale`` or ``raw``). A field of the wrong type or out of range
+    raises ``ValueError`` naming the file and the field. Unknown pixels count as occupied
+    unless ``unknown="free"``."""
     import yaml
 
     path = Path(path)
@@ -212,32 +265,49 @@ def load_ros_map(path: "str | Path", *, unknown: UnknownAs = "occupied") -> Occu
     missing = [k for k in ("image", "resolution", "origin") if k not in meta]
     if missing:
         raise ValueError(f"{path}: ROS map YAML lacks required key(s) {missing}")
-    try:
-        resolution = float(meta["resolution"])
-        origin = [float(v) for v in meta["origin"]]
-        negate = bool(int(meta.get("negate", 0)))
-        occ_th = float(meta.get("occupied_thresh", 0.65))
-        free_th = float(meta.get("free_thresh", 0.196))
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{path}: malformed ROS map field: {exc}") from exc
-    if not math.isfinite(resolution) or resolution <= 0:
-        raise ValueError(f"{path}: resolution must be positive metres/pixel, got {resolution}")
-    if len(origin) not in (2, 3) or not all(math.isfinite(v) for v in origin):
-        raise ValueError(f"{path}: origin must be [x, y, yaw], got {meta['origin']!r}")
+
+    positive = "a positive number of metres per pixel"
+    resolution = _yaml_number(path, "resolution", meta["resolution"], positive)
+    if resolution <= 0:
+        raise _field_error(path, "resolution", positive, meta["resolution"])
+
+    xy_yaw = "a list [x, y] or [x, y, yaw] of numbers"
+    raw_origin = meta["origin"]
+    if not isinstance(raw_origin, list) or len(raw_origin) not in (2, 3):
+        raise _field_error(path, "origin", xy_yaw, raw_origin)
+    origin = [_yaml_number(path, "origin", v, xy_yaw) for v in raw_origin]
     if len(origin) == 3 and abs(origin[2]) > 1e-9:
         raise ValueError(
             f"{path}: origin yaw {origin[2]} is not supported (grids are axis-aligned); "
             "rotate the image and set yaw to 0"
         )
-    mode = str(meta.get("mode", "trinary")).lower()
-    image_path = Path(str(meta["image"]))
+
+    negate = meta.get("negate", 0)
+    if not (isinstance(negate, int) and negate in (0, 1)):  # bool is an int: true/false pass
+        raise _field_error(path, "negate", "0, 1, true or false", negate)
+
+    occ_th = _yaml_number(path, "occupied_thresh", meta.get("occupied_thresh", 0.65))
+    free_th = _yaml_number(path, "free_thresh", meta.get("free_thresh", 0.196))
+    mode = meta.get("mode", "trinary")
+    if not isinstance(mode, str):
+        raise _field_error(path, "mode", f"one of {', '.join(map(repr, _MODES))}", mode)
+    mode = mode.lower()
+    try:
+        _check_classification(mode, occ_th, free_th)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+    image = meta["image"]
+    if not isinstance(image, str) or not image:
+        raise _field_error(path, "image", "the image file name as a string", image)
+    image_path = Path(image)
     if not image_path.is_absolute():
         image_path = path.parent / image_path
     if not image_path.exists():
         raise ValueError(f"{path}: image file {image_path} does not exist")
     grid = ros_occupancy(
         _read_image(image_path),
-        negate=negate,
+        negate=bool(negate),
         occupied_thresh=occ_th,
         free_thresh=free_th,
         mode=mode,
