@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 
 import numpy as np
@@ -198,3 +199,84 @@ def test_cli_collect(tmp_path, capsys):
     assert main(["collect", "--family", "castles", "-n", "10", "--out", str(tmp_path / "g")]) == 2
     meta = json.loads((tmp_path / "f" / MANIFEST).read_text())
     assert meta["n"] == 64
+
+
+def test_overwrite_deletes_only_a_collection(tmp_path, capsys):
+    from beliefloc_gym.cli import main
+
+    m = builtin_map("paper-10x10")
+    cfg = _map_cfg(m, n=20, chunk=10)
+    precious = tmp_path / "precious"
+    (precious / "sub").mkdir(parents=True)
+    (precious / "notes.txt").write_text("important")
+    assert main(["collect", "--map", "paper-10x10", "-n", "10", "--out", str(precious), "--overwrite",
+                 "--no-progress", "--workers", "1"]) == 2
+    assert "holds no collection" in capsys.readouterr().err
+    assert (precious / "notes.txt").read_text() == "important" and (precious / "sub").is_dir()
+    # nor is a file that --out names, nor a foreign folder where the .npz parts would go
+    note = tmp_path / "notes"
+    note.write_text("important")
+    with pytest.raises(ValueError, match="not a folder"):
+        collect(note, cfg, workers=1, overwrite=True, progress=False)
+    assert note.read_text() == "important"
+    (tmp_path / "d.npz.parts").mkdir()
+    (tmp_path / "d.npz.parts" / "keep.txt").write_text("x")
+    with pytest.raises(ValueError, match="holds no collection"):
+        collect(tmp_path / "d.npz", cfg, workers=1, overwrite=True, progress=False)
+    assert (tmp_path / "d.npz.parts" / "keep.txt").exists()
+    # a collection is replaced, but a file of the user's inside it survives
+    out = tmp_path / "coll"
+    collect(out, _map_cfg(m, n=30, chunk=10), workers=1, progress=False)
+    (out / "README.txt").write_text("mine")
+    collect(out, cfg, workers=1, overwrite=True, progress=False)
+    assert (out / "README.txt").read_text() == "mine"
+    assert len(load_dataset(out)) == 20 and not (out / "shard_000002.npz").exists()
+
+
+def test_interrupted_overwrite_keeps_the_old_file_and_resumes(tmp_path, monkeypatch):
+    collect_mod = importlib.import_module("beliefloc_gym.data.collect")  # the package's collect() shadows it
+
+    m = builtin_map("paper-10x10")
+    out = tmp_path / "a.npz"
+    old_cfg, new_cfg = _map_cfg(m, n=30, chunk=10, seed=1), _map_cfg(m, n=30, chunk=10, seed=2)
+    old = load_dataset(collect(out, old_cfg, workers=1, progress=False))
+    real, ran = collect_mod._run_chunk, []
+
+    def interrupted(cfg_json, k, path, compress):
+        if k == 2:
+            raise KeyboardInterrupt
+        ran.append(k)
+        return real(cfg_json, k, path, compress)
+
+    monkeypatch.setattr(collect_mod, "_run_chunk", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        collect(out, new_cfg, workers=1, overwrite=True, progress=False)
+    np.testing.assert_array_equal(load_dataset(out).scans, old.scans)  # the old dataset is still there
+    with pytest.raises(ValueError, match="different settings"):
+        collect(out, new_cfg, workers=1, resume=True, progress=False)
+    monkeypatch.setattr(collect_mod, "_run_chunk", lambda *a: (ran.append(a[1]), real(*a))[1])
+    collect(out, new_cfg, workers=1, resume=True, overwrite=True, progress=False)
+    assert ran == [0, 1, 2]  # the replacement went on where it stopped
+    fresh = load_dataset(collect(tmp_path / "fresh.npz", new_cfg, workers=1, progress=False))
+    np.testing.assert_array_equal(load_dataset(out).scans, fresh.scans)
+    assert not (tmp_path / "a.npz.parts").exists()
+
+
+def test_resume_of_a_saved_single_file_is_done(tmp_path):
+    collect_mod = importlib.import_module("beliefloc_gym.data.collect")  # the package's collect() shadows it
+
+    m = builtin_map("paper-10x10")
+    cfg = _map_cfg(m, n=20, chunk=10)
+    out = tmp_path / "a.npz"
+    before = load_dataset(collect(out, cfg, workers=1, progress=False))
+    # as if killed after the final save but before the parts were removed
+    parts = tmp_path / "a.npz.parts"
+    parts.mkdir()
+    (parts / "collect.json").write_text(cfg.to_json())
+    collect_mod._run_chunk(cfg.to_json(), 0, str(parts / "part_000000.npz"), False)
+    said = []
+    assert collect(out, cfg, workers=1, resume=True, progress=False, log=said.append) == out
+    assert any("already complete" in s for s in said) and not parts.exists()
+    np.testing.assert_array_equal(load_dataset(out).poses, before.poses)
+    with pytest.raises(ValueError, match="complete dataset made with different settings"):
+        collect(out, _map_cfg(m, n=20, chunk=10, seed=9), workers=1, resume=True, progress=False)

@@ -52,7 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--chunk-size", type=int, default=None,
                    help="samples per shard/atomic write (default 1024; a multiple of --samples-per-map for families)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing output (a .npz only once the new one is complete; in a "
+                        "folder only a collection's own files are deleted)")
     p.add_argument("--compress", action="store_true", help="zip-compress the shards (smaller, slower)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 

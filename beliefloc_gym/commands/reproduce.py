@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import platform
 import time
 from dataclasses import dataclass
@@ -93,30 +92,21 @@ class _Stages:
         self.out, self.resume, self.progress = out, resume, progress
 
     def _load(self, name: str, meta: dict[str, Any]):
-        from ..evaluation import LocalizerRun
+        from ._runs import load_runs, meta_changes
 
-        path = self.out / f"{name}.json"
-        if not (self.resume and path.exists()):
+        if not self.resume:
             return {}
         try:
-            saved = json.loads(path.read_text())
-            if saved.get("meta") != json.loads(json.dumps(meta)):
-                return {}
-            runs = {k: LocalizerRun.from_json(v) for k, v in saved["results"].items()}
-            bpath = self.out / f"{name}_beliefs.npz"
-            if bpath.exists():
-                with np.load(bpath, allow_pickle=False) as z:
-                    for key in z.files:
-                        label, _, i = key.rpartition("|")
-                        if label in runs:
-                            runs[label].beliefs[int(i)] = z[key]
-        except (ValueError, KeyError, OSError, json.JSONDecodeError):
+            stored = load_runs(self.out, name)
+        except ValueError:
             return {}  # a damaged stage is simply recomputed
-        return runs
+        if stored is None or meta_changes(stored[0], meta):
+            return {}
+        return stored[1]
 
     def run(self, name: str, episode, specs, *, tracking: bool = False, keep=(), labels=None):
-        from ..atomic import atomic_write
         from ..evaluation import build_localizer, run_localizer, write_results
+        from ._runs import save_runs
 
         meta = {"stage": name, "map": episode.map.name, "n": len(episode), "protocol": episode.protocol,
                 "episode": episode.meta, "tracking": tracking, "keep": [int(k) for k in keep]}
@@ -129,10 +119,7 @@ class _Stages:
             _, loc = build_localizer(spec)
             runs[label] = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep,
                                         progress=self.progress)
-            write_results(self.out, name, runs, meta)
-            beliefs = {f"{lab}|{k}": b for lab, r in runs.items() for k, b in r.beliefs.items()}
-            if beliefs:
-                atomic_write(self.out / f"{name}_beliefs.npz", lambda f: np.savez_compressed(f, **beliefs))
+            save_runs(self.out, name, runs, meta)
         write_results(self.out, name, runs, meta)
         return {label: runs[label] for label in (labels or specs)}
 

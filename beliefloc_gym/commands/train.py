@@ -75,13 +75,13 @@ def run(args: argparse.Namespace) -> int:
     arch = args.arch or ("paper" if ds.single_map else "polar")
     d = _DEFAULTS[arch]
     from localizers.neural.checkpoint import load_model, save_checkpoint
-    from localizers.neural.training import TrainOptions, train_paper, train_polar
+    from localizers.neural.training import TrainOptions, last_path, train_paper, train_polar
 
+    # "is None", not "or": a given 0 must reach TrainOptions.check and be rejected there.
+    chosen = {k: d[k] if getattr(args, k) is None else getattr(args, k) for k in d}
     opts = TrainOptions(
-        epochs=args.epochs or d["epochs"], batch_size=args.batch_size or d["batch_size"], lr=args.lr or d["lr"],
+        **chosen,
         weight_decay=args.weight_decay, val_fraction=args.val_fraction,
-        patience=args.patience if args.patience is not None else d["patience"],
-        lr_patience=args.lr_patience if args.lr_patience is not None else d["lr_patience"],
         lr_factor=args.lr_factor, min_lr=args.min_lr, seed=args.seed, max_minutes=args.max_minutes,
         threads=args.threads, progress=not args.no_progress)
     command = "beliefloc train " + " ".join(shlex.quote(a) for a in (sys.argv[2:] if sys.argv[1:2] == ["train"] else []))
@@ -103,5 +103,5 @@ def run(args: argparse.Namespace) -> int:
     best = res.history[res.best_epoch - 1] if res.best_epoch else {}
     summary = ", ".join(f"{k} {v:.4g}" for k, v in best.items() if k.startswith("val_"))
     print(f"stopped ({res.stopped}) after {res.epochs_run} epochs; best epoch {res.best_epoch}: {summary}")
-    print(f"checkpoint: {args.out}  (resumable state: {args.out.rsplit('.', 1)[0]}.last.pt)")
+    print(f"checkpoint: {args.out}  (resumable state: {last_path(args.out)})")
     return 0

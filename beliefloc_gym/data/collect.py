@@ -21,7 +21,8 @@ import json
 import math
 import multiprocessing as mp
 import os
-import shutil
+import re
+import zipfile
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -263,6 +264,54 @@ def _run_chunk(cfg_json: str, k: int, path: str, compress: bool) -> int:
 
 
 # ---------------------------------------------------------------------------- driver
+# What a collection writes in its folder. --overwrite and the clean-up after a single-file
+# collection delete only these, so files of the user's in that folder survive.
+_OWN_FILE = re.compile(rf"(?:shard|part)_\d+\.npz|{re.escape(CONFIG_FILE)}|{re.escape(MANIFEST)}")
+
+
+def _own_file(path: Path) -> bool:
+    name = path.name
+    if name.startswith(".") and name.endswith(".tmp"):
+        name = name[1:].rsplit(".", 2)[0]  # an interrupted atomic write: .<name>.<random>.tmp
+    return path.is_file() and _OWN_FILE.fullmatch(name) is not None
+
+
+def _remove_collection(folder: Path) -> None:
+    """Delete the collection's own files in ``folder``, and the folder once it is empty."""
+    for p in folder.iterdir():
+        if _own_file(p):
+            p.unlink()
+    try:
+        folder.rmdir()
+    except OSError:
+        pass  # other files are in it: they are not ours to delete
+
+
+def _config_diff(old: Mapping[str, Any], cfg: CollectConfig) -> list[str]:
+    """Settings in which a stored config differs from ``cfg``."""
+    new = json.loads(cfg.to_json())
+    return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+
+
+def _read_config(path: Path) -> dict[str, Any] | None:
+    """A collection folder's ``collect.json``; None when it is missing or unreadable."""
+    try:
+        config = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return config if isinstance(config, dict) else None
+
+
+def _stored_config(path: Path) -> dict[str, Any] | None:
+    """The collect config saved in a single-file dataset's meta; None if it has none."""
+    try:
+        with np.load(path, allow_pickle=False) as z:  # lazy: reads only the meta entry
+            config = json.loads(str(z["meta"])).get("config")
+    except (OSError, ValueError, KeyError, EOFError, AttributeError, zipfile.BadZipFile):
+        return None
+    return config if isinstance(config, dict) else None
+
+
 def _shard_ok(path: Path, n: int, spec: LidarSpec) -> bool:
     if not path.is_file():
         return False
@@ -276,7 +325,12 @@ def _shard_ok(path: Path, n: int, spec: LidarSpec) -> bool:
 def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
             resume: bool = False, overwrite: bool = False, compress: bool = False,
             progress: bool = True, log: Callable[[str], None] | None = None) -> Path:
-    """Run (or resume) a collection; returns the dataset path (``.npz`` file or folder)."""
+    """Run (or resume) a collection; returns the dataset path (``.npz`` file or folder).
+
+    ``overwrite`` replaces an existing output: a ``.npz`` only when the new one is saved (an
+    interrupted run leaves the old file), a folder only if it holds a collection, deleting
+    only the collection's own files. ``resume`` on a finished ``.npz`` made with the same
+    settings returns it as it is."""
     cfg.validate()
     spec = LidarSpec.from_dict(cfg.lidar)
     out = Path(out)
@@ -285,24 +339,45 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     say = log or (lambda s: None)
 
     if single and out.exists():
+        if not out.is_file():
+            raise ValueError(f"{out} exists and is not a file; choose another --out")
+        stored = _stored_config(out) if resume and not overwrite else None
+        if stored is not None:
+            diff = _config_diff(stored, cfg)
+            if not diff:
+                # Killed after the final save but before the parts were removed: it is done.
+                if work.is_dir():
+                    _remove_collection(work)
+                say(f"{out} is already complete; nothing to resume")
+                return out
+            raise ValueError(f"{out} is a complete dataset made with different settings (differs in: "
+                             f"{', '.join(diff)}); pass --overwrite to replace it (with --resume to keep what an "
+                             "interrupted replacement already collected) or choose another --out")
         if not overwrite:
             raise ValueError(f"{out} already exists; pass --overwrite to replace it")
-        out.unlink()
+        # No unlink here: the final save replaces the old file atomically, so an interrupted
+        # --overwrite run still leaves the old dataset in place.
     if work.exists():
-        cfg_path = work / CONFIG_FILE
-        if overwrite:
-            shutil.rmtree(work) if work.is_dir() else work.unlink()
-        elif not work.is_dir():
-            raise ValueError(f"{work} exists and is not a folder")
-        elif any(work.iterdir()):
-            if not resume:
+        if not work.is_dir():
+            raise ValueError(f"{work} exists and is not a folder; choose another --out")
+        if any(work.iterdir()):
+            cfg_path = work / CONFIG_FILE
+            if not (cfg_path.is_file() or (work / MANIFEST).is_file()):
+                raise ValueError(f"{work} is not empty and holds no collection (no {CONFIG_FILE} or "
+                                 f"{MANIFEST}); refusing to use it: choose another --out")
+            stored = _read_config(cfg_path)
+            diff = None if stored is None else _config_diff(stored, cfg)
+            if overwrite and not (resume and diff == []):
+                if resume:
+                    say(f"{work} holds a collection with other settings; starting again")
+                _remove_collection(work)
+            elif not resume:
                 raise ValueError(f"{work} already holds a (partial) collection; pass --resume to "
                                  "continue it or --overwrite to start again")
-            if not cfg_path.is_file():
-                raise ValueError(f"{work} is not a collection folder (no {CONFIG_FILE}); refusing to resume")
-            old = json.loads(cfg_path.read_text(encoding="utf-8"))
-            if old != json.loads(cfg.to_json()):
-                diff = sorted(k for k in set(old) | set(asdict(cfg)) if old.get(k) != asdict(cfg).get(k))
+            elif diff is None:
+                raise ValueError(f"{work} has no readable {CONFIG_FILE}; refusing to resume (pass "
+                                 "--overwrite to start again)")
+            elif diff:
                 raise ValueError(f"--resume with different settings than the interrupted collection "
                                  f"in {work} (differs in: {', '.join(diff)})")
     work.mkdir(parents=True, exist_ok=True)
@@ -352,7 +427,7 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
         ds.meta = {**ds.meta, **meta}
         ds.meta.pop("chunk", None)
         ds.save(out, compress=compress)
-        shutil.rmtree(work)
+        _remove_collection(work)
         return out
     write_manifest(work, names, [cfg.chunk_len(k) for k in range(cfg.n_chunks)], meta)
     return work

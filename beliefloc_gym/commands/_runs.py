@@ -1,0 +1,71 @@
+"""Run folders of ``beliefloc evaluate`` and ``beliefloc reproduce``, and how ``--resume``
+reads them back.
+
+``<name>.json`` (:func:`~beliefloc_gym.evaluation.write_results`) holds the meta and every
+localizer's per-step scores; the beliefs kept for figures do not fit in it, so they go to
+``<name>_beliefs.npz`` beside it. A resumed run gets both back and can draw every
+localizer, not only the ones it ran itself.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+__all__ = ["save_runs", "load_runs", "meta_changes"]
+
+
+def _beliefs_path(out: Path, name: str) -> Path:
+    return out / f"{name}_beliefs.npz"
+
+
+def save_runs(out: "str | Path", name: str, runs: Mapping[str, Any], meta: Mapping[str, Any]) -> dict[str, Path]:
+    """Write ``<name>.json``/``.md`` and ``<name>_beliefs.npz``, each atomically."""
+    from ..atomic import atomic_write
+    from ..evaluation import write_results
+
+    out = Path(out)
+    beliefs = {f"{label}|{i}": b for label, r in runs.items() for i, b in r.beliefs.items()}
+    # Beliefs first: a kill between the two writes leaves beliefs of a run the json does not
+    # list yet (ignored on load), never a stale file that still holds a replaced run's beliefs.
+    atomic_write(_beliefs_path(out, name), lambda f: np.savez_compressed(f, **beliefs))
+    return write_results(out, name, runs, meta)
+
+
+def load_runs(out: "str | Path", name: str) -> "tuple[dict[str, Any], dict[str, Any]] | None":
+    """``(meta, runs)`` saved by :func:`save_runs`, the kept beliefs put back into the runs;
+    None when ``<name>.json`` does not exist. A damaged file raises ValueError."""
+    from ..evaluation import LocalizerRun
+
+    out = Path(out)
+    path = out / f"{name}.json"
+    if not path.exists():
+        return None
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+        meta = dict(saved["meta"])
+        runs = {k: LocalizerRun.from_json(v) for k, v in saved["results"].items()}
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{path} is damaged ({type(exc).__name__}: {exc})") from None
+    bpath = _beliefs_path(out, name)
+    if bpath.exists():
+        try:
+            with np.load(bpath, allow_pickle=False) as z:
+                for key in z.files:
+                    label, _, i = key.rpartition("|")
+                    if label in runs:
+                        runs[label].beliefs[int(i)] = z[key]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"{bpath} is damaged ({type(exc).__name__}: {exc})") from None
+    return meta, runs
+
+
+def meta_changes(stored: Mapping[str, Any], meta: Mapping[str, Any], ignore: Iterable[str] = ()) -> list[str]:
+    """Keys of ``meta`` whose stored value differs, compared as JSON (as they are stored)."""
+    new = json.loads(json.dumps(dict(meta)))
+    skip = set(ignore)
+    return sorted(k for k in set(stored) | set(new) if k not in skip and stored.get(k) != new.get(k))

@@ -1,0 +1,122 @@
+"""`beliefloc evaluate` / `beliefloc train` options and resume, and the README's map example."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from beliefloc_gym import builtin_map
+from beliefloc_gym.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _evaluate(out, *extra):
+    return main(["evaluate", "-l", "uniform", "--n", "8", "--quiet", "--figures", "0", "--out", str(out), *extra])
+
+
+# ---------------------------------------------------------------------------- evaluate
+@pytest.mark.parametrize("first, second, key", [
+    ((), ("--seed", "99"), "seed"),
+    ((), ("--max-range", "3"), "lidar"),
+    ((), ("--protocol", "trajectory"), "protocol"),
+    (("--protocol", "trajectory"), ("--protocol", "trajectory", "--tracking"), "tracking"),
+    ((), ("--robot-radius", "1.5"), "episode"),
+])
+def test_evaluate_resume_refuses_results_made_with_other_settings(tmp_path, capsys, first, second, key):
+    out = tmp_path / "ev"
+    assert _evaluate(out, *first) == 0
+    before = (out / "results.json").read_text()
+    capsys.readouterr()
+    assert _evaluate(out, *second, "--resume") == 2
+    err = capsys.readouterr().err
+    assert "other settings" in err and key in err.split("differs in:")[1]
+    assert (out / "results.json").read_text() == before  # the old results are not overwritten
+
+
+def test_evaluate_resume_draws_every_localizer(tmp_path, capsys, monkeypatch):
+    from beliefloc_gym.evaluation import figures
+
+    drawn, real = [], figures.belief_panels
+
+    def panels(episode, runs, indices, path, **kw):
+        drawn.append(list(runs))
+        return real(episode, runs, indices, path, **kw)
+
+    monkeypatch.setattr(figures, "belief_panels", panels)
+    out = tmp_path / "ev"
+    base = ["evaluate", "--n", "8", "--quiet", "--out", str(out), "--figures", "2"]
+    assert main(base + ["-l", "uniform"]) == 0
+    assert main(base + ["-l", "uniform", "-l", "markov[mode=paper]", "--resume"]) == 0
+    assert "uniform: kept from the previous run" in capsys.readouterr().out
+    assert drawn[-1] == ["uniform", "markov[mode=paper]"]
+    assert (out / "beliefs.png").stat().st_size > 0
+    assert json.loads((out / "results.json").read_text())["meta"]["localizers"] == ["uniform", "markov[mode=paper]"]
+    # other figure poses: a requested run is run again, one not requested is left out (and said so)
+    assert main(["evaluate", "--n", "8", "--quiet", "--out", str(out), "--figures", "3", "-l", "uniform",
+                 "--resume"]) == 0
+    printed = capsys.readouterr().out
+    assert "uniform: run again" in printed and "leaves out markov[mode=paper]" in printed
+    assert drawn[-1] == ["uniform"]
+
+
+@pytest.mark.parametrize("extra, says", [
+    (("--figures", "-1"), "--figures"),
+    (("--threshold", "0.5"), "--cell-size"),
+    (("--tracking",), "--tracking"),
+    (("--dataset", "clouds.npz"), "--protocol dataset"),
+])
+def test_evaluate_rejects_bad_or_ignored_options(tmp_path, capsys, extra, says):
+    out = tmp_path / "ev"
+    assert main(["evaluate", "-l", "uniform", "--n", "4", "--quiet", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Number of samples" not in err
+    assert not (out / "results.json").exists()
+
+
+# ---------------------------------------------------------------------------- train
+@pytest.fixture
+def tiny_dataset(tmp_path):
+    pytest.importorskip("torch")
+    from beliefloc_gym.data import collect_samples
+
+    path = tmp_path / "d.npz"
+    collect_samples(builtin_map("paper-10x10"), 40, seed=4).save(path)
+    return path
+
+
+@pytest.mark.parametrize("flag, says", [("--epochs", "epochs"), ("--batch-size", "batch_size"), ("--lr", "lr")])
+def test_train_rejects_zero_instead_of_using_the_default(tmp_path, tiny_dataset, capsys, flag, says):
+    out = tmp_path / "m.pt"
+    # --max-minutes keeps a run that wrongly starts (the default in place of 0) short
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(out), flag, "0", "--max-minutes", "0.001",
+                 "--no-progress"]) == 2
+    assert says in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_train_prints_the_resumable_state_it_writes(tmp_path, tiny_dataset, capsys):
+    from localizers.neural.training import last_path
+
+    out = tmp_path / "run.v2" / "model"  # a dot in the folder, none in the file name
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(out), "--epochs", "1", "--no-progress"]) == 0
+    assert last_path(out).is_file()
+    assert f"(resumable state: {last_path(out)})" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------- README
+def test_readme_maps_example_runs(tmp_path, monkeypatch):
+    text = README.read_text(encoding="utf-8")
+    block = re.search(r"## Maps\n\n```python\n(.*?)```", text, re.S).group(1)
+    data = Path(__file__).resolve().parents[1] / "beliefloc_gym" / "maps" / "data"
+    shutil.copy(data / "lse_arena.pgm", tmp_path / "lse_arena.pgm")
+    shutil.copy(data / "lse_arena.yaml", tmp_path / "site.yaml")
+    (tmp_path / "maze.txt").write_text("######\n#....#\n#.##.#\n#....#\n######\n")
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(block, "README.md (Maps)", "exec"), scope)
+    assert scope["m"].name == "maze"
