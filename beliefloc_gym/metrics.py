@@ -10,8 +10,6 @@ All functions take a single belief ``(H, W)`` or a batch ``(N, H, W)``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = ["as_belief", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy"]
@@ -28,19 +26,21 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
         ) from None
     if arr.shape != tuple(shape):
         raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
-    with np.errstate(invalid="ignore", over="ignore"):
-        total = float(arr.sum())
-    if not math.isfinite(total):
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf; expected finite probabilities")
     if arr.min() < 0.0:
         raise ValueError(f"{name} has negative entries (min {arr.min():.3g}); probabilities must be >= 0")
-    if total <= 0.0:
+    if arr.max() == 0.0:
         raise ValueError(f"{name} has no mass (all zero); expected a distribution over cells")
-    return arr / total
+    return _normalized(arr)
 
 
 def _normalized(belief: np.ndarray) -> np.ndarray:
+    """Each ``(H, W)`` belief divided by its sum, as float64."""
     b = np.asarray(belief, dtype=np.float64)
+    # Dividing by the peak first keeps the sum within [1, H*W]: a finite belief whose sum
+    # overflows (entries near 1e308) or underflows (subnormal entries) still normalizes.
+    b = b / b.max(axis=(-2, -1), keepdims=True)
     return b / b.sum(axis=(-2, -1), keepdims=True)
 
 

@@ -131,6 +131,16 @@ class TestAsBelief:
         assert b.dtype == np.float64
         np.testing.assert_allclose(b, [[0.25, 0.75], [0, 0]])
 
+    @pytest.mark.parametrize("scale", [1e308, 1e-320])
+    def test_finite_belief_whose_sum_overflows_or_underflows_is_scored(self, scale):
+        raw = np.array([[1.0, 1.0], [1.0, 0.5]]) * scale
+        expected = np.array([[1.0, 1.0], [1.0, 0.5]]) / 3.5
+        np.testing.assert_allclose(as_belief(raw, (2, 2)), expected, rtol=1e-12)
+        assert log_likelihood(raw, (1, 1)) == pytest.approx(math.log(0.5 / 3.5))
+        assert entropy(raw) == pytest.approx(entropy(expected))
+        assert tuple(expected_cell(raw)) == (0, 0)
+        assert cell_error(np.stack([raw, raw]), [(0, 0), (1, 1)]) == pytest.approx([0.0, math.sqrt(2)])
+
     @pytest.mark.parametrize("bad, exc, match", [
         (np.ones((2, 3)), ValueError, "shape"),
         (np.ones(4), ValueError, "shape"),

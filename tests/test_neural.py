@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import warnings
@@ -498,6 +499,63 @@ def test_bad_inputs_give_clear_errors(paper_ckpt, polar_ckpt, tmp_path, p10):
         train_paper(_family_data(n_maps=2, per=4), tmp_path / "x.pt", opts=TrainOptions(epochs=1, progress=False))
 
 
+def _set(*keys, value):
+    """A change to a checkpoint dict: ``obj[keys[0]]...[keys[-1]] = value``."""
+    def change(obj):
+        for k in keys[:-1]:
+            obj = obj[k]
+        obj[keys[-1]] = value
+    return change
+
+
+@pytest.mark.skipif(not {"paper-10x10", "general"} <= set(shipped_names()), reason="weights not shipped yet")
+@pytest.mark.parametrize("name, change, match", [
+    ("paper-10x10", _set("config", "architecture", value="paper"), r"'architecture': architecture must be a dict with a 'kind'"),
+    ("paper-10x10", _set("config", "architecture", "height", value="x"), r"'architecture': invalid paper"),
+    ("paper-10x10", _set("config", "architecture", "bins", value=-1), r"'architecture': invalid paper"),
+    ("paper-10x10", _set("config", "architecture", "kind", value="mlp"), r"unknown architecture kind 'mlp'"),
+    ("paper-10x10", _set("config", "scan_norm", value=None), r"'scan_norm': scan normalization must be \{\"kind\""),
+    ("paper-10x10", _set("config", "scan_norm", "scale", value=float("nan")), r"'scale' is nan; expected"),
+    ("paper-10x10", _set("config", "scan_norm", "kind", value="log"), r"unknown scan normalization 'log'"),
+    ("paper-10x10", _set("config", "lidar", value=None), r"'lidar' is None; expected a dict of LidarSpec"),
+    ("paper-10x10", _set("config", "lidar", value={"bins": "x"}), r"'lidar' is not a valid LidarSpec.*bins"),
+    ("paper-10x10", _set("config", "cell_size", value="ten"), r"'cell_size' is 'ten'; expected a number"),
+    ("paper-10x10", _set("config", "cell_size", value=0.0), r"'cell_size' is 0.0; expected a number"),
+    ("paper-10x10", _set("version", value="1"), r"version is '1'; expected an integer"),
+    ("general", _set("config", "features", value=None), r"'features' is None; a polar network needs"),
+    ("general", _set("config", "features", "sectors", value=12), r"'features'.*'sectors': 8 \(as its arch"),
+])
+def test_malformed_checkpoint_configs_are_value_errors_naming_the_file(tmp_path, name, change, match):
+    from localizers.neural.checkpoint import resolve_checkpoint
+
+    obj = torch.load(resolve_checkpoint(name), map_location="cpu", weights_only=True)
+    change(obj)
+    path = tmp_path / f"bad-{name}.pt"
+    torch.save(obj, path)
+    with pytest.raises(ValueError, match=match) as err:
+        localizers.make("neural", checkpoint=path)
+    assert str(err.value).startswith(f"{path}: ")
+
+
+@pytest.mark.skipif("paper-10x10" not in shipped_names(), reason="weights not shipped yet")
+def test_checkpoint_weights_that_are_not_tensors_are_a_value_error_naming_the_file(tmp_path):
+    from localizers.neural.checkpoint import resolve_checkpoint
+
+    obj = torch.load(resolve_checkpoint("paper-10x10"), map_location="cpu", weights_only=True)
+    obj["state_dict"] = {k: 1 for k in obj["state_dict"]}
+    torch.save(obj, tmp_path / "ints.pt")
+    with pytest.raises(ValueError, match=r"ints\.pt: state_dict entries \[.*\] are not tensors"):
+        localizers.make("neural", checkpoint=tmp_path / "ints.pt")
+
+
+def test_scan_norm_is_checked_before_use():
+    from localizers.neural.features import normalize_scans, scan_norm_config
+
+    np.testing.assert_array_equal(normalize_scans(np.array([[5.0, -1.0]]), scan_norm_config(10.0)), [[0.5, -1.0]])
+    with pytest.raises(ValueError, match=r"'no_return' is None; expected"):
+        normalize_scans(np.zeros((1, 2)), {"kind": "range_scale", "scale": 0.1})
+
+
 # ---------------------------------------------------------------------------- shipped weights & CLI
 @pytest.mark.skipif(not {"paper-10x10", "general", "general-wide"} <= set(shipped_names()), reason="weights not shipped yet")
 def test_shipped_checkpoints(p10):
@@ -573,3 +631,31 @@ def test_evaluation_helpers_paper_maps_and_heldout_maps():
     assert held["meta"]["n_maps"] == 2 and held["summary"]["uniform"]["n"] == 6
     assert held["summary"]["neural[checkpoint=general]"]["mean_log_likelihood"] > \
         held["summary"]["uniform"]["mean_log_likelihood"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["-l", "nope", "--maps", "1"], "unknown localizer 'nope'"),
+    (["-l", "uniform[foo=1]", "--maps", "1"], "unexpected keyword argument 'foo'"),
+    (["-l", "uniform", "--maps", "1", "--exclude", "{tmp}/family_train"], "dataset {tmp}/family_train does not exist"),
+    (["-l", "uniform", "--maps", "1", "--family-size", "3:2"], r"map family size must be \(lo, hi\)"),
+])
+def test_heldout_cli_errors_are_one_line_and_exit_2(tmp_path, capsys, args, message):
+    from localizers.neural.evaluate import main
+
+    assert main([a.format(tmp=tmp_path) for a in args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("python -m localizers.neural.evaluate: error: ")
+    assert re.search(message.format(tmp=tmp_path), err)
+
+
+@pytest.mark.parametrize("flag", ["--maps", "--poses", "--n", "--threads"])
+def test_heldout_cli_rejects_counts_below_one(capsys, flag):
+    from localizers.neural.evaluate import evaluate_heldout, main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["-l", "uniform", flag, "0"])
+    assert exc.value.code == 2
+    assert f"argument {flag}: expected an integer >= 1, got '0'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="n_maps must be an integer >= 1"):
+        evaluate_heldout(["uniform"], n_maps=0, progress=False)

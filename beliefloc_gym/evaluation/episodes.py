@@ -45,8 +45,9 @@ class Episode:
                                  ("odometry", self.odometry, 3)):
             if arr.shape != (n, width):
                 raise ValueError(f"{name} must have shape ({n}, {width}), got {arr.shape}")
-        if not (np.all(np.isfinite(self.scans)) and np.all(np.isfinite(self.poses))):
-            raise ValueError("episode scans/poses contain NaN or inf")
+        for name, arr in (("scans", self.scans), ("poses", self.poses), ("odometry", self.odometry)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"episode {name} contain NaN or inf")
         h, w = self.map.shape
         rows, cols = self.cells[:, 0], self.cells[:, 1]
         if np.any((rows < 0) | (rows >= h) | (cols < 0) | (cols >= w)):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import io
 import math
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -29,7 +30,11 @@ from ..lidar import LidarSpec, scan_from_points
 from ..maps import OccupancyMap
 from .episodes import Episode
 
-__all__ = ["save_point_clouds", "load_point_clouds", "convert_airsim", "load_episode"]
+__all__ = ["save_point_clouds", "load_point_clouds", "convert_airsim", "load_episode", "WALL_TOLERANCE"]
+
+WALL_TOLERANCE = 0.05
+"""Largest share of an external episode's poses that may lie in occupied cells (see
+:func:`load_episode`)."""
 
 
 def save_point_clouds(path: "str | Path", clouds: Sequence[np.ndarray], poses: np.ndarray,
@@ -71,6 +76,8 @@ def load_point_clouds(path: "str | Path") -> tuple[list[np.ndarray], np.ndarray,
             odom = z["odometry"] if "odometry" in files else None
     except (OSError, EOFError) as exc:
         raise ValueError(f"cannot read {path} as .npz: {exc}") from exc
+    if not np.issubdtype(counts.dtype, np.integer):
+        raise ValueError(f"{path}: counts must be integers (returns per scan, int64), got dtype {counts.dtype}")
     n = counts.shape[0] if counts.ndim == 1 else -1
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f"{path}: points must have shape (P, 2), got {points.shape}")
@@ -80,8 +87,13 @@ def load_point_clouds(path: "str | Path") -> tuple[list[np.ndarray], np.ndarray,
         raise ValueError(f"{path}: poses must have shape ({n}, 3), got {poses.shape}")
     if odom is not None and odom.shape != (n, 3):
         raise ValueError(f"{path}: odometry must have shape ({n}, 3), got {odom.shape}")
-    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(poses))):
-        raise ValueError(f"{path}: points/poses contain NaN or inf")
+    for name, arr in (("points", points), ("poses", poses), ("odometry", odom)):
+        if arr is None:
+            continue
+        if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise ValueError(f"{path}: {name} must be real numbers (float64), got dtype {arr.dtype}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{path}: {name} contain NaN or inf; expected finite values")
     clouds = np.split(points, np.cumsum(counts)[:-1]) if n else []
     return clouds, poses, odom
 
@@ -112,7 +124,17 @@ def convert_airsim(clouds: Sequence[np.ndarray], poses_ned: np.ndarray, path: "s
 
 def load_episode(path: "str | Path", occupancy_map: OccupancyMap, spec: LidarSpec | None = None) -> Episode:
     """An :class:`Episode` from a point-cloud file or a ``beliefloc collect`` dataset, on
-    ``occupancy_map``; poses that fall outside the map or in walls are a clear error."""
+    ``occupancy_map``.
+
+    A pose outside the map is an error. Up to :data:`WALL_TOLERANCE` (5 %) of the poses may
+    lie in occupied cells, with a warning giving their number: a real robot's poses near a
+    wall fall in occupied cells once its map is coarsened (by default a cell is occupied
+    when any of its pixels is, :meth:`OccupancyMap.resample`), and refusing the whole
+    recording for them would leave it unusable. They are kept, with their wall cell as the
+    truth, so a localizer that puts no mass on walls scores top-1 0 and the floor
+    log-likelihood on them. More poses in walls are an error: the data does not match the
+    map (wrong map, origin or frame). Counts must be integers and points, poses and
+    odometry finite."""
     spec = LidarSpec.coerce(spec)
     path = Path(path)
     if not path.exists():
@@ -134,9 +156,17 @@ def load_episode(path: "str | Path", occupancy_map: OccupancyMap, spec: LidarSpe
         raise ValueError(f"{path}: {int((~inside).sum())} of {len(poses)} poses lie outside map "
                          f"{occupancy_map.name!r} {occupancy_map.shape}: the data does not match the map")
     in_wall = occupancy_map.grid[cells[:, 0], cells[:, 1]] == 1
-    if in_wall.mean() > 0.05:
-        raise ValueError(f"{path}: {in_wall.mean():.0%} of poses are inside walls of {occupancy_map.name!r}; "
+    n_wall = int(in_wall.sum())
+    if n_wall > WALL_TOLERANCE * len(poses):
+        raise ValueError(f"{path}: {n_wall} of {len(poses)} poses ({n_wall / len(poses):.0%}) are inside walls "
+                         f"of {occupancy_map.name!r}, more than the {WALL_TOLERANCE:.0%} tolerated near walls; "
                          "the data does not match the map (wrong map, origin or frame?)")
+    if n_wall:
+        first = ", ".join(str(i) for i in np.flatnonzero(in_wall)[:5])
+        warnings.warn(f"{path}: {n_wall} of {len(poses)} poses (index {first}{', ...' if n_wall > 5 else ''}) "
+                      f"lie in occupied cells of {occupancy_map.name!r}; they are scored against those cells "
+                      f"(tolerated up to {WALL_TOLERANCE:.0%}: poses near walls on a coarsened map)",
+                      stacklevel=2)
     return Episode(occupancy_map, spec, scans.astype(np.float32), poses, cells,
                    np.zeros_like(poses) if odom is None else odom, protocol=protocol,
                    meta={"source": str(path)})

@@ -8,13 +8,16 @@
 
 Shipped checkpoints live in ``localizers/neural/weights/<name>.pt`` and are addressed by
 name (``"paper-10x10"``, ``"general"``, ...). Every problem — a missing, truncated or
-foreign file, a config that does not parse, weights that do not fit the architecture —
-is a ``ValueError`` (``FileNotFoundError`` for a path that does not exist) naming the file.
+foreign file, a config that does not parse or holds a value of the wrong type, weights that
+are not tensors or do not fit the architecture — is a ``ValueError`` (``FileNotFoundError``
+for a path that does not exist) naming the file and saying what was expected.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import numbers
 import os
 import subprocess
 from importlib import resources
@@ -24,7 +27,9 @@ from typing import Any, Mapping
 import torch
 
 from beliefloc_gym.atomic import atomic_write
+from beliefloc_gym.lidar import LidarSpec
 
+from .features import check_scan_norm
 from .models import build_model
 
 __all__ = ["FORMAT", "VERSION", "save_checkpoint", "load_checkpoint", "load_model", "shipped_names",
@@ -95,7 +100,8 @@ def save_checkpoint(path: str | os.PathLike, model: torch.nn.Module, config: Map
 
 
 def load_checkpoint(checkpoint: str | os.PathLike) -> dict[str, Any]:
-    """Read and check a checkpoint's structure (weights_only=True); returns the dict."""
+    """Read and check a checkpoint (weights_only=True); returns the dict. Its architecture is
+    checked when :func:`load_model` builds the network."""
     path = resolve_checkpoint(checkpoint)
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
@@ -104,24 +110,65 @@ def load_checkpoint(checkpoint: str | os.PathLike) -> dict[str, Any]:
                          f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         raise ValueError(f"{path}: not a {FORMAT} checkpoint (a bare state dict or another program's file?)")
-    if int(obj.get("version", 0)) > VERSION:
-        raise ValueError(f"{path}: checkpoint version {obj.get('version')} is newer than this code ({VERSION})")
+    version = obj.get("version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ValueError(f"{path}: checkpoint version is {version!r}; expected an integer")
+    if version > VERSION:
+        raise ValueError(f"{path}: checkpoint version {version} is newer than this code ({VERSION})")
     cfg, sd = obj.get("config"), obj.get("state_dict")
     if not isinstance(cfg, dict) or not isinstance(sd, dict):
         raise ValueError(f"{path}: checkpoint lacks its config or state_dict")
-    for key in ("architecture", "lidar", "scan_norm", "cell_size"):
-        if key not in cfg:
-            raise ValueError(f"{path}: checkpoint config lacks {key!r}")
+    _check_config(path, cfg)
+    bad = sorted(str(k) for k, v in sd.items() if not isinstance(v, torch.Tensor))
+    if bad:
+        raise ValueError(f"{path}: state_dict entries {bad[:4]} are not tensors; expected {{name: tensor}}")
     obj["path"] = str(path)
     return obj
 
 
+def _check_config(path: Path, cfg: dict[str, Any]) -> None:
+    """The parts of a config the localizer reads besides the architecture, checked here so
+    that a bad value is a ValueError naming the file, not an AttributeError (or a ValueError
+    that does not say where it came from) in the localizer."""
+    for key in ("architecture", "lidar", "scan_norm", "cell_size"):
+        if key not in cfg:
+            raise ValueError(f"{path}: checkpoint config lacks {key!r}")
+    lidar = cfg["lidar"]
+    if not isinstance(lidar, dict):
+        raise ValueError(f"{path}: checkpoint config 'lidar' is {lidar!r}; expected a dict of LidarSpec fields")
+    try:
+        LidarSpec.from_dict(lidar)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: checkpoint config 'lidar' is not a valid LidarSpec: {exc}") from None
+    try:
+        check_scan_norm(cfg["scan_norm"])
+    except ValueError as exc:
+        raise ValueError(f"{path}: checkpoint config 'scan_norm': {exc}") from None
+    cell = cfg["cell_size"]
+    if isinstance(cell, bool) or not isinstance(cell, numbers.Real) or not (math.isfinite(cell) and cell > 0):
+        raise ValueError(f"{path}: checkpoint config 'cell_size' is {cell!r}; expected a number of metres > 0")
+    arch = cfg["architecture"]
+    # a malformed architecture is build_model's to describe (load_model names the file)
+    if isinstance(arch, Mapping) and arch.get("kind") == "polar":
+        feats = cfg.get("features")
+        ok = isinstance(feats, dict) and all(
+            isinstance(feats.get(k), int) and not isinstance(feats[k], bool) and feats[k] >= 1
+            for k in ("sectors", "sub"))
+        if not ok or feats["sectors"] != arch.get("sectors"):
+            raise ValueError(f"{path}: checkpoint config 'features' is {feats!r}; a polar network needs "
+                             f"{{'sectors': {arch.get('sectors')!r} (as its architecture), 'sub': an integer >= 1}}")
+
+
 def load_model(checkpoint: str | os.PathLike | Mapping[str, Any]) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Build the network of a checkpoint and load its weights (float32, eval mode)."""
+    """Build the network of a checkpoint (a name, a path, or the dict :func:`load_checkpoint`
+    returned) and load its weights (float32, eval mode)."""
     obj = checkpoint if isinstance(checkpoint, Mapping) else load_checkpoint(checkpoint)
     where = obj.get("path", "checkpoint")
     cfg = obj["config"]
-    model = build_model(cfg["architecture"])
+    try:
+        model = build_model(cfg["architecture"])
+    except ValueError as exc:
+        raise ValueError(f"{where}: checkpoint config 'architecture': {exc}") from None
     sd = {k: (v.float() if v.is_floating_point() else v) for k, v in obj["state_dict"].items()}
     own = model.state_dict()
     missing = sorted(set(own) - set(sd))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,16 +27,21 @@ __all__ = ["evaluate_heldout", "paper_tables", "main"]
 
 def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, seed: int = 777,
                      family: dict | None = None, exclude: str | None = None, progress: bool = True) -> dict:
-
+    """Summaries of the localizers ``specs`` on ``n_maps`` maps of ``family`` with ``poses``
+    one-shot poses each; ``exclude`` counts the maps that also occur in that dataset."""
     from beliefloc_gym.data import MapFamily, load_dataset
     from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_localizer
 
+    for name, v in (("n_maps", n_maps), ("poses", poses)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name} must be an integer >= 1 (a mean over no scores is NaN), got {v!r}")
     fam = MapFamily.from_dict(family) if family else MapFamily(size=(16, 44), cell_size=2.0)
+    # Build every localizer before reading a (large) training dataset: a typo fails at once.
+    locs = [build_localizer(s) for s in specs]
     seen: set[bytes] = set()
     if exclude:
         ds = load_dataset(exclude)
         seen = {g.tobytes() + bytes(str(g.shape), "ascii") for g in ds.grids}
-    locs = [build_localizer(s) for s in specs]
     per: dict[str, dict[str, list[float]]] = {lab: {"cell_error": [], "top1": [], "log_likelihood": [],
                                                     "ms_per_update": []} for lab, _ in locs}
     rng = np.random.default_rng(seed)
@@ -91,21 +97,45 @@ def markdown(res: dict) -> str:
     return "\n".join(rows)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return v
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line; a bad argument or input is one line on stderr and exit code 2."""
+    from beliefloc_gym.commands.collect import _size
+
     p = argparse.ArgumentParser(prog="python -m localizers.neural.evaluate", description=__doc__.split("\n\n")[0])
     p.add_argument("-l", "--localizer", action="append", default=None)
     p.add_argument("--paper", action="store_true",
                    help="instead: the paper maps' 2,000 held-out poses (seed 2024) with the default localizers")
-    p.add_argument("--n", type=int, default=2000, help="--paper: poses per map")
-    p.add_argument("--maps", type=int, default=120)
-    p.add_argument("--poses", type=int, default=20)
+    p.add_argument("--n", type=_positive_int, default=2000, help="--paper: poses per map")
+    p.add_argument("--maps", type=_positive_int, default=120)
+    p.add_argument("--poses", type=_positive_int, default=20)
     p.add_argument("--seed", type=int, default=777)
-    p.add_argument("--family-size", default="16:44")
+    p.add_argument("--family-size", type=_size, default=(16, 44), metavar="LO:HI")
     p.add_argument("--cell-size", type=float, default=2.0)
     p.add_argument("--exclude", default=None, help="training dataset whose maps must not be evaluated on")
     p.add_argument("--out", default=None, help="folder for results.json / results.md")
-    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--threads", type=_positive_int, default=None)
     a = p.parse_args(argv)
+    if not a.paper and not a.localizer:
+        p.error("give -l/--localizer (repeatable) or --paper")
+    try:
+        return _run(a)
+    except (ValueError, TypeError, ImportError, FileNotFoundError) as exc:
+        # the same contract as the ``beliefloc`` commands (beliefloc_gym.cli)
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(a: argparse.Namespace) -> int:
     if a.threads:
         import torch
 
@@ -119,10 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             atomic_write_json(Path(a.out) / "paper.json", res, indent=1)
             atomic_write_text(Path(a.out) / "paper.md", text + "\n")
         return 0
-    if not a.localizer:
-        p.error("give -l/--localizer (repeatable) or --paper")
-    lo, _, hi = a.family_size.partition(":")
-    fam = {"kinds": ["rooms", "clutter", "maze"], "size": [int(lo), int(hi or lo)], "cell_size": a.cell_size}
+    fam = {"kinds": ["rooms", "clutter", "maze"], "size": list(a.family_size), "cell_size": a.cell_size}
     res = evaluate_heldout(a.localizer, n_maps=a.maps, poses=a.poses, seed=a.seed, family=fam, exclude=a.exclude)
     print(json.dumps(res["meta"]))
     print(markdown(res))

@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any, Mapping
 
 import numba as nb
@@ -23,7 +24,7 @@ import numpy as np
 
 from beliefloc_gym.lidar.grid_cast import cast_ray
 
-__all__ = ["normalize_scans", "SCAN_NORM", "scan_sector_features", "polar_map_features",
+__all__ = ["normalize_scans", "check_scan_norm", "SCAN_NORM", "scan_sector_features", "polar_map_features",
            "POLAR_OFFSETS"]
 
 SCAN_NORM = "range_scale"
@@ -34,10 +35,24 @@ def scan_norm_config(max_range: float) -> dict[str, Any]:
     return {"kind": SCAN_NORM, "scale": 1.0 / float(max_range), "no_return": -1.0}
 
 
+def check_scan_norm(norm: Any) -> None:
+    """Raise ValueError unless ``norm`` is a description :func:`normalize_scans` can apply:
+    ``{"kind": "range_scale", "scale": finite > 0, "no_return": finite}``."""
+    expected = f'{{"kind": "{SCAN_NORM}", "scale": a number > 0, "no_return": a number}}'
+    if not isinstance(norm, Mapping):
+        raise ValueError(f"scan normalization must be {expected}, got {type(norm).__name__} {norm!r}")
+    if norm.get("kind") != SCAN_NORM:
+        raise ValueError(f"unknown scan normalization {norm.get('kind')!r}; expected {expected}")
+    for key in ("scale", "no_return"):
+        v = norm.get(key)
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or \
+                (key == "scale" and v <= 0):
+            raise ValueError(f"scan normalization {key!r} is {v!r}; expected {expected}")
+
+
 def normalize_scans(scans: np.ndarray, norm: Mapping[str, Any]) -> np.ndarray:
     """``(N, bins)`` scans (m, -1 = none) -> float32 network input (see module doc)."""
-    if norm.get("kind") != SCAN_NORM:
-        raise ValueError(f"unknown scan normalization {norm.get('kind')!r}")
+    check_scan_norm(norm)
     s = np.asarray(scans, dtype=np.float32)
     return np.where(s >= 0, s * np.float32(norm["scale"]), np.float32(norm["no_return"])).astype(np.float32)
 

@@ -374,7 +374,12 @@ ARCHS = ("paper", "polar")
 
 
 def build_model(arch: Mapping[str, Any]) -> nn.Module:
-    """A fresh network from the ``architecture`` part of a checkpoint config."""
+    """A fresh network from the ``architecture`` part of a checkpoint config: a dict with a
+    ``kind`` in :data:`ARCHS` and the keyword arguments of that network. Anything else is a
+    ValueError saying what was wrong."""
+    if not isinstance(arch, Mapping):
+        raise ValueError(f"architecture must be a dict with a 'kind' in {ARCHS} and the network's "
+                         f"arguments, got {type(arch).__name__} {arch!r}")
     kind = arch.get("kind")
     kw = {k: v for k, v in arch.items() if k != "kind"}
     try:
@@ -383,6 +388,7 @@ def build_model(arch: Mapping[str, Any]) -> nn.Module:
         if kind == "polar":
             kw.pop("sub", None)
             return PolarNet(**kw)
-    except TypeError as exc:
+    except (TypeError, RuntimeError) as exc:
+        # torch's layers reject negative sizes with a RuntimeError, wrong types with a TypeError
         raise ValueError(f"invalid {kind} architecture {dict(arch)}: {exc}") from None
     raise ValueError(f"unknown architecture kind {kind!r}; known: {ARCHS}")
