@@ -168,6 +168,7 @@ class Localizer(ABC):
         if b.shape != self.map.shape:
             raise ValueError(f"{type(self).__name__} returned a {what} of shape {b.shape}; "
                              f"the map is {self.map.shape}")
-        if np.any(np.isnan(b)) or np.any(b < 0):
-            raise ValueError(f"{type(self).__name__} returned a {what} with NaN or negative values")
+        if not np.all(np.isfinite(b)) or np.any(b < 0):
+            raise ValueError(f"{type(self).__name__} returned a {what} with NaN, inf or negative values "
+                             f"(expected finite weights >= 0 per cell)")
         return normalize_belief(b, self.map.free_mask)

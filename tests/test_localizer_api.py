@@ -94,6 +94,20 @@ def test_update_before_reset_and_bad_reset():
         loc.reset(np.zeros((3, 3)), LidarSpec())
 
 
+@pytest.mark.parametrize("bad", [np.inf, np.nan, -1.0])
+def test_non_finite_or_negative_output_is_caught(m, bad):
+    class Broken(Peaked):
+        def _update(self, scan, odometry):
+            b = np.ones(m.shape)
+            b[np.nonzero(m.free_mask)[0][0], np.nonzero(m.free_mask)[1][0]] = bad
+            return b
+
+    loc = Broken()
+    loc.reset(m, None)
+    with pytest.raises(ValueError, match="NaN, inf or negative"):
+        loc.update(np.full(720, -1.0))
+
+
 def test_wrong_output_shape_is_caught(m):
     class Broken(Peaked):
         def _update(self, scan, odometry):
