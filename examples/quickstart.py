@@ -9,7 +9,7 @@ import beliefloc_gym  # noqa: F401  (registers GridLidarLoc-v0)
 import localizers
 
 env = gym.make("GridLidarLoc-v0")                       # paper-10x10, 720-bin LiDAR, 10 m range
-loc = localizers.make("uniform")                        # try "markov" once it is installed
+loc = localizers.make("uniform")                        # or "markov", "neural", your own
 obs, info = env.reset(seed=0)
 loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
 errors = []
