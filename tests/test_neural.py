@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -659,3 +660,56 @@ def test_heldout_cli_rejects_counts_below_one(capsys, flag):
     assert f"argument {flag}: expected an integer >= 1, got '0'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="n_maps must be an integer >= 1"):
         evaluate_heldout(["uniform"], n_maps=0, progress=False)
+
+
+def test_update_batch_refuses_non_finite_beliefs(paper_ckpt, p10):
+    loc = NeuralLocalizer(paper_ckpt, batch_size=4, batch_threads=2)
+    loc.reset(p10, LidarSpec())
+    with torch.no_grad():
+        next(loc.model.parameters()).fill_(float("nan"))          # as diverged weights would be
+    with pytest.raises(ValueError, match="NaN or inf"):
+        loc.update_batch(np.full((9, 720), -1.0))
+
+
+def test_pooled_batches_leave_the_thread_default_alone(paper_ckpt, p10):
+    import threading
+
+    def seen_by_a_new_thread() -> int:
+        got = []
+        t = threading.Thread(target=lambda: got.append(torch.get_num_threads()))
+        t.start()
+        t.join()
+        return got[0]
+
+    torch.set_num_threads(2)
+    before = seen_by_a_new_thread()
+    loc = NeuralLocalizer(paper_ckpt, batch_size=4, batch_threads=2)
+    loc.reset(p10, LidarSpec())
+    loc.update_batch(np.full((12, 720), -1.0))                  # three chunks on two workers
+    assert torch.get_num_threads() == 2 and seen_by_a_new_thread() == before
+
+
+def test_training_restores_torch_threads_and_rng(tmp_path, p10_data):
+    torch.set_num_threads(2)
+    state = torch.random.get_rng_state()
+    train_paper(p10_data, tmp_path / "t.pt", opts=TrainOptions(epochs=1, batch_size=64, threads=1, progress=False))
+    assert torch.get_num_threads() == 2
+    assert torch.equal(torch.random.get_rng_state(), state)
+
+
+@pytest.mark.parametrize("field, bad", [("threads", 0), ("threads", -1), ("patience", 0), ("lr_patience", -1),
+                                        ("epochs", 0), ("batch_size", 1.5)])
+def test_train_options_are_checked(field, bad):
+    with pytest.raises(ValueError, match=f"{field} must be an integer"):
+        dataclasses.replace(TrainOptions(), **{field: bad}).check()
+
+
+def test_polar_map_features_drop_returns_below_min_range():
+    grid = np.ones((5, 9), np.uint8)
+    grid[1:-1, 1:-1] = 0                                       # a corridor 3 cells high
+    near = polar_map_features(grid, 1.0, 10.0, 8, 1)
+    far_only = polar_map_features(grid, 1.0, 10.0, 8, 1, min_range=2.5)
+    hit_near, hit_far = near[2, 4, :, 0::2], far_only[2, 4, :, 0::2]
+    # from the centre cell the side walls are 1.5 m away: hits without min_range, none with it
+    assert hit_near.sum() > hit_far.sum()
+    assert np.all(hit_far <= hit_near)

@@ -76,7 +76,7 @@ POLAR_OFFSETS = ((0.0, 0.0), (0.3, 0.0), (-0.3, 0.0), (0.0, 0.3), (0.0, -0.3))
 
 
 @nb.njit(cache=True, nogil=True)
-def _polar_kernel(grid, x0, y0, s, max_range, sectors, sub, offsets, out):
+def _polar_kernel(grid, x0, y0, s, min_range, max_range, sectors, sub, offsets, out):
     h, w = grid.shape
     npts = offsets.shape[0]
     width = 2.0 * math.pi / sectors
@@ -96,7 +96,7 @@ def _polar_kernel(grid, x0, y0, s, max_range, sectors, sub, offsets, out):
                     for q in range(sub):
                         ang = phi + ((q + 0.5) / sub - 0.5) * width
                         d = cast_ray(grid, x0, y0, s, px, py, math.cos(ang), math.sin(ang), max_range)
-                        if d <= max_range:
+                        if min_range <= d <= max_range:     # what the scan's bins keep
                             out[r, c, a, k] = 1.0
                             out[r, c, a, k + 1] = 1.0 - d / max_range
                         k += 2
@@ -104,8 +104,11 @@ def _polar_kernel(grid, x0, y0, s, max_range, sectors, sub, offsets, out):
 
 
 def polar_map_features(grid: np.ndarray, cell_size: float, max_range: float, sectors: int,
-                       sub: int = 2, origin: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+                       sub: int = 2, origin: tuple[float, float] = (0.0, 0.0),
+                       min_range: float = 0.0) -> np.ndarray:
     """``(H, W, sectors, 2 * len(POLAR_OFFSETS) * sub)`` float32 (zeros on occupied cells).
+    A ray counts as a return when it hits within ``[min_range, max_range]`` m, as a scan bin
+    does (:func:`beliefloc_gym.lidar.grid_cast.bin_ranges`).
 
     World sector ``a`` is centred on the world angle ``-pi + (a + 0.5) * 2 pi / sectors``,
     the same layout as scan sectors in the robot frame, so a robot with heading
@@ -116,5 +119,5 @@ def polar_map_features(grid: np.ndarray, cell_size: float, max_range: float, sec
     f = 2 * len(POLAR_OFFSETS) * sub
     out = np.zeros((h, w, sectors, f), dtype=np.float32)
     offs = np.asarray(POLAR_OFFSETS, dtype=np.float64)
-    return _polar_kernel(g, float(origin[0]), float(origin[1]), float(cell_size), float(max_range),
-                         int(sectors), int(sub), offs, out)
+    return _polar_kernel(g, float(origin[0]), float(origin[1]), float(cell_size), float(min_range),
+                         float(max_range), int(sectors), int(sub), offs, out)

@@ -102,18 +102,13 @@ _POOLS: dict[int, ThreadPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 
 
-def _one_torch_thread() -> None:
-    torch.set_num_threads(1)    # OpenMP's thread count is per thread: this worker only
-
-
 def _chunk_pool(workers: int) -> ThreadPoolExecutor:
     """The shared pool of (up to) ``workers`` threads that run ``update_batch`` chunks, each
     thread on one torch thread; the threads start as work first needs them."""
     with _POOLS_LOCK:
         pool = _POOLS.get(workers)
         if pool is None:
-            pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="beliefloc-neural",
-                                                        initializer=_one_torch_thread)
+            pool = _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="beliefloc-neural")
         return pool
 
 
@@ -221,7 +216,7 @@ class NeuralLocalizer(Localizer):
             grid = np.kron(m.grid, np.ones((k, k), dtype=np.uint8)) if k > 1 else m.grid
             feats = self.config["features"]
             polar = polar_map_features(grid, self.cell_size, spec.max_range, feats["sectors"], feats["sub"],
-                                       m.origin)
+                                       m.origin, min_range=spec.min_range)
             free = grid.ravel() == 0
             self._fine_shape = grid.shape
             self.map_input = torch.from_numpy(np.array(grid, dtype=np.float32)).to(self.device)
@@ -247,13 +242,22 @@ class NeuralLocalizer(Localizer):
             with torch.inference_mode():     # a per-thread mode: a worker enters its own
                 self._forward(scans[i:i + step], out[i:i + step])
 
+        def worker_chunk(i: int) -> None:
+            # One torch thread per worker, set and restored per chunk: torch.set_num_threads
+            # also changes the default that threads started later inherit.
+            with torch_threads(1):
+                chunk(i)
+
         workers = self.batch_threads or torch.get_num_threads()
         if len(starts) <= 1 or workers <= 1 or self.device.type != "cpu":
             for i in starts:
                 chunk(i)
         else:
-            for done in [_chunk_pool(workers).submit(chunk, i) for i in starts]:
+            for done in [_chunk_pool(workers).submit(worker_chunk, i) for i in starts]:
                 done.result()                 # re-raises a worker's error here
+        if not np.isfinite(out).all():    # update() checks its output in the base class; batches too
+            raise ValueError(f"the network of {self.checkpoint_path} returned beliefs with NaN or inf "
+                             f"(diverged or damaged weights?)")
         return out
 
     def _forward(self, scans: np.ndarray, out: np.ndarray) -> None:

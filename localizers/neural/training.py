@@ -16,6 +16,7 @@ exactly. Early stopping: ``patience`` epochs without a validation improvement;
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import time
@@ -56,8 +57,13 @@ class TrainOptions:
     progress: bool = True
 
     def check(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError("epochs and batch_size must be >= 1")
+        for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("lr_patience", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, (int, np.integer))
+                                         or self.threads < 1):
+            raise ValueError(f"threads must be an integer >= 1 or None (torch's setting), got {self.threads!r}")
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
@@ -223,6 +229,20 @@ def _threads(opts: TrainOptions) -> None:
     torch.manual_seed(opts.seed)
 
 
+def _restores_torch_state(fn: Callable[..., TrainResult]) -> Callable[..., TrainResult]:
+    """Training sets torch's thread count and seeds its global RNG (:func:`_threads`); the
+    caller gets both back as they were, also on errors."""
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> TrainResult:
+        threads = torch.get_num_threads()
+        with torch.random.fork_rng(devices=[]):
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                torch.set_num_threads(threads)
+    return wrapper
+
+
 # ---------------------------------------------------------------------------- paper network
 def paper_config(ds: Dataset, *, loss: str, activation: str, dropout: float, mask_occupied: bool,
                  label_smoothing: float, opts: TrainOptions, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -261,6 +281,7 @@ def roll_scans(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     return torch.gather(x, 1, idx)
 
 
+@_restores_torch_state
 def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: str = "tanh",
                 dropout: float = 0.1, mask_occupied: bool = False, label_smoothing: float = 0.05,
                 augment_rotations: bool = False, opts: TrainOptions | None = None, resume: bool = False,
@@ -376,7 +397,8 @@ class _PolarData:
         lookup = []
         for k in progress_bar(range(ds.n_maps), enabled=progress, desc="map features", unit="map", leave=False):
             g = ds.grids[k]
-            pf = polar_map_features(g, ds.cell_size, ds.spec.max_range, sectors, sub, tuple(ds.origins[k]))
+            pf = polar_map_features(g, ds.cell_size, ds.spec.max_range, sectors, sub, tuple(ds.origins[k]),
+                                    min_range=ds.spec.min_range)
             free = np.flatnonzero(g.ravel() == 0)
             self.feats.append(torch.from_numpy(_quantize(pf.reshape(-1, *pf.shape[2:])[free])))
             idx = np.full(g.size, -1, dtype=np.int64)
@@ -398,6 +420,7 @@ class _PolarData:
         return torch.from_numpy(scan_sector_features(self.ds.scans[idx], self.ds.spec.max_range, self.sectors))
 
 
+@_restores_torch_state
 def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = None,
                 opts: TrainOptions | None = None, maps_per_batch: int = 8, resume: bool = False,
                 extra_config: dict[str, Any] | None = None) -> TrainResult:
