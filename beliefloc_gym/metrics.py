@@ -35,9 +35,24 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
     return _normalized(arr)
 
 
-def _normalized(belief: np.ndarray) -> np.ndarray:
-    """Each ``(H, W)`` belief divided by its sum, as float64."""
+def _checked(belief: np.ndarray) -> np.ndarray:
+    """``belief`` ``(H, W)`` or ``(N, H, W)`` as float64, or a ValueError when one of them
+    has NaN/inf, negative entries or no mass (such a belief has no expected position)."""
     b = np.asarray(belief, dtype=np.float64)
+    if b.ndim < 2:
+        raise ValueError(f"a belief must have shape (H, W) or (N, H, W), got {b.shape}")
+    peak, low = b.max(axis=(-2, -1)), b.min(axis=(-2, -1))
+    bad = ~(np.isfinite(peak) & np.isfinite(low) & (peak > 0) & (low >= 0))
+    if np.any(bad):
+        where = "" if b.ndim == 2 else f" (batch index {np.flatnonzero(np.ravel(bad))[:5].tolist()})"
+        raise ValueError(f"belief{where} has NaN/inf, negative entries or no mass; expected finite "
+                         f"probabilities >= 0 with a positive sum")
+    return b
+
+
+def _normalized(belief: np.ndarray) -> np.ndarray:
+    """Each ``(H, W)`` belief divided by its sum, as float64 (checked by :func:`_checked`)."""
+    b = _checked(belief)
     # Dividing by the peak first keeps the sum within [1, H*W]: a finite belief whose sum
     # overflows (entries near 1e308) or underflows (subnormal entries) still normalizes.
     b = b / b.max(axis=(-2, -1), keepdims=True)
@@ -55,15 +70,28 @@ def expected_cell(belief: np.ndarray) -> np.ndarray:
 
 def cell_error(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray | float:
     """Paper eq. 5: L2 distance in cells between the expected-position cell and the truth."""
-    d = expected_cell(belief) - np.asarray(true_cell, dtype=np.int64)
+    d = expected_cell(belief) - _true_cells(belief, true_cell)
     err = np.sqrt((d.astype(np.float64) ** 2).sum(axis=-1))
     return float(err) if np.ndim(err) == 0 else err
 
 
+def _true_cells(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray:
+    """``true_cell`` as int64 ``(..., 2)`` (row, col) matching the belief's batch shape,
+    inside the map; a ValueError otherwise (an index past the edge would wrap to another cell)."""
+    h, w = np.shape(belief)[-2:]
+    tc = np.asarray(true_cell)
+    if tc.shape != np.shape(belief)[:-2] + (2,) or not np.issubdtype(tc.dtype, np.integer):
+        raise ValueError(f"true cell(s) must be integer (row, col) of shape {np.shape(belief)[:-2] + (2,)}, "
+                         f"got {tc.dtype} {tc.shape}")
+    rows, cols = tc[..., 0], tc[..., 1]
+    if np.any((rows < 0) | (rows >= h) | (cols < 0) | (cols >= w)):
+        raise ValueError(f"true cell(s) outside the {h}x{w} map: {tc.reshape(-1, 2)[:3].tolist()}...")
+    return tc.astype(np.int64)
+
+
 def _flat_index(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray:
-    w = np.shape(belief)[-1]
-    tc = np.asarray(true_cell, dtype=np.int64)
-    return tc[..., 0] * w + tc[..., 1]
+    tc = _true_cells(belief, true_cell)
+    return tc[..., 0] * np.shape(belief)[-1] + tc[..., 1]
 
 
 def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray | float:
@@ -73,9 +101,9 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     probable than the true one and ``e`` cells (itself included) as probable, the score is
     ``clip((k - g) / e, 0, 1)``. So a uniform belief over n cells scores 1/n, not 1.
     """
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
-    b = np.asarray(belief, dtype=np.float64)
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        raise ValueError(f"k must be an integer >= 1, got {k!r}")
+    b = _checked(belief)
     flat = b.reshape(b.shape[:-2] + (-1,))
     idx = _flat_index(b, true_cell)
     p_true = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)

@@ -252,8 +252,11 @@ def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str
                       f"{lag['lone_never_localized']} of {lag['lone_in_phase']} | "
                       f"{lag['missed_near']} / {lag['missed_far']} |")
     md += ["", "\"Twins in one block\": from that scan on, the episode's exact twins lie in one 3 x 3 block at "
-           "every later scan of the phase, so a localizer that keeps exact ties is localized (the reference "
-           "line of the table above). The lag is over the episodes both localize in the phase. \"Tie-keeper "
+           "every later scan of the phase: at best what a localizer that keeps exact ties and is otherwise "
+           "perfect reaches (the reference line of the table above). It can be a few scans early: "
+           "`localization_steps` also asks for the argmax on the true cell at the first scan and within one "
+           "cell of the true cell (not of the block's centre) after, and counts a tie as its farthest tied "
+           "cell (in 2 of the first 40 paper-10x10 episodes the twins lay in two cells at that scan). The lag is over the episodes both localize in the phase. \"Tie-keeper "
            "only\" counts the episodes the tie-keeper is localized in within the scans and the filter is not: "
            "\"within a cell\" if the filter's argmax stayed within one cell of the true cell from the "
            "tie-keeper's scan on (it had the neighbouring cell: where in the block, not which twin), "
@@ -297,15 +300,16 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
                     md.append(f"| {name} | *{legend}* | {ref.far.shape[0]} | {phase} | | {cells} | | | | |")
         plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
     md += ["", *_lag_table(by_map)]
+    episodes = " / ".join(str(n) for n in sorted({rs[0].far.shape[0] for rs in by_map.values()}))  # the bounds' runs
     md += ["", "The bounds hold for *any* localizer on these episodes (`beliefloc_gym.evaluation.twins`; "
-           "means over the 200 episodes, standard error at most 0.03): \"exact twins\" — poses that a "
+           f"means over the {episodes} episodes, standard error at most 0.03): \"exact twins\" — poses that a "
            "quarter turn plus a whole-cell shift of the map maps onto each other and that get bit-identical "
            "scans and the same odometry, so at most the share of them that one 3 x 3 block of cells holds "
            "can be localized; \"walk's steering known too\" — twins that also make the same escape choice "
            "wherever the walk could be blocked (valid even for a localizer that models the env's steering "
            "rule, which looks beyond the sensor's range). Not strict, for reading the curves: \"twins all "
            "in one block\" (start phase) — the share of episodes whose twins stay in one block from scan n "
-           "on, what a localizer that keeps exact ties can reach; a filter's cell mass also integrates "
+           "on, at best what a localizer that keeps exact ties reaches; a filter's cell mass also integrates "
            "nearby poses, which can break a tie; \"a return seen\" — the share with a "
            "return by then (a run of empty scans also tells where the robot is not)."]
     _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)

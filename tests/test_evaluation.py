@@ -99,6 +99,48 @@ def test_parse_localizer_spec_errors(bad):
         parse_localizer_spec(bad)
 
 
+def test_parse_localizer_spec_reads_exponent_floats():
+    assert parse_localizer_spec("markov[p_rand=1e-3,sigma=5e-1,mode=beam,x=nan]")[1] == \
+        {"p_rand": 0.001, "sigma": 0.5, "mode": "beam", "x": "nan"}
+
+
+class _DuckTyped:
+    """A localizer without the Localizer base class (no output checks of its own)."""
+
+    def __init__(self, answer):
+        self.answer = answer
+
+    def reset(self, m, spec):
+        self.shape = m.shape
+
+    def update(self, scan, odometry=None):
+        return self.answer(self.shape)
+
+
+@pytest.mark.parametrize("answer, match", [
+    (lambda s: np.full(s, np.nan), "cannot be scored"),
+    (lambda s: np.zeros(s), "cannot be scored"),
+    (lambda s: -np.ones(s), "cannot be scored"),
+    (lambda s: 1.0, r"shape \(\) at step 0"),
+    (lambda s: np.ones(s[1]), "at step 0"),
+])
+def test_runner_refuses_beliefs_it_cannot_score(answer, match):
+    ep = oneshot_episode("paper-10x10", n=5, seed=0)
+    with pytest.raises(ValueError, match=match):
+        run_localizer(_DuckTyped(answer), ep, label="duck", progress=False)
+
+
+@pytest.mark.parametrize("kidnap_at", [0, -3, 10, 15, 2.5])
+def test_kidnap_at_outside_the_episode_is_refused(kidnap_at):
+    from beliefloc_gym.evaluation import trajectory_episode
+    from localizers.markov.evaluate import tracking_phases
+
+    with pytest.raises(ValueError, match=r"kidnap_at must be an integer step in \[1, 10\)"):
+        trajectory_episode("paper-10x10", n=10, kidnap_at=kidnap_at)
+    with pytest.raises(ValueError, match="kidnap_at must be"):
+        tracking_phases(10, kidnap_at)
+
+
 def test_point_cloud_round_trip_and_binning(tmp_path):
     m = builtin_map("paper-10x10")
     ep = oneshot_episode(n=12, seed=4)

@@ -154,3 +154,33 @@ class TestAsBelief:
     def test_rejects(self, bad, exc, match):
         with pytest.raises(exc, match=match):
             as_belief(bad, (2, 2))
+
+
+class TestMetricInputs:
+    """The metric kernels refuse what they cannot score instead of returning a number."""
+
+    B = np.zeros((3, 4))
+
+    @pytest.mark.parametrize("cell", [(0, 4), (1, -4), (5, 0), (-1, 0)])
+    def test_true_cell_outside_the_map(self, cell):
+        b = self.B.copy()
+        b[1, 0] = 1.0
+        for f in (cell_error, top_k, log_likelihood):
+            with pytest.raises(ValueError, match="outside the 3x4 map"):
+                f(b, cell)
+
+    @pytest.mark.parametrize("fill", [0.0, np.nan, np.inf, -1.0])
+    def test_belief_without_a_distribution(self, fill):
+        b = np.full((3, 4), fill)
+        for f in (cell_error, top_k, log_likelihood):
+            with pytest.raises(ValueError, match="NaN/inf, negative entries or no mass"):
+                f(b, (0, 0))
+        with pytest.raises(ValueError, match=r"batch index \[1\]"):
+            cell_error(np.stack([np.ones((3, 4)), b]), np.zeros((2, 2), dtype=np.int64))
+
+    def test_true_cell_must_be_integer_and_k_an_integer(self):
+        b = np.ones((3, 4))
+        with pytest.raises(ValueError, match="integer"):
+            top_k(b, (0.5, 1.0))
+        with pytest.raises(ValueError, match="k must be an integer"):
+            top_k(b, (0, 0), k=1.5)

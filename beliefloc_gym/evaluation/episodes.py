@@ -19,7 +19,7 @@ import numpy as np
 from ..lidar import LidarSpec
 from ..maps import OccupancyMap
 
-__all__ = ["Episode", "oneshot_episode", "trajectory_episode"]
+__all__ = ["Episode", "oneshot_episode", "trajectory_episode", "check_kidnap_at"]
 
 
 @dataclass
@@ -96,6 +96,17 @@ def oneshot_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 2000, se
                    meta={"seed": seed, "n": n, **{k: str(v) for k, v in env_kwargs.items()}}, **data)
 
 
+def check_kidnap_at(kidnap_at: "int | None", n: int) -> "int | None":
+    """``kidnap_at`` as an int in ``[1, n)`` (the step before which the robot is teleported:
+    at least one scan before it and one after), None for no kidnapping; a ValueError else."""
+    if kidnap_at is None:
+        return None
+    if isinstance(kidnap_at, bool) or not isinstance(kidnap_at, (int, np.integer)) or not 1 <= kidnap_at < n:
+        raise ValueError(f"kidnap_at must be an integer step in [1, {n}) (scans before and after it) or None, "
+                         f"got {kidnap_at!r}")
+    return int(kidnap_at)
+
+
 def trajectory_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 200, seed: int = 0,
                        lidar: "LidarSpec | dict | None" = None, kidnap_at: int | None = None,
                        **env_kwargs: Any) -> Episode:
@@ -103,6 +114,7 @@ def trajectory_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 200, 
     silently before that step (the localizer is not told)."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    kidnap_at = check_kidnap_at(kidnap_at, n)
     env = _make_env(map, lidar, "random_walk", n, **env_kwargs)
     data = _record(env, n, seed, kidnap_at=kidnap_at)
     base = env.unwrapped

@@ -9,6 +9,7 @@ the harness' overhead can be measured separately (``overhead_fraction``).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping
@@ -113,11 +114,17 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
         t0 = clock()
         belief = update(scans[i], odom)
         seconds[i] = clock() - t0
+        if np.shape(belief) != buf.shape[1:]:   # assigning into buf would broadcast a scalar or a row
+            raise ValueError(f"{label}: update returned a belief of shape {np.shape(belief)} at step {i}; "
+                             f"expected the map's {buf.shape[1:]}")
         buf[i - start] = belief
         if i in keep:
             beliefs[i] = np.array(belief, dtype=np.float64)
         if i - start + 1 == buf.shape[0] or i + 1 == n:
-            _score(buf[: i - start + 1], episode.cells[start:i + 1], out, slice(start, i + 1))
+            try:
+                _score(buf[: i - start + 1], episode.cells[start:i + 1], out, slice(start, i + 1))
+            except ValueError as exc:   # a plugin without the Localizer base class's checks
+                raise ValueError(f"{label}: a belief of steps {start}..{i} cannot be scored: {exc}") from None
             start = i + 1
     wall = time.perf_counter() - t_start
     return LocalizerRun(label=label, wall_seconds=wall, tracking=tracking, beliefs=beliefs, **out)
@@ -127,16 +134,25 @@ def _parse_value(text: str) -> Any:
     import yaml
 
     try:
-        return yaml.safe_load(text)
+        value = yaml.safe_load(text)
     except yaml.YAMLError:
         return text
+    if isinstance(value, str):
+        # YAML 1.1 reads a float only with a dot ("1e-3" is a string): numbers are numbers.
+        try:
+            number = float(value)
+        except ValueError:
+            return value
+        return number if math.isfinite(number) else value
+    return value
 
 
 def parse_localizer_spec(spec: str) -> tuple[str, dict[str, Any]]:
     """``"markov[mode=beam,headings=16]"`` -> ``("markov", {"mode": "beam", "headings": 16})``.
 
     The name may be a registry name or a ``module:Class`` path; values are parsed as YAML
-    scalars (numbers, booleans, strings)."""
+    scalars (numbers, booleans, strings), and a string that reads as a finite number
+    (``1e-3``, which YAML 1.1 leaves a string) is that number."""
     spec = spec.strip()
     if not spec:
         raise ValueError("empty localizer spec")

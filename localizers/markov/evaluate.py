@@ -34,6 +34,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
+from beliefloc_gym.evaluation.episodes import check_kidnap_at
 from beliefloc_gym.evaluation.twins import twin_ratio
 from beliefloc_gym.progress import progress_bar
 
@@ -258,6 +259,7 @@ class TrackingResult:
 
 def tracking_phases(steps: int, kidnap_at: int | None) -> dict[str, tuple[int, int]]:
     """The phases of a tracking episode: ``start`` up to the kidnapping, then ``kidnap``."""
+    kidnap_at = check_kidnap_at(kidnap_at, steps)
     return {"start": (0, steps)} if kidnap_at is None else {"start": (0, kidnap_at), "kidnap": (kidnap_at, steps)}
 
 
