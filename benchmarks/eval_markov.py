@@ -235,28 +235,26 @@ def _result(data: dict[str, Any], key: str) -> TrackingResult:
 
 def _lag_table(by_map: dict[str, list[TrackingResult]], n: int = 10) -> list[str]:
     """Markdown: each beam filter against a localizer that keeps exact ties and is otherwise
-    perfect (:meth:`TrackingResult.lag_behind_lone_twins`), start phase."""
+    perfect (:meth:`TrackingResult.lag_behind_tie_keeper`), start phase."""
     md = [f"### The filters against a tie-keeping localizer, episode by episode (start phase, within {n} scans)", "",
-          "| map | localizer | episodes | twins in one block | filter localized | both | filter only "
-          "(broke a tie) | lag in scans, median / 90th pct | in one block in the phase, never localized | "
+          "| map | localizer | episodes | tie-keeper localized | filter localized | both | filter only "
+          "(broke a tie) | lag in scans, median / 90th pct | tie-keeper localized in the phase, filter never | "
           "tie-keeper only: filter within a cell / farther |",
           "|" + "---|" * 10]
     for name, results in by_map.items():
         for res in results:
-            lag = res.lag_behind_lone_twins(n)
+            lag = res.lag_behind_tie_keeper(n)
             if lag is None:
                 continue
-            md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {lag['lone_within']:.3f} | "
+            md.append(f"| {name} | {res.label} | {res.far.shape[0]} | {lag['tie_within']:.3f} | "
                       f"{lag['own_within']:.3f} | {lag['both_within']:.3f} | {lag['own_only_within']:.3f} | "
                       f"{lag['lag_median']:.0f} / {lag['lag_p90']:.0f} | "
-                      f"{lag['lone_never_localized']} of {lag['lone_in_phase']} | "
+                      f"{lag['tie_never_localized']} of {lag['tie_in_phase']} | "
                       f"{lag['missed_near']} / {lag['missed_far']} |")
-    md += ["", "\"Twins in one block\": from that scan on, the episode's exact twins lie in one 3 x 3 block at "
-           "every later scan of the phase: at best what a localizer that keeps exact ties and is otherwise "
-           "perfect reaches (the reference line of the table above). It can be a few scans early: "
-           "`localization_steps` also asks for the argmax on the true cell at the first scan and within one "
-           "cell of the true cell (not of the block's centre) after, and counts a tie as its farthest tied "
-           "cell (in 2 of the first 40 paper-10x10 episodes the twins lay in two cells at that scan). The lag is over the episodes both localize in the phase. \"Tie-keeper "
+    md += ["", "The tie-keeper: a localizer whose belief is uniform over the episode's exact twins (it keeps "
+           "every exact tie and is otherwise perfect), scored by the filters' rule: its argmax is the cell "
+           "holding the most twins, a tie counted at the farthest tied cell (the reference line "
+           "of the table above). The lag is over the episodes both localize in the phase. \"Tie-keeper "
            "only\" counts the episodes the tie-keeper is localized in within the scans and the filter is not: "
            "\"within a cell\" if the filter's argmax stayed within one cell of the true cell from the "
            "tie-keeper's scan on (it had the neighbouring cell: where in the block, not which twin), "
@@ -307,9 +305,9 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
            "scans and the same odometry, so at most the share of them that one 3 x 3 block of cells holds "
            "can be localized; \"walk's steering known too\" — twins that also make the same escape choice "
            "wherever the walk could be blocked (valid even for a localizer that models the env's steering "
-           "rule, which looks beyond the sensor's range). Not strict, for reading the curves: \"twins all "
-           "in one block\" (start phase) — the share of episodes whose twins stay in one block from scan n "
-           "on, at best what a localizer that keeps exact ties reaches; a filter's cell mass also integrates "
+           "rule, which looks beyond the sensor's range). Not strict, for reading the curves: \"a localizer "
+           "keeping exact ties\" (start phase) — the share of episodes the tie-keeper of the table above is localized in "
+           "within n scans; a filter's cell mass also integrates "
            "nearby poses, which can break a tie; \"a return seen\" — the share with a "
            "return by then (a run of empty scans also tells where the robot is not)."]
     _save(out, "tracking", data, "\n".join(md) + "\n", echo=False)
@@ -361,7 +359,7 @@ VARIANT_EPISODES = {"paper-10x10": 100, "paper-50x50": 40}
 
 def run_variants(out: Path, scale: float = 1.0) -> None:
     """Start-phase tracking (20 scans, no kidnapping) of the filter variants on the first
-    episodes of the tracking study, against the "twins all in one block" line of the same
+    episodes of the tracking study, against the tie-keeping localizer's line of the same
     episodes; ``variants.md``/``.json`` in ``out``."""
     steps = 20
     md = ["### Filter variants, tracking from the start (20 scans, first episodes of the tracking study)", "",

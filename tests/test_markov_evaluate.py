@@ -7,7 +7,7 @@ import localizers
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym import LidarSpec
 from beliefloc_gym.evaluation import trajectory_episode
-from localizers.markov.evaluate import (LONE_TWINS, RETURN_SEEN, TrackingResult, argmax_distance, first_returns,
+from localizers.markov.evaluate import (TIE_KEEPER, RETURN_SEEN, TrackingResult, argmax_distance, first_returns,
                                         localization_steps, oneshot_study, plot_tracking, tracking_phases,
                                         tracking_study)
 
@@ -66,9 +66,11 @@ def test_tracking_study_records_twin_bounds():
     mean = res.twins["twins"]["start"].mean(axis=0)
     bound = res.bound("start", "twins")
     np.testing.assert_allclose(bound, [mean[n:].min() for n in range(mean.size)])   # least over later scans
+    tk = res.twins["tie_keeper"]["start"]
+    assert tk.shape == (2, 4) and np.all(tk >= 0)
     refs = res.references("start")
-    lone = refs[LONE_TWINS]
-    assert np.all(lone <= bound + 1e-12) and LONE_TWINS not in res.references("kidnap")
+    tie = refs[TIE_KEEPER]
+    assert np.all(tie <= bound + 1e-12) and TIE_KEEPER not in res.references("kidnap")
     f = res.first_return["start"]
     np.testing.assert_allclose(refs[RETURN_SEEN], [np.mean(f <= n) for n in range(1, 5)])
     assert res.summary()["start_bound_twins_within_5"] == pytest.approx(bound[3])   # the phase has 4 scans
@@ -106,46 +108,56 @@ def test_tracking_bound_matches_the_episodes():
         assert res.first_return["start"][e] == (hit[0] + 1 if hit.size else np.inf)
 
 
-def _synthetic(far, lone_rows):
-    """A TrackingResult over a 4-scan start phase whose twins are alone in their block
-    exactly where ``lone_rows`` says (ratio 1), split elsewhere (ratio 0.5)."""
-    ratios = np.where(np.asarray(lone_rows, dtype=bool), 1.0, 0.5)
+def _synthetic(far, tie_far):
+    """A TrackingResult over a 4-scan start phase whose tie-keeping localizer has the argmax
+    distances ``tie_far`` (E, 4)."""
     phases = tracking_phases(4, None)
+    ratios = np.full(np.shape(tie_far), 0.5)
     return TrackingResult.from_far("syn", np.asarray(far), phases, 1.0,
-                                   twins={"twins": {"start": ratios}, "twins_walk": {"start": ratios}})
+                                   twins={"twins": {"start": ratios}, "twins_walk": {"start": ratios},
+                                          "tie_keeper": {"start": np.asarray(tie_far)}})
 
 
-def test_lone_twins_line_is_per_episode_and_the_lag_compares_episode_by_episode():
-    lone = [[0, 1, 1, 1],      # alone in one block from scan 2
-            [1, 1, 0, 1],      # alone at scan 1 and 2, split at 3: a tie-keeper is localized from 4
-            [1, 0, 0, 0],      # never from some scan on
-            [0, 0, 0, 1]]      # from the last scan
+def test_tie_keeper_distance_counts_twins_per_cell_and_ties_at_the_farthest():
+    from beliefloc_gym.evaluation.twins import tie_keeper_distance
+
+    assert tie_keeper_distance(np.array([[3, 3]]), (3, 3)) == 0                 # no twin
+    assert tie_keeper_distance(np.array([[3, 3], [3, 4]]), (3, 3)) == 1         # a tie one cell away
+    assert tie_keeper_distance(np.array([[3, 3], [3, 3], [9, 9]]), (3, 3)) == 0   # two twins in the true cell win
+    assert tie_keeper_distance(np.array([[3, 3], [9, 9], [9, 9]]), (3, 3)) == 6
+    assert tie_keeper_distance(np.array([[3, 3], [5, 3], [1, 3]]), (3, 3)) == 2   # a three-way tie
+
+
+def test_tie_keeper_line_is_per_episode_and_the_lag_compares_episode_by_episode():
+    tie = [[2, 0, 0, 0],       # tie-keeper localized at scan 2
+           [0, 0, 2, 0],       # exact at 1 and 2, 2 cells off at 3: localized from 4
+           [0, 2, 2, 2],       # never
+           [2, 2, 2, 0]]       # at the last scan
     far = [[5, 0, 0, 0],       # filter localized at 2: lag 0
            [4, 4, 4, 0],       # at 4: lag 0
            [0, 0, 0, 0],       # at 1 although the twins split: it broke a tie
-           [3, 3, 3, 3]]       # never: lone in the phase, never localized
-    res = _synthetic(far, lone)
-    np.testing.assert_array_equal(res.lone_twins_from("start"), [2, 4, np.inf, 4])
-    assert res.lone_twins_from("kidnap") is None
-    # By hand: share of episodes alone in one block at every scan from n on.
-    np.testing.assert_allclose(res.references("start")[LONE_TWINS], [0, 0.25, 0.25, 0.75])
-    # The per-scan share would overstate it (0.75 at scans 1 and 2, 0.25 at 3).
-    assert res.references("start")[LONE_TWINS][0] < np.mean(np.asarray(lone)[:, 0])
-    lag = res.lag_behind_lone_twins(n=2)
-    assert lag["lone_within"] == 0.25 and lag["own_within"] == 0.5 and lag["both_within"] == 0.25
+           [3, 3, 3, 3]]       # never: the tie-keeper is, the filter never
+    res = _synthetic(far, tie)
+    np.testing.assert_array_equal(res.tie_keeper_steps("start"), [2, 4, np.inf, 4])
+    assert res.tie_keeper_steps("kidnap") is None
+    np.testing.assert_allclose(res.references("start")[TIE_KEEPER], [0, 0.25, 0.25, 0.75])
+    # The per-scan share of exact answers would overstate it (0.5 at scans 1 and 2).
+    assert res.references("start")[TIE_KEEPER][0] < np.mean(np.asarray(tie)[:, 0] == 0)
+    lag = res.lag_behind_tie_keeper(n=2)
+    assert lag["tie_within"] == 0.25 and lag["own_within"] == 0.5 and lag["both_within"] == 0.25
     assert lag["own_only_within"] == 0.25
     assert lag["both_in_phase"] == 2 and lag["lag_median"] == 0.0
-    assert lag["lone_never_localized"] == 1 and lag["lone_in_phase"] == 3
+    assert lag["tie_never_localized"] == 1 and lag["tie_in_phase"] == 3
     assert lag["missed_near"] == 0 and lag["missed_far"] == 0
     # Tie-keeper localized at scan 1 in both; the filter, only at 3 in both: first it
     # holds the neighbouring cell (near), then its argmax jumps 3 cells away (far).
-    missed = _synthetic([[1, 1, 0, 0], [0, 3, 0, 0]], [[1, 1, 1, 1], [1, 1, 1, 1]]).lag_behind_lone_twins(n=2)
-    assert missed["lone_within"] == 1.0 and missed["own_within"] == 0.0
+    missed = _synthetic([[1, 1, 0, 0], [0, 3, 0, 0]], np.zeros((2, 4))).lag_behind_tie_keeper(n=2)
+    assert missed["tie_within"] == 1.0 and missed["own_within"] == 0.0
     assert missed["missed_near"] == 1 and missed["missed_far"] == 1
-    late = _synthetic([[5, 5, 5, 0]], [[1, 1, 1, 1]]).lag_behind_lone_twins()
+    late = _synthetic([[5, 5, 5, 0]], np.zeros((1, 4))).lag_behind_tie_keeper()
     assert late["lag_median"] == 3.0 and late["lag_p90"] == 3.0
     assert TrackingResult.from_far("x", np.zeros((1, 4), int), tracking_phases(4, None), 1.0) \
-        .lag_behind_lone_twins() is None
+        .lag_behind_tie_keeper() is None
 
 
 def test_tracking_result_refuses_rows_of_other_episodes():

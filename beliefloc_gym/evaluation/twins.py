@@ -56,7 +56,8 @@ from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..maps import OccupancyMap
 from ..world import wrap_angles
 
-__all__ = ["twin_ratio", "find_twins", "patch_cells", "apply_twin", "steering_signature"]
+__all__ = ["twin_ratio", "twin_cells", "block_share", "tie_keeper_distance", "find_twins", "patch_cells",
+           "apply_twin", "steering_signature"]
 
 #: Drawn headings per turn at which :func:`steering_signature` checks the escape rule.
 STEERING_GRID = 720
@@ -276,21 +277,44 @@ def _start(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk
     return poses, _Twins(occupancy_map, cell, spec, (step, radius), steering)
 
 
+def twin_cells(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk: tuple[float, float],
+               steering: bool = False) -> list[np.ndarray]:
+    """Per step ``n`` of the trajectory ``poses`` ``(N, 3)`` (world x, y, θ; the first is
+    the start of a phase), the ``(T_n, 2)`` cells (row, col) of pose ``n`` under every exact
+    twin of the trajectory so far, the true cell among them (the identity). ``spec``: the
+    LiDAR; ``walk``: (step_length, robot_radius) m of the random walk; ``steering``: twins
+    must make the walk's escape choices too."""
+    poses, tw = _start(occupancy_map, poses, spec, walk, steering)
+    out = []
+    for pose in poses:
+        tw.add(pose)
+        out.append(tw.cells_of(pose[0], pose[1]))
+    return out
+
+
+def block_share(cells: np.ndarray) -> float:
+    """``m / |twins|``: the largest share of the twins' ``cells`` ``(T, 2)`` that one cell's
+    3 x 3 block holds."""
+    return _max_block(cells) / cells.shape[0]
+
+
+def tie_keeper_distance(cells: np.ndarray, true_cell: "tuple[int, int] | np.ndarray") -> int:
+    """Chebyshev distance (cells) from ``true_cell`` to the farthest of the cells that hold
+    the most of the twins' ``cells`` ``(T, 2)``: the argmax distance, ties counted at the
+    farthest tied cell as :func:`localizers.markov.evaluate.argmax_distance` does, of a
+    localizer whose belief is uniform over the exact twins (it keeps every exact tie and
+    is otherwise perfect)."""
+    uniq, counts = np.unique(np.asarray(cells).reshape(-1, 2), axis=0, return_counts=True)
+    top = uniq[counts == counts.max()]
+    return int(np.abs(top - np.asarray(true_cell)).max())
+
+
 def twin_ratio(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk: tuple[float, float],
                steering: bool = False) -> np.ndarray:
-    """Per step ``n`` of the trajectory ``poses`` ``(N, 3)`` (world x, y, θ; the first is
-    the start of a phase), ``m / |twins|`` of the trajectory so far: the largest share of
-    its exact twins that one cell's 3 x 3 block holds. No localizer is within one cell of
-    the true cell at step ``n`` with probability above the mean of this over episodes.
-    ``spec``: the LiDAR; ``walk``: (step_length, robot_radius) m of the random walk;
-    ``steering``: twins must make the walk's escape choices too."""
-    poses, tw = _start(occupancy_map, poses, spec, walk, steering)
-    out = np.empty(poses.shape[0])
-    for n, pose in enumerate(poses):
-        tw.add(pose)
-        cells = tw.cells_of(pose[0], pose[1])
-        out[n] = _max_block(cells) / cells.shape[0]
-    return out
+    """Per step ``n`` of the trajectory ``poses`` (see :func:`twin_cells`), the
+    :func:`block_share` of its exact twins. No localizer is within one cell of the true
+    cell at step ``n`` with probability above the mean of this over episodes."""
+    return np.array([block_share(c) for c in twin_cells(occupancy_map, poses, spec, walk, steering)])
 
 
 def find_twins(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk: tuple[float, float],

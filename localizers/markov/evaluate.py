@@ -35,12 +35,12 @@ import numpy as np
 
 from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
 from beliefloc_gym.evaluation.episodes import check_kidnap_at
-from beliefloc_gym.evaluation.twins import twin_ratio
+from beliefloc_gym.evaluation.twins import block_share, tie_keeper_distance, twin_cells, twin_ratio
 from beliefloc_gym.progress import progress_bar
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
            "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
-           "BOUNDS", "LONE_TWINS", "RETURN_SEEN", "TRACKING_SEED0"]
+           "BOUNDS", "TIE_KEEPER", "RETURN_SEEN", "TRACKING_SEED0"]
 
 #: Seed of a tracking study's first episode (episode i uses ``TRACKING_SEED0 + i``).
 TRACKING_SEED0 = 10_000
@@ -51,7 +51,7 @@ BOUNDS = {
     "twins_walk": "bound: exact twins, walk's steering known too",
 }
 #: Reference lines that are *not* strict bounds (:meth:`TrackingResult.references`).
-LONE_TWINS = "twins all in one block (not strict)"
+TIE_KEEPER = "a localizer keeping exact ties (not strict)"
 RETURN_SEEN = "a return seen (not strict)"
 
 
@@ -120,8 +120,9 @@ class TrackingResult:
     name, (E,) scans until localized (``inf`` = never) for ``"converged"`` and ``"strict"``;
     ``first_return``: per phase, (E,) the first scan with a return (:func:`first_returns`);
     ``twins``: per kind (``"twins"``, ``"twins_walk"``) and phase, (E, L) the per-step
-    share of the exact twins one 3 x 3 block holds (:func:`twin_ratios`). :meth:`bound`
-    turns them into "no localizer is localized within n scans more often than this"
+    share of the exact twins one 3 x 3 block holds, and under ``"tie_keeper"`` the argmax
+    distance of a localizer that keeps exact ties (:func:`twin_ratios`). :meth:`bound`
+    turns the shares into "no localizer is localized within n scans more often than this"
     (:data:`BOUNDS`); :meth:`references` gives two lines that are not strict bounds.
     """
 
@@ -174,20 +175,20 @@ class TrackingResult:
     def references(self, phase: str) -> dict[str, np.ndarray]:
         """Lines to read the curves against that are *not* strict bounds, by legend:
 
-        * :data:`LONE_TWINS` (start phase): the share of episodes whose exact twins lie in
-          one 3 x 3 block from scan n on (:meth:`lone_twins_from`). A filter from a uniform
-          prior gives twins (nearly) the same mass, so they tie, and a tie with a twin more
-          than a cell away is not localized; but a cell's mass also integrates nearby
-          poses, whose scans can differ between twins, so a filter can break a tie
-          (:meth:`lag_behind_lone_twins` counts how often). After a kidnapping the belief
-          carries the old place and breaks ties more often.
+        * :data:`TIE_KEEPER` (start phase): the share of episodes in which a localizer
+          whose belief is uniform over the exact twins (:meth:`tie_keeper_steps`) is
+          localized within n scans, by the rule the filters are scored by. A filter from a
+          uniform prior gives twins (nearly) the same mass, so they tie; but a cell's mass
+          also integrates nearby poses, whose scans can differ between twins, so a filter
+          can break a tie (:meth:`lag_behind_tie_keeper` counts how often). After a
+          kidnapping the belief carries the old place and breaks ties more often.
         * :data:`RETURN_SEEN`: the share of episodes with a return by scan n (a run of
           empty scans also says where the robot is not; see the module docstring).
         """
         out: dict[str, np.ndarray] = {}
-        lone = self.lone_twins_from(phase)
-        if lone is not None:
-            out[LONE_TWINS] = self._share_within(phase, lone)
+        tie = self.tie_keeper_steps(phase)
+        if tie is not None:
+            out[TIE_KEEPER] = self._share_within(phase, tie)
         if self.first_return is not None and phase in self.first_return:
             out[RETURN_SEEN] = self._share_within(phase, self.first_return[phase])
         return out
@@ -199,21 +200,19 @@ class TrackingResult:
         s = np.asarray(steps, dtype=float)
         return np.mean(s[:, None] <= np.arange(1, b - a + 1)[None, :], axis=0)
 
-    def lone_twins_from(self, phase: str = "start") -> np.ndarray | None:
-        """(E,) per episode, the first scan of the ``start`` phase from which its exact twins
-        lie in one 3 x 3 block at *every* later scan of the phase (``inf``: never), i.e.
-        when a localizer that keeps exact ties and is otherwise perfect is localized (the
-        tolerance of :func:`localization_steps`); None for other phases or without twins.
-        Twins move apart or together as the robot moves, so "in one block at scan n" alone
-        is not enough."""
-        if phase != "start" or self.twins is None or phase not in self.twins.get("twins", {}):
+    def tie_keeper_steps(self, phase: str = "start") -> np.ndarray | None:
+        """(E,) per episode, the scans until a localizer that keeps exact ties and is
+        otherwise perfect (its belief uniform over the exact twins) is localized in the
+        ``start`` phase, by :func:`localization_steps` on its argmax distance (``inf``:
+        never); None for other phases (it would carry the old place past a kidnapping) or
+        when not recorded."""
+        if phase != "start" or self.twins is None or phase not in self.twins.get("tie_keeper", {}):
             return None
-        lone = np.asarray(self.twins["twins"][phase], dtype=float) == 1.0
-        ever_after = np.minimum.accumulate(lone[:, ::-1], axis=1)[:, ::-1]
-        return np.where(ever_after.any(axis=1), np.argmax(ever_after, axis=1) + 1.0, np.inf)
+        far = np.asarray(self.twins["tie_keeper"][phase])
+        return np.array([localization_steps(row, 0, far.shape[1])[0] for row in far])
 
-    def lag_behind_lone_twins(self, n: int = 10) -> dict[str, float] | None:
-        """This localizer against the tie-keeping one of :meth:`lone_twins_from`, episode by
+    def lag_behind_tie_keeper(self, n: int = 10) -> dict[str, float] | None:
+        """This localizer against the tie-keeping one of :meth:`tie_keeper_steps`, episode by
         episode (start phase): the shares localized within ``n`` scans by each, by both, and
         by this one alone (it broke a tie); over the episodes both localize in the phase,
         the quantiles of the scans this one takes after the tie-keeping one (negative:
@@ -221,22 +220,22 @@ class TrackingResult:
         this one is not, split by whether this one's argmax stayed within one cell of the
         true cell from the tie-keeper's scan to scan ``n`` (``missed_near``: it only had
         the neighbouring cell, a sub-cell question) or strayed farther (``missed_far``)."""
-        lone = self.lone_twins_from("start")
-        if lone is None:
+        tie = self.tie_keeper_steps("start")
+        if tie is None:
             return None
         own = self.steps["start"]["converged"]
-        both = np.isfinite(lone) & np.isfinite(own)
-        lag = own[both] - lone[both]
+        both = np.isfinite(tie) & np.isfinite(own)
+        lag = own[both] - tie[both]
         q = np.percentile(lag, [50, 90]) if lag.size else (np.nan, np.nan)
         a, _ = self.phases["start"]
-        missed = np.flatnonzero((lone <= n) & (own > n))
-        near = sum(bool(np.all(self.far[e, a + int(lone[e]) - 1: a + n] <= 1)) for e in missed)
-        return {"lone_within": float(np.mean(lone <= n)), "own_within": float(np.mean(own <= n)),
-                "both_within": float(np.mean((lone <= n) & (own <= n))),
-                "own_only_within": float(np.mean((lone > n) & (own <= n))),
+        missed = np.flatnonzero((tie <= n) & (own > n))
+        near = sum(bool(np.all(self.far[e, a + int(tie[e]) - 1: a + n] <= 1)) for e in missed)
+        return {"tie_within": float(np.mean(tie <= n)), "own_within": float(np.mean(own <= n)),
+                "both_within": float(np.mean((tie <= n) & (own <= n))),
+                "own_only_within": float(np.mean((tie > n) & (own <= n))),
                 "lag_median": float(q[0]), "lag_p90": float(q[1]), "both_in_phase": int(both.sum()),
-                "lone_never_localized": int(np.sum(np.isfinite(lone) & ~np.isfinite(own))),
-                "lone_in_phase": int(np.isfinite(lone).sum()),
+                "tie_never_localized": int(np.sum(np.isfinite(tie) & ~np.isfinite(own))),
+                "tie_in_phase": int(np.isfinite(tie).sum()),
                 "missed_near": int(near), "missed_far": int(missed.size - near)}
 
     def summary(self) -> dict[str, Any]:
@@ -283,14 +282,19 @@ def _suffix_min(x: np.ndarray) -> np.ndarray:
 
 
 def twin_ratios(episode: Episode, phases: Mapping[str, tuple[int, int]]) -> dict[str, dict[str, np.ndarray]]:
-    """Per bound (``"twins"``: scans and odometry; ``"twins_walk"``: the walk's steering
-    rule as well) and phase, ``(L,)`` :func:`beliefloc_gym.evaluation.twins.twin_ratio`
-    of that phase's poses."""
+    """Per phase, ``(L,)`` per scan: under each bound (``"twins"``: scans and odometry;
+    ``"twins_walk"``: the walk's steering rule as well) the share of the exact twins of the
+    phase's poses that one 3 x 3 block holds (:func:`~beliefloc_gym.evaluation.twins.twin_ratio`),
+    and under ``"tie_keeper"`` the argmax distance of a localizer that keeps their ties
+    (:func:`~beliefloc_gym.evaluation.twins.tie_keeper_distance`)."""
     walk = (episode.meta["step_length"], episode.meta["robot_radius"])
-    out: dict[str, dict[str, np.ndarray]] = {"twins": {}, "twins_walk": {}}
+    out: dict[str, dict[str, np.ndarray]] = {"twins": {}, "twins_walk": {}, "tie_keeper": {}}
     for name, (a, b) in phases.items():
         poses = episode.poses[a:b]
-        out["twins"][name] = twin_ratio(episode.map, poses, episode.spec, walk)
+        cells = twin_cells(episode.map, poses, episode.spec, walk)
+        out["twins"][name] = np.array([block_share(c) for c in cells])
+        out["tie_keeper"][name] = np.array([tie_keeper_distance(c, episode.cells[a + i]) for i, c in enumerate(cells)],
+                                           dtype=np.int64)
         out["twins_walk"][name] = twin_ratio(episode.map, poses, episode.spec, walk, steering=True)
     return out
 
@@ -307,7 +311,7 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
     first: dict[str, list[float]] = {name: [] for name in phases}
-    twins: dict[str, dict[str, list[np.ndarray]]] = {k: {name: [] for name in phases} for k in BOUNDS}
+    twins: dict[str, dict[str, list[np.ndarray]]] = {}
     total = 0.0
     for e in progress_bar(range(episodes), enabled=progress, desc=label or "tracking", unit="episode",
                           leave=False):
@@ -316,7 +320,7 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
             first[name].append(f)
         for kind, per_phase in (twin_ratios(ep, phases) if bounds else {}).items():
             for name, r in per_phase.items():
-                twins[kind][name].append(r)
+                twins.setdefault(kind, {}).setdefault(name, []).append(r)
         loc = make()
         loc.reset(ep.map, ep.spec)
         for t in range(steps):
@@ -357,7 +361,7 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
                 ax.plot(np.arange(1, bound.size + 1), bound, color="k", ls=ls, lw=1.1, label=BOUNDS[kind])
         for legend, line in results[0].references(phase).items():
             ax.plot(np.arange(1, line.size + 1), line, color="0.55", lw=1.0,
-                    ls="-." if legend == LONE_TWINS else ":", label=legend)
+                    ls="-." if legend == TIE_KEEPER else ":", label=legend)
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
         ax.set_ylabel("fraction of episodes localized")
         ax.set_ylim(0, 1.02)
