@@ -14,12 +14,13 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numba as nb
 import numpy as np
 import pymunk
 
+from .checks import check_real
 from .maps.occupancy import OccupancyMap
 
 __all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points"]
@@ -84,10 +85,8 @@ class OdometryNoise:
     rot_per_m: float = 0.01
 
     def __post_init__(self) -> None:
-        for k in ("trans_per_m", "rot_per_rad", "rot_per_m"):
-            v = float(getattr(self, k))
-            if not math.isfinite(v) or v < 0:
-                raise ValueError(f"OdometryNoise.{k} must be finite and >= 0, got {v}")
+        for f in fields(self):
+            check_real(f"OdometryNoise.{f.name}", getattr(self, f.name), 0.0)
 
 
 @nb.njit(cache=True)
@@ -146,10 +145,7 @@ def _feasible_cells(grid, x0, y0, s, radius, n):
 def _check_command(**values: float) -> None:
     """A motion command must be finite numbers: NaN would put NaN into the robot's pose."""
     for name, v in values.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{name} must be a number, got {type(v).__name__} {v!r}")
-        if not math.isfinite(v):
-            raise ValueError(f"{name} must be finite, got {v!r}")
+        check_real(name, v)
 
 
 class World:
@@ -164,10 +160,7 @@ class World:
 
     def __init__(self, occupancy_map: OccupancyMap, robot_radius: float,
                  odometry_noise: OdometryNoise | None = None) -> None:
-        if isinstance(robot_radius, bool) or not isinstance(robot_radius, (int, float, np.integer, np.floating)):
-            raise TypeError(f"robot_radius must be a number of metres, got {type(robot_radius).__name__}")
-        if not math.isfinite(robot_radius) or robot_radius <= 0:
-            raise ValueError(f"robot_radius must be a positive number of metres, got {robot_radius}")
+        check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres")
         self.map = occupancy_map
         self.robot_radius = float(robot_radius)
         self.odometry_noise = odometry_noise or OdometryNoise()

@@ -58,7 +58,8 @@ def check_scans(scans: Any, spec: LidarSpec) -> np.ndarray:
 
 
 def check_odometry(odometry: Any) -> np.ndarray | None:
-    """Odometry as float64 ``(3,)`` (dx, dy, dθ in the previous robot frame), or None."""
+    """Odometry as float64 ``(3,)`` (dx, dy in metres, dθ in radians, in the previous robot
+    frame), or None."""
     if odometry is None:
         return None
     try:
@@ -118,7 +119,11 @@ class Localizer(ABC):
         return self.belief
 
     def update(self, scan: Any, odometry: Any = None) -> np.ndarray:
-        """Incorporate one scan (``(bins,)``, -1 = no return) and optional odometry."""
+        """Incorporate one scan and return the ``(H, W)`` belief.
+
+        ``scan``: ``(bins,)`` mean range per bin in metres, -1 = no return (DESIGN §3).
+        ``odometry``: None (one-shot) or ``(dx, dy, dθ)``, the motion since the previous
+        scan in the previous robot frame (x forward, y left; metres, metres, radians)."""
         self._require_reset("update")
         assert self.spec is not None
         s = check_scan(scan, self.spec)

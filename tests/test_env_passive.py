@@ -393,6 +393,15 @@ class TestBadInput:
         (dict(map=12), TypeError, "map"),
         (dict(robot_radius=-1.0), ValueError, "robot_radius"),
         (dict(robot_radius=60.0), ValueError, "fits in no free cell"),
+        (dict(robot_radius="a"), TypeError, "robot_radius must be a number of metres"),
+        (dict(motion="random_walk", step_length=-1.0), ValueError, "step_length must be a finite number of metres > 0"),
+        (dict(turn_std=-1.0), ValueError, "turn_std must be a finite number of radians >= 0"),
+        (dict(turn_std="x"), TypeError, "turn_std"),
+        (dict(odometry_noise=3), TypeError, "odometry_noise must be an OdometryNoise"),
+        (dict(odometry_noise={"trans": 0.1}), TypeError, "odometry_noise: .*fields"),
+        (dict(reward_floor="x"), TypeError, "reward_floor"),
+        (dict(reward_floor=1.0), ValueError, r"reward_floor must be a finite number in \(0\.0, 1\.0\)"),
+        (dict(map_cell_size="x"), TypeError, "map_cell_size"),
     ])
     def test_bad_config(self, kwargs, exc, match):
         with pytest.raises(exc, match=match):

@@ -455,7 +455,7 @@ class TestGenerators:
             kruskal_maze((3, 3), corridor=0, seed=0)
 
     @pytest.mark.parametrize("make, kwargs, error, match", [
-        (kruskal_maze, dict(loops=-1), ValueError, r"loops must be in \[0\.0, 1\.0\]"),
+        (kruskal_maze, dict(loops=-1), ValueError, r"loops must be a finite number in \[0\.0, 1\.0\]"),
         (kruskal_maze, dict(loops=5), ValueError, "loops"),
         (kruskal_maze, dict(loops="0.5"), TypeError, "loops"),
         (kruskal_maze, dict(loops=math.nan), ValueError, "loops"),
@@ -463,7 +463,7 @@ class TestGenerators:
         (kruskal_maze, dict(cells=(3,)), TypeError, "cells"),
         (kruskal_maze, dict(cells=(0, 3)), ValueError, "cells"),
         (kruskal_maze, dict(cells=(3.5, 3)), TypeError, "cells"),
-        (random_clutter, dict(max_box=0), ValueError, "max_box must be >= 1"),
+        (random_clutter, dict(max_box=0), ValueError, "max_box must be an integer >= 1"),
         (random_clutter, dict(max_box=2.5), TypeError, "max_box"),
         (random_clutter, dict(density=-0.1), ValueError, "density"),
         (random_clutter, dict(density="0.2"), TypeError, "density"),

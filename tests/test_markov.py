@@ -440,10 +440,15 @@ def test_bad_options_give_clear_errors():
     loc = localizers.make("markov", beams=7)
     with pytest.raises(ValueError, match="divisor of the bin count"):
         loc.reset(SMALL, SPEC)
-    for key, bad, what in (("sigma_slope", -0.1, "non-negative"), ("sigma_slope", float("nan"), "non-negative"),
-                           ("sigma_band", 0.0, "positive number of metres")):
+    for key, bad, what in (("sigma_slope", -0.1, "finite number of metres per metre >= 0"),
+                           ("sigma_slope", float("nan"), "finite number of metres per metre >= 0"),
+                           ("sigma_band", 0.0, "finite number of metres > 0")):
         with pytest.raises(ValueError, match=f"{key} must be a {what}"):
             localizers.make("markov", **{key: bad}).reset(SMALL, SPEC)
+    for key, bad in (("sigma", "x"), ("p_rand", "0.1"), ("beam_weight", "1"), ("range_resolution", None),
+                     ("headings", 2.5)):
+        with pytest.raises(TypeError, match=f"{key} must be"):
+            MarkovLocalizer("beam", **{key: bad}).reset(SMALL, SPEC)
     with pytest.raises(TypeError, match="beam-mode option"):
         localizers.make("markov", mode="paper", sigma_slope=0.1)
     with pytest.raises(TypeError, match="floor must be a number"):

@@ -44,15 +44,17 @@ the true one, ties shared), ``log_likelihood`` of the true cell, ``scored_pose``
 :class:`GridLidarLocConfig`: ``map`` (OccupancyMap, built-in name or file path),
 ``map_cell_size`` (resample the map on load), ``lidar`` (LidarSpec or dict), ``motion``,
 ``raycaster`` (``"grid"``: fast exact grid traversal; ``"pymunk"``: segment queries in
-the physics space), ``robot_radius`` (default 0.2 cell), ``odometry_noise``,
-``step_length`` / ``turn_std`` (random walk), ``reward_floor``; and ``render_mode``
-(``None``, ``"rgb_array"``, ``"human"``).
+the physics space), ``robot_radius`` (m, default 0.2 cell), ``odometry_noise``,
+``step_length`` (m, default 0.5 cell) / ``turn_std`` (rad) of the random walk,
+``reward_floor``; and ``render_mode`` (``None``, ``"rgb_array"``, ``"human"``). Values of
+the wrong type or range raise ``TypeError`` / ``ValueError`` from ``gym.make``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
 from typing import Any, Literal, Mapping
 
@@ -60,6 +62,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, cell_error, log_likelihood, top_k
@@ -105,18 +108,47 @@ def walk_escape(caster: GridRaycaster, x: float, y: float, heading: float,
 
 @dataclass(frozen=True)
 class GridLidarLocConfig:
-    """Configuration of :class:`GridLidarLocEnv` (see the module docstring)."""
+    """Configuration of :class:`GridLidarLocEnv` (see the module docstring); every field is
+    checked when the config is made.
 
-    map: Any = "paper-10x10"
+    map: an OccupancyMap, a built-in name or a map file (:func:`beliefloc_gym.load_map`).
+    map_cell_size: resample the map to this cell size (m) on load; None keeps it.
+    lidar: a LidarSpec or a dict of its fields; None = the paper's sensor.
+    motion: ``"teleport"`` (an independent pose each step) or ``"random_walk"``.
+    raycaster: ``"grid"`` (exact grid traversal, fast) or ``"pymunk"`` (segment queries
+        in the physics space, about 5x slower per step, sees dynamic shapes).
+    robot_radius: m; None = 0.2 cell.
+    odometry_noise: an OdometryNoise or a dict of its fields; None = its defaults.
+    step_length: mean random-walk step (m; drawn in ``WALK_STEP_SPREAD`` times it); None =
+        0.5 cell.
+    turn_std: std of the random walk's heading change per step (rad).
+    reward_floor: probability floor of the reward ``log(max(Bel(true cell), floor))``, in (0, 1).
+    """
+
+    map: "OccupancyMap | str | os.PathLike[str]" = "paper-10x10"
     map_cell_size: float | None = None
-    lidar: Any = None
+    lidar: "LidarSpec | Mapping[str, Any] | None" = None
     motion: Literal["teleport", "random_walk"] = "teleport"
     raycaster: Literal["grid", "pymunk"] = "grid"
     robot_radius: float | None = None
-    odometry_noise: Any = None
+    odometry_noise: "OdometryNoise | Mapping[str, float] | None" = None
     step_length: float | None = None
     turn_std: float = 0.5
     reward_floor: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.motion not in ("teleport", "random_walk"):
+            raise ValueError(f"motion must be 'teleport' or 'random_walk', got {self.motion!r}")
+        if self.raycaster not in ("grid", "pymunk"):
+            raise ValueError(f"raycaster must be 'grid' or 'pymunk', got {self.raycaster!r}")
+        for name in ("map_cell_size", "robot_radius", "step_length"):
+            if getattr(self, name) is not None:
+                check_real(name, getattr(self, name), 0.0, low_open=True, unit="metres")
+        check_real("turn_std", self.turn_std, 0.0, unit="radians")
+        check_real("reward_floor", self.reward_floor, 0.0, 1.0, low_open=True, high_open=True)
+        if not (self.odometry_noise is None or isinstance(self.odometry_noise, (OdometryNoise, Mapping))):
+            raise TypeError(f"odometry_noise must be an OdometryNoise, a dict of its fields or None, "
+                            f"got {type(self.odometry_noise).__name__}")
 
     @classmethod
     def build(cls, config: "GridLidarLocConfig | Mapping[str, Any] | None" = None,
@@ -147,12 +179,6 @@ class GridLidarLocEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, "
                              f"got {render_mode!r}")
-        if cfg.motion not in ("teleport", "random_walk"):
-            raise ValueError(f"motion must be 'teleport' or 'random_walk', got {cfg.motion!r}")
-        if cfg.raycaster not in ("grid", "pymunk"):
-            raise ValueError(f"raycaster must be 'grid' or 'pymunk', got {cfg.raycaster!r}")
-        if not 0.0 < cfg.reward_floor < 1.0:
-            raise ValueError(f"reward_floor must be in (0, 1), got {cfg.reward_floor}")
         self.config = cfg
         self.render_mode = render_mode
 
@@ -161,7 +187,11 @@ class GridLidarLocEnv(gym.Env):
         s = self.occupancy_map.cell_size
         noise = cfg.odometry_noise
         if isinstance(noise, Mapping):
-            noise = OdometryNoise(**noise)
+            try:
+                noise = OdometryNoise(**noise)
+            except TypeError as exc:
+                raise TypeError(f"odometry_noise: {exc} (fields: "
+                                f"{[f.name for f in dataclasses.fields(OdometryNoise)]})") from None
         self.world = World(self.occupancy_map,
                            0.2 * s if cfg.robot_radius is None else float(cfg.robot_radius), noise)
         self.step_length = 0.5 * s if cfg.step_length is None else float(cfg.step_length)
@@ -193,7 +223,10 @@ class GridLidarLocEnv(gym.Env):
         self._renderer = None
 
     # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Kidnap the robot to a random collision-free pose (or ``options["pose"]`` =
+        (x, y, θ), world frame, m and rad) and return the first observation and info."""
         super().reset(seed=seed)
         options = options or {}
         unknown = set(options) - {"pose"}
@@ -210,7 +243,9 @@ class GridLidarLocEnv(gym.Env):
             self.render()
         return obs, {"pose": self._pose, "cell": self._cell}
 
-    def step(self, action: Any):
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Score ``action``, the ``(H, W)`` belief for the current observation, against the
+        true cell, then move the robot (teleport or one random-walk step) and observe."""
         belief = as_belief(action, self.occupancy_map.shape, name="action (belief)")
         scored_pose, scored_cell = self._pose, self._cell
         ll = log_likelihood(belief, scored_cell)
@@ -241,7 +276,9 @@ class GridLidarLocEnv(gym.Env):
             self.render()
         return obs, float(reward), False, False, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the frame (H, W, 3) uint8 of map, robot, scan returns and belief;
+        ``human``: shows it and returns None."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None

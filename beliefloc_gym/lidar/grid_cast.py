@@ -112,7 +112,8 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
 
 @nb.njit(cache=True, nogil=True)
 def cast_rays(grid, x0, y0, s, px, py, angles, max_range, out):
-    """Cast one ray per world-frame angle (radians) from (px, py) into ``out``."""
+    """Cast one ray per world-frame angle (radians) from (px, py) (world, m) into ``out``:
+    ranges in metres, ``inf`` = no hit within ``max_range``."""
     for j in range(angles.shape[0]):
         a = angles[j]
         out[j] = cast_ray(grid, x0, y0, s, px, py, math.cos(a), math.sin(a), max_range)
@@ -122,7 +123,8 @@ def cast_rays(grid, x0, y0, s, px, py, angles, max_range, out):
 @nb.njit(cache=True, nogil=True)
 def cast_fan(grid, x0, y0, s, px, py, ct, st, ca, sa, max_range, out):
     """Cast a fan of rays with robot-relative directions (ca, sa) = (cos, sin) from a robot
-    at (px, py) with heading (ct, st) = (cos θ, sin θ)."""
+    at (px, py) (world, m) with heading (ct, st) = (cos θ, sin θ) into ``out``: ranges in
+    metres, ``inf`` = no hit within ``max_range``."""
     for j in range(ca.shape[0]):
         out[j] = cast_ray(grid, x0, y0, s, px, py, ct * ca[j] - st * sa[j], st * ca[j] + ct * sa[j],
                           max_range)
@@ -131,7 +133,8 @@ def cast_fan(grid, x0, y0, s, px, py, ct, st, ca, sa, max_range, out):
 
 @nb.njit(cache=True, nogil=True)
 def cast_poses(grid, x0, y0, s, xs, ys, thetas, rel_angles, max_range, out):
-    """Ranges for N poses x R robot-relative angles into ``out`` of shape (N, R)."""
+    """Ranges (m, ``inf`` = no hit) for N poses ``(xs, ys, thetas)`` (world, m, rad) x R
+    robot-relative angles (rad) into ``out`` of shape (N, R)."""
     ca = np.cos(rel_angles)
     sa = np.sin(rel_angles)
     for i in range(xs.shape[0]):

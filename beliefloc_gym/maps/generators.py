@@ -7,11 +7,11 @@ the same map. Arguments of the wrong type raise ``TypeError``, out-of-range ones
 
 from __future__ import annotations
 
-import numbers
 from typing import Any, Callable
 
 import numpy as np
 
+from ..checks import check_int, check_real
 from .occupancy import OccupancyMap
 
 __all__ = ["random_rooms", "random_clutter", "kruskal_maze", "generate_map", "GENERATORS"]
@@ -21,35 +21,14 @@ Seed = "int | np.random.Generator | None"
 
 def _rng(seed: "int | np.random.Generator | None") -> np.random.Generator:
     if seed is not None and not isinstance(seed, np.random.Generator):
-        _check_int("seed", seed, 0)
+        check_int("seed", seed, 0)
     return np.random.default_rng(seed)  # a Generator is returned as it is
-
-
-def _check_int(name: str, value: object, minimum: int | None = None) -> int:
-    # bool is an Integral in Python, but door=True is a mistake rather than a width of 1
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
-    if minimum is not None and value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
-
-
-def _check_fraction(name: str, value: object, low: float, high: float, *,
-                    high_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
-    v = float(value)
-    inside = low <= v < high if high_open else low <= v <= high
-    if not inside:
-        bracket = ")" if high_open else "]"
-        raise ValueError(f"{name} must be in [{low}, {high}{bracket}, got {value}")
-    return v
 
 
 def _check_shape(shape: object, minimum: int, name: str = "shape") -> tuple[int, int]:
     if isinstance(shape, (str, bytes)) or not hasattr(shape, "__len__") or len(shape) != 2:
         raise TypeError(f"{name} must be a pair (rows, cols) of ints, got {shape!r}")
-    h, w = (_check_int(f"{name}[{i}]", v) for i, v in enumerate(shape))
+    h, w = (check_int(f"{name}[{i}]", v) for i, v in enumerate(shape))
     if h < minimum or w < minimum:
         raise ValueError(f"{name} must be at least ({minimum}, {minimum}) cells, got {(h, w)}")
     return h, w
@@ -91,8 +70,8 @@ def random_rooms(shape: tuple[int, int] = (24, 24), *, min_room: int = 4, door: 
     free space is always one 4-connected component: no wall is placed where it would seal
     a one-cell door; a room that can only be split that way is left whole.
     """
-    min_room = _check_int("min_room", min_room, 1)
-    door = _check_int("door", door, 1)
+    min_room = check_int("min_room", min_room, 1)
+    door = check_int("door", door, 1)
     if door > min_room:
         raise ValueError(
             f"door must be <= min_room ({min_room}) so that it fits in the shortest wall, "
@@ -133,8 +112,8 @@ def random_clutter(shape: tuple[int, int] = (24, 24), *, density: float = 0.15,
     about ``density`` (in [0, 0.9)) of the interior is covered. ``shape`` is at least
     (4, 4); ``max_box >= 1`` (boxes are clipped to the interior)."""
     h, w = _check_shape(shape, 4)
-    density = _check_fraction("density", density, 0.0, 0.9, high_open=True)
-    max_box = _check_int("max_box", max_box, 1)
+    density = check_real("density", density, 0.0, 0.9, high_open=True)
+    max_box = check_int("max_box", max_box, 1)
     rng = _rng(seed)
     grid = _bordered(h, w)
     target = density * (h - 2) * (w - 2)
@@ -157,8 +136,8 @@ def kruskal_maze(cells: tuple[int, int] = (8, 8), *, corridor: int = 1, loops: f
     out that fraction of the remaining inner walls (0 = exactly one path between any two
     places). The grid has ``(2 * rows + 1) * corridor`` by ``(2 * cols + 1) * corridor`` cells."""
     ch, cw = _check_shape(cells, 1, name="cells")
-    corridor = _check_int("corridor", corridor, 1)
-    loops = _check_fraction("loops", loops, 0.0, 1.0)
+    corridor = check_int("corridor", corridor, 1)
+    loops = check_real("loops", loops, 0.0, 1.0)
     rng = _rng(seed)
     parent = np.arange(ch * cw)
 

@@ -45,6 +45,7 @@ import math
 import numba as nb
 import numpy as np
 
+from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
@@ -193,17 +194,12 @@ class BeamModel:
                  beams: int | str | None = "auto", range_resolution: float = 0.01,
                  parallel: bool = False) -> None:
         bins = spec.bins
-        if isinstance(headings, bool) or not isinstance(headings, (int, np.integer)) or headings < 1:
-            raise ValueError(f"headings must be a positive integer, got {headings!r}")
+        headings = check_int("headings", headings, 1)
         if heading_samples == "auto":
-            heading_samples = auto_heading_samples(int(headings), bins)
-        if isinstance(heading_samples, bool) or not isinstance(heading_samples, (int, np.integer)) \
-                or heading_samples < 1:
-            raise ValueError(f"heading_samples must be a positive integer or 'auto', got {heading_samples!r}")
-        if not 0.0 <= p_rand < 1.0:
-            raise ValueError(f"p_rand must be in [0, 1), got {p_rand!r}")
-        if not (math.isfinite(range_resolution) and range_resolution > 0):
-            raise ValueError(f"range_resolution must be a positive number of metres, got {range_resolution!r}")
+            heading_samples = auto_heading_samples(headings, bins)
+        heading_samples = check_int("heading_samples (or 'auto')", heading_samples, 1)
+        p_rand = check_real("p_rand", p_rand, 0.0, 1.0, high_open=True)
+        range_resolution = check_real("range_resolution", range_resolution, 0.0, low_open=True, unit="metres")
         self.map = occupancy_map
         self.spec = spec
         self.K = int(headings)
@@ -225,20 +221,13 @@ class BeamModel:
         heading_step = 2.0 * math.pi / (self.K * self.J)
         if sigma is None:
             sigma = auto_sigma(self.lattice.spacing, heading_step, spec.max_range, spec.noise_std)
-        if not (math.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be a positive number of metres, got {sigma!r}")
-        self.sigma = float(sigma)
-        if not (math.isfinite(sigma_slope) and sigma_slope >= 0):
-            raise ValueError(f"sigma_slope must be a non-negative number (m per m), got {sigma_slope!r}")
-        if not (math.isfinite(sigma_band) and sigma_band > 0):
-            raise ValueError(f"sigma_band must be a positive number of metres, got {sigma_band!r}")
-        self.sigma_slope = float(sigma_slope)
-        self.p_rand = float(p_rand)
+        self.sigma = check_real("sigma", sigma, 0.0, low_open=True, unit="metres")
+        self.sigma_slope = check_real("sigma_slope", sigma_slope, 0.0, unit="metres per metre")
+        sigma_band = check_real("sigma_band", sigma_band, 0.0, low_open=True, unit="metres")
+        self.p_rand = p_rand
         if beam_weight is None:
             beam_weight = min(1.0, 72.0 / self.n_beams)
-        if not (math.isfinite(beam_weight) and beam_weight > 0):
-            raise ValueError(f"beam_weight must be positive, got {beam_weight!r}")
-        self.beam_weight = float(beam_weight)
+        self.beam_weight = check_real("beam_weight", beam_weight, 0.0, low_open=True)
         self.res = float(range_resolution)
         self.band_levels = max(1, int(round(sigma_band / self.res)))
         self._kernel = beam_loglik_kernel_parallel if parallel else beam_loglik_kernel

@@ -45,6 +45,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
@@ -90,12 +91,8 @@ class MarkovLocalizer(Localizer):
             headings = 48 if mode == "beam" else 8
         if mode == "paper" and headings != 8:
             raise ValueError(f"paper mode has exactly 8 headings (N, NE, ..., NW), got headings={headings!r}")
-        if isinstance(headings, bool) or not isinstance(headings, (int, np.integer)) or headings < 1:
-            raise ValueError(f"headings must be a positive integer, got {headings!r}")
-        if isinstance(floor, bool) or not isinstance(floor, (int, float, np.integer, np.floating)):
-            raise TypeError(f"floor must be a number in [0, 1), got {type(floor).__name__} {floor!r}")
-        if not 0.0 <= floor < 1.0:
-            raise ValueError(f"floor must be in [0, 1), got {floor!r}")
+        headings = check_int("headings", headings, 1)
+        floor = check_real("floor", floor, 0.0, 1.0, high_open=True)
         if motion is None:
             motion = MotionModel()
         elif isinstance(motion, Mapping):

@@ -26,6 +26,8 @@ from dataclasses import dataclass, fields
 import numba as nb
 import numpy as np
 
+from beliefloc_gym.checks import check_real
+
 __all__ = ["MotionModel", "translate_layers", "rotate_headings", "translate_plan", "rotation_taps"]
 
 
@@ -159,11 +161,7 @@ class MotionModel:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise TypeError(f"MotionModel.{f.name} must be a number, got {type(v).__name__} {v!r}")
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"MotionModel.{f.name} must be a finite std >= 0, got {v!r}")
+            check_real(f"MotionModel.{f.name}", getattr(self, f.name), 0.0)
 
     def translation(self, odometry: np.ndarray, K: int, spacing: float) -> tuple[np.ndarray, np.ndarray] | None:
         """Per heading layer ``theta_k``, the shift ``(K, 2)`` (rows, cols; lattice units of

@@ -1,0 +1,54 @@
+"""Argument checks shared by every config and constructor: one wording for bad input.
+
+    check_int("headings", k, low=1)                       -> int, or TypeError / ValueError
+    check_real("sigma", s, low=0, low_open=True, unit="m") -> float
+
+Wrong types raise ``TypeError`` and out-of-range values ``ValueError``; both messages name
+the argument, what was expected and what was given. ``bool`` is refused for numbers:
+``door=True`` is a mistake, not a width of 1.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+__all__ = ["check_int", "check_real"]
+
+
+def _range(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
+    if low is not None and high is not None:
+        return f"in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}"
+    if low is not None:
+        return f"{'>' if low_open else '>='} {low}"
+    if high is not None:
+        return f"{'<' if high_open else '<='} {high}"
+    return ""
+
+
+def check_int(name: str, value: object, low: int | None = None, high: int | None = None) -> int:
+    """``value`` as an ``int`` in ``[low, high]`` (either end optional)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ValueError(f"{name} must be an integer {_range(low, high, False, False)}, got {value!r}")
+    return int(value)
+
+
+def check_real(name: str, value: object, low: float | None = None, high: float | None = None, *,
+               low_open: bool = False, high_open: bool = False, unit: str = "") -> float:
+    """``value`` as a finite ``float`` within ``low`` / ``high`` (open ends on request)."""
+    what = f"a number{f' of {unit}' if unit else ''}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be {what}, got {type(value).__name__} {value!r}")
+    v = float(value)
+    ok = math.isfinite(v)
+    if ok and low is not None:
+        ok = v > low if low_open else v >= low
+    if ok and high is not None:
+        ok = v < high if high_open else v <= high
+    if not ok:
+        bounds = _range(low, high, low_open, high_open)
+        raise ValueError(f"{name} must be a finite number{f' of {unit}' if unit else ''}"
+                         f"{f' {bounds}' if bounds else ''}, got {value!r}")
+    return v
