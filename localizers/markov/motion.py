@@ -84,23 +84,25 @@ def _roll_sum(bel, shifts, weights, out):
     return out
 
 
-def _gauss2(frac_r: float, frac_c: float, cov: np.ndarray, half: int) -> np.ndarray:
-    """Normalized Gaussian weights on integer offsets in ``[-half, half]^2`` around
-    ``(frac_r, frac_c)`` (lattice units) with 2x2 covariance ``cov`` (row, col)."""
+def _gauss_kernels(frac: np.ndarray, covs: np.ndarray, half: int) -> np.ndarray:
+    """``(K, L, L)`` normalized Gaussian weights on integer offsets in ``[-half, half]^2``
+    around ``frac[k]`` (row, col; lattice units) with 2x2 covariance ``covs[k]``: all layers
+    in one broadcast (a loop over the K layers cost 1 ms a tracking update; the same
+    arithmetic per element, so the same kernels to the bit)."""
     o = np.arange(-half, half + 1, dtype=np.float64)
-    dr = o[:, None] - frac_r
-    dc = o[None, :] - frac_c
-    inv = np.linalg.inv(cov)
-    q = inv[0, 0] * dr * dr + 2 * inv[0, 1] * dr * dc + inv[1, 1] * dc * dc
-    w = np.exp(-0.5 * (q - q.min()))
-    return w / w.sum()
+    dr = o[None, :, None] - frac[:, 0, None, None]
+    dc = o[None, None, :] - frac[:, 1, None, None]
+    inv = np.linalg.inv(covs)
+    q = (inv[:, 0, 0, None, None] * dr * dr + 2 * inv[:, 0, 1, None, None] * dr * dc
+         + inv[:, 1, 1, None, None] * dc * dc)
+    w = np.exp(-0.5 * (q - q.min(axis=(1, 2), keepdims=True)))
+    return w / w.reshape(w.shape[0], -1).sum(axis=1)[:, None, None]
 
 
 def translate_plan(shift_rc: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Integer shifts ``(K, 2)``, kernels ``(K, L, L)`` and half-width of
     :func:`translate_layers`: the fractional part of each shift goes into its kernel, whose
     window reaches 4 standard deviations (of the widest direction) plus one point."""
-    K = shift_rc.shape[0]
     base = np.floor(shift_rc).astype(np.int64)
     frac = shift_rc - base
     full = covs.copy()
@@ -108,8 +110,7 @@ def translate_plan(shift_rc: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, 
     full[:, 1, 1] += frac[:, 1] * (1 - frac[:, 1]) + 1e-4
     sd = math.sqrt(float(np.max(np.linalg.eigvalsh(full))))
     half = int(math.ceil(4.0 * sd)) + 1
-    kernels = np.stack([_gauss2(frac[k, 0], frac[k, 1], full[k], half) for k in range(K)])
-    return base, kernels, half
+    return base, _gauss_kernels(frac, full, half), half
 
 
 def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
