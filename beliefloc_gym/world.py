@@ -23,7 +23,7 @@ import pymunk
 from .checks import check_real
 from .maps.occupancy import OccupancyMap
 
-__all__ = ["World", "OdometryNoise", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points"]
+__all__ = ["World", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points"]
 
 Pose = tuple[float, float, float]
 
@@ -140,6 +140,11 @@ def _feasible_cells(grid, x0, y0, s, radius, n):
                     break
             out[r, c] = found
     return out
+
+
+def default_robot_radius(cell_size: float) -> float:
+    """The default robot radius (m): 0.2 cell (2 m on paper-10x10, DESIGN §6)."""
+    return 0.2 * float(cell_size)
 
 
 def _check_command(**values: float) -> None:

@@ -34,7 +34,7 @@ from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map, load_map
 from ..progress import progress_bar
-from ..world import World
+from ..world import World, default_robot_radius
 from .format import (MANIFEST, FORMAT, FORMAT_VERSION, atomic_write_text, load_dataset, read_shard,
                      save_shard, write_manifest, Dataset)
 
@@ -105,11 +105,6 @@ class MapFamily:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "MapFamily":
         return cls(kinds=tuple(d["kinds"]), size=tuple(d["size"]), cell_size=float(d["cell_size"]))
-
-
-def default_robot_radius(cell_size: float) -> float:
-    """The env's default robot radius: 0.2 cell (2 m on paper-10x10, DESIGN §6)."""
-    return 0.2 * float(cell_size)
 
 
 # ---------------------------------------------------------------------------- sampling

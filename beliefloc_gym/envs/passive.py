@@ -66,7 +66,7 @@ from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, cell_error, log_likelihood, top_k
-from ..world import OdometryNoise, World, wrap_angle
+from ..world import OdometryNoise, World, default_robot_radius, wrap_angle
 
 __all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
            "ESCAPE_DIRECTIONS", "WALK_STEP_SPREAD", "ESCAPE_CLEARANCE"]
@@ -116,7 +116,8 @@ class GridLidarLocConfig:
     lidar: a LidarSpec or a dict of its fields; None = the paper's sensor.
     motion: ``"teleport"`` (an independent pose each step) or ``"random_walk"``.
     raycaster: ``"grid"`` (exact grid traversal, fast) or ``"pymunk"`` (segment queries
-        in the physics space, about 5x slower per step, sees dynamic shapes).
+        in the physics space, sees dynamic shapes; 5-11x fewer steps per second in
+        `benchmarks/bench_core.py`).
     robot_radius: m; None = 0.2 cell.
     odometry_noise: an OdometryNoise or a dict of its fields; None = its defaults.
     step_length: mean random-walk step (m; drawn in ``WALK_STEP_SPREAD`` times it); None =
@@ -193,7 +194,7 @@ class GridLidarLocEnv(gym.Env):
                 raise TypeError(f"odometry_noise: {exc} (fields: "
                                 f"{[f.name for f in dataclasses.fields(OdometryNoise)]})") from None
         self.world = World(self.occupancy_map,
-                           0.2 * s if cfg.robot_radius is None else float(cfg.robot_radius), noise)
+                           default_robot_radius(s) if cfg.robot_radius is None else float(cfg.robot_radius), noise)
         self.step_length = 0.5 * s if cfg.step_length is None else float(cfg.step_length)
         self._grid_caster = GridRaycaster(self.occupancy_map)
         caster = (self._grid_caster if cfg.raycaster == "grid"
