@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # name -> (module, one-line help)
@@ -31,6 +32,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    # A console script, unlike `python -m`, does not see the current folder: a user's
+    # `-l my_pkg.mod:MyLocalizer` next to their data must import. Appended, so it never
+    # shadows an installed package.
+    if os.getcwd() not in sys.path:
+        sys.path.append(os.getcwd())
     if argv and argv[0] in COMMANDS and not any(a in ("-h", "--help") for a in argv[:1]):
         # Build only the chosen command's parser: keeps start-up fast.
         name = argv[0]

@@ -224,6 +224,29 @@ def test_cli_evaluates_a_user_plugin_and_is_reproducible(tmp_path, monkeypatch, 
     sys.modules.pop("eval_test_plugin", None)
 
 
+def test_cli_finds_a_plugin_in_the_current_folder(tmp_path, monkeypatch):
+    """`beliefloc` is a console script: unlike `python -m`, it must add the current folder
+    itself for `-l my_pkg.module:Class` next to the user's data."""
+    (tmp_path / "my_pkg").mkdir()
+    (tmp_path / "my_pkg" / "__init__.py").write_text("")
+    (tmp_path / "my_pkg" / "cwd_plugin.py").write_text(textwrap.dedent("""
+        import localizers
+
+        class Flat(localizers.Localizer):
+            def _reset(self, occupancy_map, spec):
+                return occupancy_map.free_mask.astype(float)
+            def _update(self, scan, odometry):
+                return self.map.free_mask.astype(float)
+    """))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    assert main(["evaluate", "-l", "my_pkg.cwd_plugin:Flat", "--n", "3", "--quiet", "--figures", "0",
+                 "--out", str(tmp_path / "o")]) == 0
+    assert sys.path[-1] == str(tmp_path)                    # appended: never shadows a package
+    for mod in ("my_pkg.cwd_plugin", "my_pkg"):
+        sys.modules.pop(mod, None)
+
+
 def test_cli_resume_keeps_finished_localizers(tmp_path, capsys):
     out = str(tmp_path / "r")
     assert main(["evaluate", "-l", "uniform", "--n", "15", "--quiet", "--out", out, "--figures", "0"]) == 0
