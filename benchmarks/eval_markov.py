@@ -11,7 +11,7 @@
 
 Results (JSON + Markdown + PNG) go to ``--out`` (default ``benchmarks/results/markov``).
 The held-out poses are ``oneshot_episode(map, n=2000, seed=2024)`` (see
-:mod:`localizers.markov.evaluate`); the parameters of the beam model's defaults were
+:mod:`beliefloc_gym.evaluation.studies`); the parameters of the beam model's defaults were
 chosen on seed 7, never on these.
 """
 
@@ -32,7 +32,7 @@ from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
 from localizers.markov.beam import BeamModel, auto_sigma
 from beliefloc_gym.atomic import atomic_write_text
-from localizers.markov.evaluate import (BOUNDS, TRACKING_SEED0, TrackingResult, oneshot_study, plot_tracking,
+from beliefloc_gym.evaluation.studies import (BOUNDS, TRACKING_SEED0, TrackingResult, oneshot_study, plot_tracking,
                                         tracking_phases, tracking_study)
 
 SEED = 2024
@@ -196,7 +196,7 @@ def run_bounds(out: Path) -> None:
     localizers: the episodes are rebuilt from their seeds (checked against the stored
     first returns), then the tables and figures are redrawn."""
     from beliefloc_gym.evaluation import trajectory_episode
-    from localizers.markov.evaluate import first_returns, twin_ratios
+    from beliefloc_gym.evaluation.studies import first_returns, twin_ratios
 
     data = json.loads((out / "tracking.json").read_text())
     for name in [k.split("/", 1)[0] for k in data if k.endswith("/ceiling")]:

@@ -133,7 +133,7 @@ def test_runner_refuses_beliefs_it_cannot_score(answer, match):
 @pytest.mark.parametrize("kidnap_at", [0, -3, 10, 15, 2.5])
 def test_kidnap_at_outside_the_episode_is_refused(kidnap_at):
     from beliefloc_gym.evaluation import trajectory_episode
-    from localizers.markov.evaluate import tracking_phases
+    from beliefloc_gym.evaluation.studies import tracking_phases
 
     with pytest.raises(ValueError, match=r"kidnap_at must be an integer step in \[1, 10\)"):
         trajectory_episode("paper-10x10", n=10, kidnap_at=kidnap_at)

@@ -24,7 +24,7 @@ Then the scans and the odometry (motion in the robot frame) have the same distri
 from ``g(p_1 .. p_n)`` as from ``p_1 .. p_n``, and both trajectories are equally likely,
 so no localizer can tell them apart: it returns the same belief for all twins. Its most
 probable cell is within one cell (the tolerance of
-:func:`localizers.markov.evaluate.localization_steps`) of at most ``m`` of the twins' cells,
+:func:`beliefloc_gym.evaluation.studies.localization_steps`) of at most ``m`` of the twins' cells,
 where ``m`` is the largest number of twins in any 3 x 3 block, and the probability of
 being localized at step ``n`` is at most ``E[m / |twins|]`` (averaged over episodes, as
 twins are equally likely). :func:`twin_ratio` computes ``m / |twins|`` per step.
@@ -301,7 +301,7 @@ def block_share(cells: np.ndarray) -> float:
 def tie_keeper_distance(cells: np.ndarray, true_cell: "tuple[int, int] | np.ndarray") -> int:
     """Chebyshev distance (cells) from ``true_cell`` to the farthest of the cells that hold
     the most of the twins' ``cells`` ``(T, 2)``: the argmax distance, ties counted at the
-    farthest tied cell as :func:`localizers.markov.evaluate.argmax_distance` does, of a
+    farthest tied cell as :func:`beliefloc_gym.evaluation.studies.argmax_distance` does, of a
     localizer whose belief is uniform over the exact twins (it keeps every exact tie and
     is otherwise perfect)."""
     uniq, counts = np.unique(np.asarray(cells).reshape(-1, 2), axis=0, return_counts=True)

@@ -78,7 +78,7 @@ def paper_tables(specs: dict[str, list[str]] | None = None, n: int = 2000, seed:
                  progress: bool = True) -> dict:
     """One-shot on the held-out teleport poses of the paper maps (``oneshot_episode(map,
     n=2000, seed=2024)``, the Markov issue's protocol); returns summaries per map."""
-    from localizers.markov.evaluate import oneshot_study
+    from beliefloc_gym.evaluation.studies import oneshot_study
 
     keys = ("n", "mean_cell_error", "top1", "mean_log_likelihood", "ms_per_update")
     out = {}

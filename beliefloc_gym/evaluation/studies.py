@@ -1,4 +1,5 @@
-"""Measurements of issue 3, reusable for any localizer (the neural one included).
+"""Studies of any localizer over many seeded episodes (issue 3's measurements; the Markov
+and neural results in ``benchmarks/results`` are made with them).
 
 * :func:`oneshot_study` — every localizer on the same held-out teleport poses
   (:func:`beliefloc_gym.evaluation.oneshot_episode`: ``GridLidarLoc-v0`` reset with
@@ -33,10 +34,10 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from beliefloc_gym.evaluation import Episode, build_localizer, oneshot_episode, run_all, trajectory_episode
-from beliefloc_gym.evaluation.episodes import check_kidnap_at
-from beliefloc_gym.evaluation.twins import block_share, tie_keeper_distance, twin_cells, twin_ratio
-from beliefloc_gym.progress import progress_bar
+from ..progress import progress_bar
+from .episodes import Episode, check_kidnap_at, oneshot_episode, trajectory_episode
+from .runner import build_localizer, run_all
+from .twins import block_share, tie_keeper_distance, twin_cells, twin_ratio
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
            "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
@@ -342,7 +343,7 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
     one colour per result, and the bounds for any localizer (black) from the first
     result (all results are meant to share their episodes); saved as a PNG at ``path``
     (atomically)."""
-    from beliefloc_gym.evaluation.figures import pyplot, save_figure
+    from .figures import pyplot, save_figure
 
     plt = pyplot()
     phases = list(results[0].phases)

@@ -1,4 +1,4 @@
-"""The issue-3 measurement helpers (localizers.markov.evaluate), on tiny inputs."""
+"""The studies of beliefloc_gym.evaluation.studies (one-shot, tracking, bounds), on tiny inputs."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ import localizers
 from localizers.markov import MarkovLocalizer
 from beliefloc_gym import LidarSpec
 from beliefloc_gym.evaluation import trajectory_episode
-from localizers.markov.evaluate import (TIE_KEEPER, RETURN_SEEN, TrackingResult, argmax_distance, first_returns,
+from beliefloc_gym.evaluation.studies import (TIE_KEEPER, RETURN_SEEN, TrackingResult, argmax_distance, first_returns,
                                         localization_steps, oneshot_study, plot_tracking, tracking_phases,
                                         tracking_study)
 
