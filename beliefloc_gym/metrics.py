@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .checks import check_int
+
 __all__ = ["as_belief", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy"]
 
 
@@ -101,8 +103,10 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     probable than the true one and ``e`` cells (itself included) as probable, the score is
     ``clip((k - g) / e, 0, 1)``. So a uniform belief over n cells scores 1/n, not 1.
     """
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-        raise ValueError(f"k must be an integer >= 1, got {k!r}")
+    try:
+        check_int("k", k, 1)
+    except TypeError as exc:            # k=1.5 is a bad value of k, like k=0
+        raise ValueError(str(exc)) from None
     b = _checked(belief)
     flat = b.reshape(b.shape[:-2] + (-1,))
     idx = _flat_index(b, true_cell)

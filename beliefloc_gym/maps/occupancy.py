@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import check_real
+
 __all__ = ["OccupancyMap", "validate_grid"]
 
 
@@ -70,11 +72,7 @@ class OccupancyMap:
         if grid is self.grid or np.shares_memory(grid, np.asarray(self.grid)):
             grid = grid.copy()  # the map is immutable: never freeze or alias the caller's array
         grid.setflags(write=False)
-        cs = self.cell_size
-        if isinstance(cs, bool) or not isinstance(cs, (int, float, np.integer, np.floating)):
-            raise TypeError(f"cell_size must be a number of metres, got {cs!r}")
-        if not math.isfinite(float(cs)) or float(cs) <= 0:
-            raise ValueError(f"cell_size must be a finite positive number of metres, got {cs!r}")
+        cs = check_real("cell_size", self.cell_size, 0.0, low_open=True, unit="metres")
         try:
             ox, oy = (float(v) for v in self.origin)
         except (TypeError, ValueError):

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.maps import OccupancyMap
 from beliefloc_gym.world import clear_points
 
@@ -66,12 +67,9 @@ class Lattice:
     """
 
     def __init__(self, occupancy_map: OccupancyMap, n: int = 1, clearance: float = 0.0) -> None:
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise ValueError(f"subcell must be a positive integer (points per cell axis), got {n!r}")
-        if not math.isfinite(clearance) or clearance < 0:
-            raise ValueError(f"clearance must be a finite number of metres >= 0, got {clearance!r}")
+        self.n = check_int("subcell (points per cell axis)", n, 1)
+        clearance = check_real("clearance", clearance, 0.0, unit="metres")
         self.map = occupancy_map
-        self.n = int(n)
         h, w = occupancy_map.shape
         s = occupancy_map.cell_size
         x0, y0 = occupancy_map.origin

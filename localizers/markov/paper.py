@@ -53,6 +53,7 @@ import numba as nb
 import numpy as np
 
 from beliefloc_gym.lidar import LidarSpec
+from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.maps import OccupancyMap
 
 from .model import normal_interval
@@ -145,16 +146,12 @@ class PaperModel:
 
     def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, sigma: float = 30.0,
                  n_bins: int = 21, bin_width: float | None = None, original_binning: bool = False) -> None:
-        if not (math.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be a positive number of metres, got {sigma!r}")
-        if isinstance(n_bins, bool) or not isinstance(n_bins, (int, np.integer)) or n_bins < 1:
-            raise ValueError(f"n_bins must be a positive integer, got {n_bins!r}")
+        self.sigma = check_real("sigma", sigma, 0.0, low_open=True, unit="metres")
+        n_bins = check_int("n_bins", n_bins, 1)
         self.map = occupancy_map
         self.spec = spec
-        self.sigma = float(sigma)
-        self.bin_width = float(bin_width) if bin_width is not None else paper_bin_width(occupancy_map, n_bins)
-        if not (math.isfinite(self.bin_width) and self.bin_width > 0):
-            raise ValueError(f"bin_width must be a positive number of metres, got {bin_width!r}")
+        self.bin_width = check_real("bin_width", paper_bin_width(occupancy_map, n_bins) if bin_width is None
+                                    else bin_width, 0.0, low_open=True, unit="metres")
         self.original_binning = bool(original_binning)
         self.rhat = compass_ranges(occupancy_map, spec.max_range)      # (8, H, W)
         self.sections = paper_sections(spec)

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from beliefloc_gym.checks import check_int
 from beliefloc_gym.data.format import Dataset
 from beliefloc_gym.metrics import cell_error
 from beliefloc_gym.progress import progress_bar
@@ -57,13 +58,13 @@ class TrainOptions:
     progress: bool = True
 
     def check(self) -> None:
-        for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("lr_patience", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
-        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, (int, np.integer))
-                                         or self.threads < 1):
-            raise ValueError(f"threads must be an integer >= 1 or None (torch's setting), got {self.threads!r}")
+        try:
+            for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("lr_patience", 0)):
+                check_int(name, getattr(self, name), low)
+            if self.threads is not None:
+                check_int("threads", self.threads, 1)   # None: torch's own setting
+        except TypeError as exc:        # options come from the CLI too: one kind of error
+            raise ValueError(str(exc)) from None
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
