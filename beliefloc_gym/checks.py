@@ -5,13 +5,15 @@
 
 Wrong types raise ``TypeError`` and out-of-range values ``ValueError``; both messages name
 the argument, what was expected and what was given. ``bool`` is refused for numbers:
-``door=True`` is a mistake, not a width of 1.
+``door=True`` is a mistake, not a width of 1. Numpy scalars and 0-d arrays are numbers.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+
+import numpy as np
 
 __all__ = ["check_int", "check_real"]
 
@@ -26,8 +28,16 @@ def _range(low: float | None, high: float | None, low_open: bool, high_open: boo
     return ""
 
 
+def _scalar(value: object) -> object:
+    # A 0-d array (a value read back with np.load) is a number too.
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "biuf":
+        return value.item()
+    return value
+
+
 def check_int(name: str, value: object, low: int | None = None, high: int | None = None) -> int:
     """``value`` as an ``int`` in ``[low, high]`` (either end optional)."""
+    value = _scalar(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
     if (low is not None and value < low) or (high is not None and value > high):
@@ -39,6 +49,7 @@ def check_real(name: str, value: object, low: float | None = None, high: float |
                low_open: bool = False, high_open: bool = False, unit: str = "") -> float:
     """``value`` as a finite ``float`` within ``low`` / ``high`` (open ends on request)."""
     what = f"a number{f' of {unit}' if unit else ''}"
+    value = _scalar(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be {what}, got {type(value).__name__} {value!r}")
     v = float(value)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .checks import check_int
 
-__all__ = ["as_belief", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy"]
+__all__ = ["as_belief", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy", "score"]
 
 
 def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -> np.ndarray:
@@ -55,26 +55,37 @@ def _checked(belief: np.ndarray) -> np.ndarray:
 def _normalized(belief: np.ndarray) -> np.ndarray:
     """Each ``(H, W)`` belief divided by its sum, as float64 (checked by :func:`_checked`)."""
     b = _checked(belief)
-    # Dividing by the peak first keeps the sum within [1, H*W]: a finite belief whose sum
-    # overflows (entries near 1e308) or underflows (subnormal entries) still normalizes.
+    with np.errstate(over="ignore"):   # an overflowing sum takes the path below
+        total = b.sum(axis=(-2, -1), keepdims=True)
+    if np.all(np.isfinite(total) & (total >= np.finfo(np.float64).tiny)):
+        return b / total
+    # A finite belief whose sum overflows (entries near 1e308) or is subnormal: dividing by
+    # the peak first keeps the sum within [1, H*W] and the ratios exact.
     b = b / b.max(axis=(-2, -1), keepdims=True)
     return b / b.sum(axis=(-2, -1), keepdims=True)
 
 
-def expected_cell(belief: np.ndarray) -> np.ndarray:
-    """(row, col) of the cell containing the belief's expected position; ``(..., 2)`` int."""
-    b = _normalized(belief)
+def _expected_cell_of(b: np.ndarray) -> np.ndarray:
     h, w = b.shape[-2:]
     er = b.sum(axis=-1) @ (np.arange(h) + 0.5)  # marginal over rows, then its mean
     ec = b.sum(axis=-2) @ (np.arange(w) + 0.5)
     return np.stack([np.floor(er), np.floor(ec)], axis=-1).astype(np.int64)
 
 
-def cell_error(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray | float:
-    """Paper eq. 5: L2 distance in cells between the expected-position cell and the truth."""
-    d = expected_cell(belief) - _true_cells(belief, true_cell)
+def _cell_error_of(b: np.ndarray, cells: np.ndarray) -> np.ndarray | float:
+    d = _expected_cell_of(b) - cells
     err = np.sqrt((d.astype(np.float64) ** 2).sum(axis=-1))
     return float(err) if np.ndim(err) == 0 else err
+
+
+def expected_cell(belief: np.ndarray) -> np.ndarray:
+    """(row, col) of the cell containing the belief's expected position; ``(..., 2)`` int."""
+    return _expected_cell_of(_normalized(belief))
+
+
+def cell_error(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray | float:
+    """Paper eq. 5: L2 distance in cells between the expected-position cell and the truth."""
+    return _cell_error_of(_normalized(belief), _true_cells(belief, true_cell))
 
 
 def _true_cells(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray:
@@ -108,8 +119,11 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     except TypeError as exc:            # k=1.5 is a bad value of k, like k=0
         raise ValueError(str(exc)) from None
     b = _checked(belief)
+    return _top_k_of(b, _flat_index(b, true_cell), k)
+
+
+def _top_k_of(b: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray | float:
     flat = b.reshape(b.shape[:-2] + (-1,))
-    idx = _flat_index(b, true_cell)
     p_true = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)
     greater = (flat > p_true).sum(axis=-1)
     equal = (flat == p_true).sum(axis=-1)
@@ -117,15 +131,34 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     return float(score) if np.ndim(score) == 0 else score
 
 
-def log_likelihood(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0) -> np.ndarray | float:
-    """``log Bel(true cell)`` of the normalized belief, with the probability clipped at
-    ``floor`` (0 gives ``-inf`` for zero mass)."""
-    flat = _normalized(belief).reshape(np.shape(belief)[:-2] + (-1,))
-    idx = _flat_index(belief, true_cell)
+def _log_likelihood_of(b: np.ndarray, idx: np.ndarray, floor: float) -> np.ndarray | float:
+    flat = b.reshape(b.shape[:-2] + (-1,))
     p = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)[..., 0]
     with np.errstate(divide="ignore"):
         ll = np.log(np.maximum(p, floor))
     return float(ll) if np.ndim(ll) == 0 else ll
+
+
+def log_likelihood(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0) -> np.ndarray | float:
+    """``log Bel(true cell)`` of the normalized belief, with the probability clipped at
+    ``floor`` (0 gives ``-inf`` for zero mass)."""
+    return _log_likelihood_of(_normalized(belief), _flat_index(belief, true_cell), floor)
+
+
+def score(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *,
+          checked: bool = False) -> dict[str, np.ndarray | float]:
+    """``cell_error``, ``top1`` and ``log_likelihood`` (with ``floor``) of one belief
+    ``(H, W)`` or a batch, checked and normalized once. ``checked=True`` skips both: for a
+    belief :func:`as_belief` returned and a true cell known to be in the map (the env's
+    step, where the checks would double its cost)."""
+    if checked:
+        b, cells = belief, np.asarray(true_cell, dtype=np.int64)
+    else:
+        b = _normalized(belief)
+        cells = _true_cells(b, true_cell)
+    idx = cells[..., 0] * b.shape[-1] + cells[..., 1]
+    return {"cell_error": _cell_error_of(b, cells), "top1": _top_k_of(b, idx, 1),
+            "log_likelihood": _log_likelihood_of(b, idx, floor)}
 
 
 def entropy(belief: np.ndarray) -> np.ndarray | float:

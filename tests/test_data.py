@@ -224,12 +224,21 @@ def test_overwrite_deletes_only_a_collection(tmp_path, capsys):
     with pytest.raises(ValueError, match="holds no collection"):
         collect(tmp_path / "d.npz", cfg, workers=1, overwrite=True, progress=False)
     assert (tmp_path / "d.npz.parts" / "keep.txt").exists()
+    # a manifest.json of something else does not make a folder a collection
+    web = tmp_path / "web"
+    web.mkdir()
+    (web / "manifest.json").write_text('{"name": "my web app"}')
+    (web / "part_1.npz").write_bytes(b"mine")
+    with pytest.raises(ValueError, match="holds no collection"):
+        collect(web, cfg, workers=1, overwrite=True, progress=False)
+    assert (web / "manifest.json").read_text() == '{"name": "my web app"}' and (web / "part_1.npz").exists()
     # a collection is replaced, but a file of the user's inside it survives
     out = tmp_path / "coll"
     collect(out, _map_cfg(m, n=30, chunk=10), workers=1, progress=False)
     (out / "README.txt").write_text("mine")
+    (out / "part_000001.npz").write_bytes(b"mine too")   # a folder collection has no part_ files
     collect(out, cfg, workers=1, overwrite=True, progress=False)
-    assert (out / "README.txt").read_text() == "mine"
+    assert (out / "README.txt").read_text() == "mine" and (out / "part_000001.npz").exists()
     assert len(load_dataset(out)) == 20 and not (out / "shard_000002.npz").exists()
 
 

@@ -15,6 +15,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import beliefloc_gym
 from beliefloc_gym import ENV_IDS, LidarSpec, OccupancyMap, builtin_map
 from beliefloc_gym.envs import GridLidarLocEnv
+from beliefloc_gym.envs.passive import GridLidarLocConfig
 
 PASSIVE = "GridLidarLoc-v0"
 PASSIVE_VARIANTS = [dict(raycaster=r, motion=m) for r in ("grid", "pymunk")
@@ -406,6 +407,19 @@ class TestBadInput:
     def test_bad_config(self, kwargs, exc, match):
         with pytest.raises(exc, match=match):
             GridLidarLocEnv(**kwargs)
+
+    def test_numpy_values_are_numbers(self):
+        env = gym.make(PASSIVE, motion="random_walk", robot_radius=np.array(1.5), reward_floor=np.float32(1e-6),
+                       turn_std=np.array(0.3), step_length=np.float64(4.0))
+        env.reset(seed=0)
+        assert env.unwrapped.world.robot_radius == 1.5
+        env.close()
+
+    def test_config_checks_lidar_and_noise_when_made(self):
+        with pytest.raises(ValueError, match="bins"):
+            GridLidarLocConfig(lidar={"bins": -1})
+        with pytest.raises(ValueError, match="OdometryNoise.trans_per_m"):
+            GridLidarLocConfig(odometry_noise={"trans_per_m": -1.0})
 
     def test_bad_config_through_gym_make(self):
         with pytest.raises(TypeError, match="unknown"):

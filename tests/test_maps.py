@@ -487,6 +487,12 @@ class TestGenerators:
         with pytest.raises(error, match=match):
             make(**kwargs)
 
+    def test_generators_take_every_seed_numpy_takes(self):
+        a = generate_map("rooms", seed=np.random.SeedSequence(3))
+        b = generate_map("rooms", seed=np.random.default_rng(np.random.SeedSequence(3)))
+        np.testing.assert_array_equal(a.grid, b.grid)
+        assert generate_map("maze", seed=np.int64(4)).grid.shape == generate_map("maze", seed=4).grid.shape
+
     def test_generate_map_kind_must_be_a_string(self):
         with pytest.raises(TypeError, match="kind"):
             generate_map(["rooms"], seed=0)

@@ -184,3 +184,21 @@ class TestMetricInputs:
             top_k(b, (0.5, 1.0))
         with pytest.raises(ValueError, match="k must be an integer"):
             top_k(b, (0, 0), k=1.5)
+
+
+def test_score_is_the_three_metrics_at_once():
+    from beliefloc_gym.metrics import score
+
+    rng = np.random.default_rng(3)
+    beliefs = rng.random((6, 5, 7))
+    cells = rng.integers(0, 5, (6, 2))
+    cells[:, 1] = rng.integers(0, 7, 6)
+    got = score(beliefs, cells, floor=1e-12)
+    np.testing.assert_array_equal(got["cell_error"], cell_error(beliefs, cells))
+    np.testing.assert_array_equal(got["top1"], top_k(beliefs, cells, 1))
+    np.testing.assert_array_equal(got["log_likelihood"], log_likelihood(beliefs, cells, floor=1e-12))
+    one = as_belief(beliefs[0], (5, 7))
+    fast = score(one, tuple(cells[0]), checked=True)
+    assert fast == score(beliefs[0], tuple(cells[0]))
+    with pytest.raises(ValueError, match="outside"):
+        score(beliefs[0], (9, 9))

@@ -713,3 +713,12 @@ def test_polar_map_features_drop_returns_below_min_range():
     # from the centre cell the side walls are 1.5 m away: hits without min_range, none with it
     assert hit_near.sum() > hit_far.sum()
     assert np.all(hit_far <= hit_near)
+
+
+def test_validation_of_a_diverged_network_scores_nan_instead_of_raising():
+    from localizers.neural.training import _cell_errors
+
+    bel = np.full((3, 4, 5), 1.0 / 20)
+    bel[1] = np.nan
+    errs = _cell_errors(bel, np.array([[1, 2], [0, 0], [3, 4]]))
+    assert np.isnan(errs[1]) and np.isfinite(errs[[0, 2]]).all()

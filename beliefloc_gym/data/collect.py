@@ -261,20 +261,34 @@ def _run_chunk(cfg_json: str, k: int, path: str, compress: bool) -> int:
 # ---------------------------------------------------------------------------- driver
 # What a collection writes in its folder. --overwrite and the clean-up after a single-file
 # collection delete only these, so files of the user's in that folder survive.
-_OWN_FILE = re.compile(rf"(?:shard|part)_\d+\.npz|{re.escape(CONFIG_FILE)}|{re.escape(MANIFEST)}")
+# Shards are shard_NNNNNN.npz in a folder collection, part_NNNNNN.npz in the .parts folder
+# of a single-file one.
+_OWN_FILE = {single: re.compile(rf"{'part' if single else 'shard'}_\d{{6}}\.npz|{re.escape(CONFIG_FILE)}|"
+                                rf"{re.escape(MANIFEST)}") for single in (False, True)}
 
 
-def _own_file(path: Path) -> bool:
+def _own_file(path: Path, single: bool) -> bool:
     name = path.name
     if name.startswith(".") and name.endswith(".tmp"):
         name = name[1:].rsplit(".", 2)[0]  # an interrupted atomic write: .<name>.<random>.tmp
-    return path.is_file() and _OWN_FILE.fullmatch(name) is not None
+    return path.is_file() and _OWN_FILE[single].fullmatch(name) is not None
 
 
-def _remove_collection(folder: Path) -> None:
+def _is_collection(folder: Path) -> bool:
+    """``folder`` holds a collection: its config, or a manifest in this package's format (a
+    ``manifest.json`` of something else is not one)."""
+    if (folder / CONFIG_FILE).is_file():
+        return True
+    try:
+        return json.loads((folder / MANIFEST).read_text(encoding="utf-8")).get("format") == FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _remove_collection(folder: Path, single: bool) -> None:
     """Delete the collection's own files in ``folder``, and the folder once it is empty."""
     for p in folder.iterdir():
-        if _own_file(p):
+        if _own_file(p, single):
             p.unlink()
     try:
         folder.rmdir()
@@ -342,7 +356,7 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
             if not diff:
                 # Killed after the final save but before the parts were removed: it is done.
                 if work.is_dir():
-                    _remove_collection(work)
+                    _remove_collection(work, single)
                 say(f"{out} is already complete; nothing to resume")
                 return out
             raise ValueError(f"{out} is a complete dataset made with different settings (differs in: "
@@ -357,15 +371,15 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
             raise ValueError(f"{work} exists and is not a folder; choose another --out")
         if any(work.iterdir()):
             cfg_path = work / CONFIG_FILE
-            if not (cfg_path.is_file() or (work / MANIFEST).is_file()):
+            if not _is_collection(work):
                 raise ValueError(f"{work} is not empty and holds no collection (no {CONFIG_FILE} or "
-                                 f"{MANIFEST}); refusing to use it: choose another --out")
+                                 f"{MANIFEST} of a {FORMAT} dataset); refusing to use it: choose another --out")
             stored = _read_config(cfg_path)
             diff = None if stored is None else _config_diff(stored, cfg)
             if overwrite and not (resume and diff == []):
                 if resume:
                     say(f"{work} holds a collection with other settings; starting again")
-                _remove_collection(work)
+                _remove_collection(work, single)
             elif not resume:
                 raise ValueError(f"{work} already holds a (partial) collection; pass --resume to "
                                  "continue it or --overwrite to start again")
@@ -422,7 +436,7 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
         ds.meta = {**ds.meta, **meta}
         ds.meta.pop("chunk", None)
         ds.save(out, compress=compress)
-        _remove_collection(work)
+        _remove_collection(work, single)
         return out
     write_manifest(work, names, [cfg.chunk_len(k) for k in range(cfg.n_chunks)], meta)
     return work

@@ -65,7 +65,7 @@ from gymnasium import spaces
 from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
-from ..metrics import as_belief, cell_error, log_likelihood, top_k
+from ..metrics import as_belief, score
 from ..world import OdometryNoise, World, default_robot_radius, wrap_angle
 
 __all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
@@ -108,8 +108,8 @@ def walk_escape(caster: GridRaycaster, x: float, y: float, heading: float,
 
 @dataclass(frozen=True)
 class GridLidarLocConfig:
-    """Configuration of :class:`GridLidarLocEnv` (see the module docstring); every field is
-    checked when the config is made.
+    """Configuration of :class:`GridLidarLocEnv` (see the module docstring). Every field but
+    ``map`` is checked when the config is made; the map when the env loads it.
 
     map: an OccupancyMap, a built-in name or a map file (:func:`beliefloc_gym.load_map`).
     map_cell_size: resample the map to this cell size (m) on load; None keeps it.
@@ -150,6 +150,19 @@ class GridLidarLocConfig:
         if not (self.odometry_noise is None or isinstance(self.odometry_noise, (OdometryNoise, Mapping))):
             raise TypeError(f"odometry_noise must be an OdometryNoise, a dict of its fields or None, "
                             f"got {type(self.odometry_noise).__name__}")
+        LidarSpec.coerce(self.lidar)        # raises for a bad spec; the env coerces it again
+        self.noise()
+
+    def noise(self) -> OdometryNoise:
+        """``odometry_noise`` as an :class:`OdometryNoise` (the defaults for None)."""
+        noise = self.odometry_noise
+        if noise is None or isinstance(noise, OdometryNoise):
+            return noise or OdometryNoise()
+        try:
+            return OdometryNoise(**noise)
+        except TypeError as exc:
+            raise TypeError(f"odometry_noise: {exc} (fields: "
+                            f"{[f.name for f in dataclasses.fields(OdometryNoise)]})") from None
 
     @classmethod
     def build(cls, config: "GridLidarLocConfig | Mapping[str, Any] | None" = None,
@@ -186,13 +199,7 @@ class GridLidarLocEnv(gym.Env):
         self.occupancy_map: OccupancyMap = load_map(cfg.map, cfg.map_cell_size)
         self.lidar: LidarSpec = LidarSpec.coerce(cfg.lidar)
         s = self.occupancy_map.cell_size
-        noise = cfg.odometry_noise
-        if isinstance(noise, Mapping):
-            try:
-                noise = OdometryNoise(**noise)
-            except TypeError as exc:
-                raise TypeError(f"odometry_noise: {exc} (fields: "
-                                f"{[f.name for f in dataclasses.fields(OdometryNoise)]})") from None
+        noise = cfg.noise()
         self.world = World(self.occupancy_map,
                            default_robot_radius(s) if cfg.robot_radius is None else float(cfg.robot_radius), noise)
         self.step_length = 0.5 * s if cfg.step_length is None else float(cfg.step_length)
@@ -249,14 +256,9 @@ class GridLidarLocEnv(gym.Env):
         true cell, then move the robot (teleport or one random-walk step) and observe."""
         belief = as_belief(action, self.occupancy_map.shape, name="action (belief)")
         scored_pose, scored_cell = self._pose, self._cell
-        ll = log_likelihood(belief, scored_cell)
-        info: dict[str, Any] = {
-            "cell_error": cell_error(belief, scored_cell),
-            "top1": top_k(belief, scored_cell, 1),
-            "log_likelihood": ll,
-            "scored_pose": scored_pose,
-            "scored_cell": scored_cell,
-        }
+        info: dict[str, Any] = {**score(belief, scored_cell, checked=True), "scored_pose": scored_pose,
+                                "scored_cell": scored_cell}
+        ll = info["log_likelihood"]
         reward = max(ll, self._log_floor)
         self._belief = belief
 
@@ -318,7 +320,7 @@ class GridLidarLocEnv(gym.Env):
         if not all(math.isfinite(v) for v in (x, y, th)):
             raise ValueError(f"pose must be finite, got {pose!r}")
         if not self.world.placeable(x, y):
-            raise ValueError(f"pose {pose!r} is inside or touching a wall of {self.occupancy_map.name!r} "
+            raise ValueError(f"pose {pose!r} puts the robot into a wall of {self.occupancy_map.name!r} "
                              f"(robot radius {self.world.robot_radius} m)")
         return (x, y, wrap_angle(th))
 

@@ -20,7 +20,8 @@ Seed = "int | np.random.Generator | None"
 
 
 def _rng(seed: "int | np.random.Generator | None") -> np.random.Generator:
-    if seed is not None and not isinstance(seed, np.random.Generator):
+    if seed is not None and not isinstance(seed, (np.random.Generator, np.random.SeedSequence,
+                                                  np.random.BitGenerator)):
         check_int("seed", seed, 0)
     return np.random.default_rng(seed)  # a Generator is returned as it is
 

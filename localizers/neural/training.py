@@ -224,6 +224,17 @@ def _np_unstate(d: dict[str, Any]) -> dict[str, Any]:
             "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
 
 
+def _cell_errors(bel: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Per-belief cell error of a validation batch; NaN for a belief with NaN/inf (a
+    diverging network: NaN never improves, so early stopping ends the run instead of the
+    metric's ValueError)."""
+    ok = np.isfinite(bel).all(axis=(1, 2))
+    out = np.full(len(bel), np.nan)
+    if ok.any():
+        out[ok] = cell_error(bel[ok], cells[ok])
+    return out
+
+
 def _threads(opts: TrainOptions) -> None:
     if opts.threads is not None:
         torch.set_num_threads(int(opts.threads))
@@ -346,7 +357,7 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
         lp = torch.log_softmax(logits.masked_fill(occupied, float("-inf")), dim=1)
         nll = float(-lp[torch.arange(len(eval_idx)), y[eval_idx]].clamp_min(math.log(1e-12)).mean())
         bel = lp.exp().reshape(-1, h, w).numpy()
-        ce = float(np.mean(cell_error(bel, ds.cells[eval_idx.numpy()])))
+        ce = float(np.mean(_cell_errors(bel, ds.cells[eval_idx.numpy()])))
         return {"val_loss": vloss, "val_nll": nll, "val_cell_error": ce}
 
     steps = -(-len(tr_idx) // opts.batch_size)
@@ -485,7 +496,7 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
             g = ds.grids[k]
             bel = np.zeros((len(idx), g.size))
             bel[:, data.free_flat[k]] = torch.softmax(scores, 1).numpy()
-            cerr += float(cell_error(bel.reshape(len(idx), *g.shape), ds.cells[idx]).sum())
+            cerr += float(_cell_errors(bel.reshape(len(idx), *g.shape), ds.cells[idx]).sum())
         return {"val_loss": tot / cnt, "val_top1": top1 / cnt, "val_cell_error": cerr / cnt}
 
     steps = -(-sum(-(-len(data.by_map[k]) // opts.batch_size) for k in tr_maps) // maps_per_batch)
