@@ -15,7 +15,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["check_int", "check_real"]
+__all__ = ["check_int", "check_real", "yaml_number"]
 
 
 def _range(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -63,3 +63,17 @@ def check_real(name: str, value: object, low: float | None = None, high: float |
         raise ValueError(f"{name} must be a finite number{f' of {unit}' if unit else ''}"
                          f"{f' {bounds}' if bounds else ''}, got {value!r}")
     return v
+
+
+def yaml_number(value: object) -> float | None:
+    """A YAML scalar as a finite float when it is a number: a parsed int or float (not a
+    bool), or numeric text (PyYAML reads YAML 1.1, where ``1e-3`` without a dot is a
+    string, while yaml-cpp and YAML 1.2 read it as a number); None otherwise."""
+    value = _scalar(value)
+    if isinstance(value, bool) or not isinstance(value, (numbers.Real, str)):
+        return None
+    try:
+        v = float(value)
+    except ValueError:
+        return None
+    return v if math.isfinite(v) else None

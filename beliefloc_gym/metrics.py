@@ -34,7 +34,7 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
         raise ValueError(f"{name} has negative entries (min {arr.min():.3g}); probabilities must be >= 0")
     if arr.max() == 0.0:
         raise ValueError(f"{name} has no mass (all zero); expected a distribution over cells")
-    return _normalized(arr)
+    return _divided(arr)
 
 
 def _checked(belief: np.ndarray) -> np.ndarray:
@@ -53,8 +53,12 @@ def _checked(belief: np.ndarray) -> np.ndarray:
 
 
 def _normalized(belief: np.ndarray) -> np.ndarray:
-    """Each ``(H, W)`` belief divided by its sum, as float64 (checked by :func:`_checked`)."""
-    b = _checked(belief)
+    """Each ``(H, W)`` belief, checked by :func:`_checked`, divided by its sum."""
+    return _divided(_checked(belief))
+
+
+def _divided(b: np.ndarray) -> np.ndarray:
+    """Each ``(H, W)`` of a checked float64 belief divided by its sum."""
     with np.errstate(over="ignore"):   # an overflowing sum takes the path below
         total = b.sum(axis=(-2, -1), keepdims=True)
     if np.all(np.isfinite(total) & (total >= np.finfo(np.float64).tiny)):

@@ -147,12 +147,6 @@ def default_robot_radius(cell_size: float) -> float:
     return 0.2 * float(cell_size)
 
 
-def _check_command(**values: float) -> None:
-    """A motion command must be finite numbers: NaN would put NaN into the robot's pose."""
-    for name, v in values.items():
-        check_real(name, v)
-
-
 class World:
     """A pymunk space holding the map's walls and one circular robot.
 
@@ -275,9 +269,9 @@ class World:
         """Drive with forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s) for
         ``duration`` seconds, colliding with walls. Returns the new pose and the noisy
         odometry ``(dx, dy, dtheta)`` in the previous robot frame."""
-        _check_command(v=v, omega=omega, duration=duration)
-        if duration < 0:
-            raise ValueError(f"duration must be >= 0 seconds, got {duration!r}")
+        check_real("v", v)                      # NaN would end up in the robot's pose
+        check_real("omega", omega)
+        check_real("duration", duration, 0.0, unit="seconds")
         start = self.pose
         self._integrate(v, omega, duration, substeps)
         end = self.pose
@@ -325,7 +319,8 @@ class World:
              substeps: int = 10) -> np.ndarray:
         """Turn in place by ``turn`` (rad), then drive ``distance`` (m) forward through the
         physics (stopping at or sliding along walls). Returns the noisy odometry."""
-        _check_command(turn=turn, distance=distance)
+        check_real("turn", turn)                # NaN would end up in the robot's pose
+        check_real("distance", distance)
         start = self.pose
         self.body.angle = wrap_angle(start[2] + turn)  # a disc turning in place cannot collide
         self._integrate(distance, 0.0, 1.0, substeps)

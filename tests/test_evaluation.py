@@ -135,9 +135,11 @@ def test_kidnap_at_outside_the_episode_is_refused(kidnap_at):
     from beliefloc_gym.evaluation import trajectory_episode
     from beliefloc_gym.evaluation.studies import tracking_phases
 
-    with pytest.raises(ValueError, match=r"kidnap_at must be an integer step in \[1, 10\)"):
+    # a float is the wrong type (TypeError), an int outside [1, n - 1] the wrong value
+    err, match = (TypeError, "") if isinstance(kidnap_at, float) else (ValueError, r" in \[1, 9\]")
+    with pytest.raises(err, match=r"kidnap_at \(or None\) must be an integer" + match):
         trajectory_episode("paper-10x10", n=10, kidnap_at=kidnap_at)
-    with pytest.raises(ValueError, match="kidnap_at must be"):
+    with pytest.raises(err, match="kidnap_at"):
         tracking_phases(10, kidnap_at)
 
 

@@ -139,7 +139,7 @@ def test_world_argument_errors():
     for call, match in ((lambda: w.move(math.nan, 1.0, rng), "turn must be a finite number"),
                         (lambda: w.move(0.0, math.inf, rng), "distance must be a finite number"),
                         (lambda: w.drive(1.0, math.nan, 1.0, rng), "omega must be a finite number"),
-                        (lambda: w.drive(1.0, 0.0, -1.0, rng), "duration must be >= 0"),
+                        (lambda: w.drive(1.0, 0.0, -1.0, rng), "duration must be a finite number of seconds >= 0"),
                         (lambda: w.move("1", 1.0, rng), "turn must be a number")):
         with pytest.raises((ValueError, TypeError), match=match):
             call()

@@ -16,7 +16,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-__all__ = ["save_runs", "load_runs", "meta_changes"]
+__all__ = ["save_runs", "load_runs", "meta_changes", "covers"]
 
 
 def _beliefs_path(out: Path, name: str) -> Path:
@@ -69,3 +69,8 @@ def meta_changes(stored: Mapping[str, Any], meta: Mapping[str, Any], ignore: Ite
     new = json.loads(json.dumps(dict(meta)))
     skip = set(ignore)
     return sorted(k for k in set(stored) | set(new) if k not in skip and stored.get(k) != new.get(k))
+
+
+def covers(run: Any, keep: Iterable[int]) -> bool:
+    """A stored run can be kept: it has the beliefs of every step the figures draw."""
+    return all(int(i) in run.beliefs for i in keep)

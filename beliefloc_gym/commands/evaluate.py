@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation.figures import belief_panels, error_over_time
     from ..lidar import LidarSpec
     from ..maps import load_map
-    from ._runs import load_runs, meta_changes, save_runs
+    from ._runs import covers, load_runs, meta_changes, save_runs
 
     _check(args)
     out = Path(args.out)
@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
     for label, loc in locs:
         if label in runs:
-            if all(i in runs[label].beliefs for i in keep):
+            if covers(runs[label], keep):
                 print(f"{label}: kept from the previous run")
                 continue
             print(f"{label}: run again: its saved beliefs miss poses of the figure")
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         save()  # partial results survive an interruption
     files = save()
     if keep:
-        drawn = {label: r for label, r in runs.items() if all(i in r.beliefs for i in keep)}
+        drawn = {label: r for label, r in runs.items() if covers(r, keep)}
         if len(drawn) < len(runs):
             print(f"beliefs.png leaves out {', '.join(sorted(set(runs) - set(drawn)))}: saved without "
                   "the beliefs of these poses (pass them with -l to run them again)")

@@ -105,22 +105,21 @@ class _Stages:
         return stored[1]
 
     def run(self, name: str, episode, specs, *, tracking: bool = False, keep=(), labels=None):
-        from ..evaluation import build_localizer, run_localizer, write_results
-        from ._runs import save_runs
+        from ..evaluation import build_localizer, run_localizer
+        from ._runs import covers, save_runs
 
         meta = {"stage": name, "map": episode.map.name, "n": len(episode), "protocol": episode.protocol,
                 "episode": episode.meta, "tracking": tracking, "keep": [int(k) for k in keep]}
         runs = self._load(name, meta)
         for i, spec in enumerate(specs):
             label = labels[i] if labels else spec
-            if label in runs and all(k in runs[label].beliefs for k in keep):
+            if label in runs and covers(runs[label], keep):
                 print(f"{name}: {label} reused from the previous run")
                 continue
             _, loc = build_localizer(spec)
             runs[label] = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep,
                                         progress=self.progress)
-            save_runs(self.out, name, runs, meta)
-        write_results(self.out, name, runs, meta)
+            save_runs(self.out, name, runs, meta)   # after each: an interrupted stage resumes
         return {label: runs[label] for label in (labels or specs)}
 
 

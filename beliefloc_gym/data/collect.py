@@ -32,10 +32,10 @@ import numpy as np
 
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
-from ..maps import OccupancyMap, generate_map, load_map
+from ..maps import OccupancyMap, generate_map
 from ..progress import progress_bar
 from ..world import World, default_robot_radius
-from .format import (MANIFEST, FORMAT, FORMAT_VERSION, atomic_write_text, load_dataset, read_shard,
+from .format import (MANIFEST, FORMAT, atomic_write_text, load_dataset, read_shard,
                      save_shard, write_manifest, Dataset)
 
 __all__ = ["MapFamily", "simulate_scans", "sample_poses", "collect_samples", "collect",

@@ -113,13 +113,15 @@ class GridLidarLocConfig:
 
     map: an OccupancyMap, a built-in name or a map file (:func:`beliefloc_gym.load_map`).
     map_cell_size: resample the map to this cell size (m) on load; None keeps it.
-    lidar: a LidarSpec or a dict of its fields; None = the paper's sensor.
+    lidar: a LidarSpec or a dict of its fields; None = the paper's sensor (held as a
+        LidarSpec once the config is made).
     motion: ``"teleport"`` (an independent pose each step) or ``"random_walk"``.
     raycaster: ``"grid"`` (exact grid traversal, fast) or ``"pymunk"`` (segment queries
-        in the physics space, sees dynamic shapes; 5-11x fewer steps per second in
+        in the physics space, sees dynamic shapes; 4-11x fewer steps per second in
         `benchmarks/bench_core.py`).
     robot_radius: m; None = 0.2 cell.
-    odometry_noise: an OdometryNoise or a dict of its fields; None = its defaults.
+    odometry_noise: an OdometryNoise or a dict of its fields; None = its defaults (held as
+        an OdometryNoise once the config is made).
     step_length: mean random-walk step (m; drawn in ``WALK_STEP_SPREAD`` times it); None =
         0.5 cell.
     turn_std: std of the random walk's heading change per step (rad).
@@ -147,22 +149,19 @@ class GridLidarLocConfig:
                 check_real(name, getattr(self, name), 0.0, low_open=True, unit="metres")
         check_real("turn_std", self.turn_std, 0.0, unit="radians")
         check_real("reward_floor", self.reward_floor, 0.0, 1.0, low_open=True, high_open=True)
-        if not (self.odometry_noise is None or isinstance(self.odometry_noise, (OdometryNoise, Mapping))):
-            raise TypeError(f"odometry_noise must be an OdometryNoise, a dict of its fields or None, "
-                            f"got {type(self.odometry_noise).__name__}")
-        LidarSpec.coerce(self.lidar)        # raises for a bad spec; the env coerces it again
-        self.noise()
-
-    def noise(self) -> OdometryNoise:
-        """``odometry_noise`` as an :class:`OdometryNoise` (the defaults for None)."""
+        # Held as the objects they describe from here on: checked once, used as they are.
+        object.__setattr__(self, "lidar", LidarSpec.coerce(self.lidar))
         noise = self.odometry_noise
-        if noise is None or isinstance(noise, OdometryNoise):
-            return noise or OdometryNoise()
-        try:
-            return OdometryNoise(**noise)
-        except TypeError as exc:
-            raise TypeError(f"odometry_noise: {exc} (fields: "
-                            f"{[f.name for f in dataclasses.fields(OdometryNoise)]})") from None
+        if isinstance(noise, Mapping):
+            try:
+                noise = OdometryNoise(**noise)
+            except TypeError as exc:
+                raise TypeError(f"odometry_noise: {exc} (fields: "
+                                f"{[f.name for f in dataclasses.fields(OdometryNoise)]})") from None
+        elif not (noise is None or isinstance(noise, OdometryNoise)):
+            raise TypeError(f"odometry_noise must be an OdometryNoise, a dict of its fields or None, "
+                            f"got {type(noise).__name__}")
+        object.__setattr__(self, "odometry_noise", noise or OdometryNoise())
 
     @classmethod
     def build(cls, config: "GridLidarLocConfig | Mapping[str, Any] | None" = None,
@@ -197,11 +196,11 @@ class GridLidarLocEnv(gym.Env):
         self.render_mode = render_mode
 
         self.occupancy_map: OccupancyMap = load_map(cfg.map, cfg.map_cell_size)
-        self.lidar: LidarSpec = LidarSpec.coerce(cfg.lidar)
+        self.lidar: LidarSpec = cfg.lidar
         s = self.occupancy_map.cell_size
-        noise = cfg.noise()
         self.world = World(self.occupancy_map,
-                           default_robot_radius(s) if cfg.robot_radius is None else float(cfg.robot_radius), noise)
+                           default_robot_radius(s) if cfg.robot_radius is None else float(cfg.robot_radius),
+                           cfg.odometry_noise)
         self.step_length = 0.5 * s if cfg.step_length is None else float(cfg.step_length)
         self._grid_caster = GridRaycaster(self.occupancy_map)
         caster = (self._grid_caster if cfg.raycaster == "grid"

@@ -16,6 +16,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from ..checks import check_int
 from ..lidar import LidarSpec
 from ..maps import OccupancyMap
 
@@ -97,14 +98,9 @@ def oneshot_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 2000, se
 
 
 def check_kidnap_at(kidnap_at: "int | None", n: int) -> "int | None":
-    """``kidnap_at`` as an int in ``[1, n)`` (the step before which the robot is teleported:
-    at least one scan before it and one after), None for no kidnapping; a ValueError else."""
-    if kidnap_at is None:
-        return None
-    if isinstance(kidnap_at, bool) or not isinstance(kidnap_at, (int, np.integer)) or not 1 <= kidnap_at < n:
-        raise ValueError(f"kidnap_at must be an integer step in [1, {n}) (scans before and after it) or None, "
-                         f"got {kidnap_at!r}")
-    return int(kidnap_at)
+    """``kidnap_at`` as an int in ``[1, n - 1]`` (the step before which the robot is
+    teleported: at least one scan before it and one after), None for no kidnapping."""
+    return None if kidnap_at is None else check_int("kidnap_at (or None)", kidnap_at, 1, n - 1)
 
 
 def trajectory_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 200, seed: int = 0,

@@ -9,13 +9,13 @@ the harness' overhead can be measured separately (``overhead_fraction``).
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
+from ..checks import yaml_number
 from ..metrics import cell_error, entropy, log_likelihood, top_k
 from ..progress import progress_bar
 from .episodes import Episode
@@ -137,13 +137,9 @@ def _parse_value(text: str) -> Any:
         value = yaml.safe_load(text)
     except yaml.YAMLError:
         return text
-    if isinstance(value, str):
-        # YAML 1.1 reads a float only with a dot ("1e-3" is a string): numbers are numbers.
-        try:
-            number = float(value)
-        except ValueError:
-            return value
-        return number if math.isfinite(number) else value
+    if isinstance(value, str):      # "1e-3" is a string to PyYAML: a number is a number
+        number = yaml_number(value)
+        return value if number is None else number
     return value
 
 

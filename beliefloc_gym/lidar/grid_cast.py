@@ -62,10 +62,9 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
     hit). Walls are closed sets, as pymunk's shapes are: a ray that touches a wall (starts
     on its face, runs along a face, passes exactly through a corner) hits it there.
     """
-    h, w = grid.shape
     c = int(math.floor((px - x0) / s))
     r = int(math.floor((py - y0) / s))
-    if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
+    if _blocked(grid, r, c):
         return 0.0
     # On a grid line the point also touches the cells on the line's lower / left side.
     on_col = px == x0 + c * s
@@ -106,7 +105,7 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
             ty += ddy
         if t > max_range:
             return math.inf
-        if r < 0 or r >= h or c < 0 or c >= w or grid[r, c] != 0:
+        if _blocked(grid, r, c):      # 1-2 % slower than written out (scratch ab_blocked.py)
             return t
 
 

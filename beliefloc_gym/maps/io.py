@@ -13,6 +13,7 @@ from typing import Literal
 
 import numpy as np
 
+from ..checks import yaml_number
 from .occupancy import OccupancyMap
 
 __all__ = ["builtin_map", "builtin_names", "load_map", "load_ros_map", "ros_occupancy", "parse_ascii"]
@@ -229,15 +230,8 @@ def _field_error(path: Path, key: str, expected: str, value: object) -> ValueErr
 
 
 def _yaml_number(path: Path, key: str, value: object, expected: str = "a number") -> float:
-    # Numeric text is accepted because PyYAML (YAML 1.1) reads exponents without a dot,
-    # such as 5e-2, as strings, while map_server's yaml-cpp reads them as numbers.
-    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-        raise _field_error(path, key, expected, value)
-    try:
-        v = float(value)
-    except ValueError:
-        raise _field_error(path, key, expected, value) from None
-    if not math.isfinite(v):
+    v = yaml_number(value)      # numeric text too: map_server's yaml-cpp reads 5e-2 as a number
+    if v is None:
         raise _field_error(path, key, expected, value)
     return v
 

@@ -16,8 +16,6 @@ for a path that does not exist) naming the file and saying what was expected.
 from __future__ import annotations
 
 import json
-import math
-import numbers
 import os
 import subprocess
 from importlib import resources
@@ -27,6 +25,7 @@ from typing import Any, Mapping
 import torch
 
 from beliefloc_gym.atomic import atomic_write
+from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.lidar import LidarSpec
 
 from .features import check_scan_norm
@@ -144,16 +143,19 @@ def _check_config(path: Path, cfg: dict[str, Any]) -> None:
         check_scan_norm(cfg["scan_norm"])
     except ValueError as exc:
         raise ValueError(f"{path}: checkpoint config 'scan_norm': {exc}") from None
-    cell = cfg["cell_size"]
-    if isinstance(cell, bool) or not isinstance(cell, numbers.Real) or not (math.isfinite(cell) and cell > 0):
-        raise ValueError(f"{path}: checkpoint config 'cell_size' is {cell!r}; expected a number of metres > 0")
+    try:
+        check_real("cell_size", cfg["cell_size"], 0.0, low_open=True)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: checkpoint config 'cell_size' is {cfg['cell_size']!r}; "
+                         f"expected a number of metres > 0") from None
     arch = cfg["architecture"]
     # a malformed architecture is build_model's to describe (load_model names the file)
     if isinstance(arch, Mapping) and arch.get("kind") == "polar":
         feats = cfg.get("features")
-        ok = isinstance(feats, dict) and all(
-            isinstance(feats.get(k), int) and not isinstance(feats[k], bool) and feats[k] >= 1
-            for k in ("sectors", "sub"))
+        try:
+            ok = isinstance(feats, dict) and all(check_int(k, feats.get(k), 1) for k in ("sectors", "sub"))
+        except (TypeError, ValueError):
+            ok = False
         if not ok or feats["sectors"] != arch.get("sectors"):
             raise ValueError(f"{path}: checkpoint config 'features' is {feats!r}; a polar network needs "
                              f"{{'sectors': {arch.get('sectors')!r} (as its architecture), 'sub': an integer >= 1}}")

@@ -16,12 +16,12 @@
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Any, Mapping
 
 import numba as nb
 import numpy as np
 
+from beliefloc_gym.checks import check_real
 from beliefloc_gym.lidar.grid_cast import cast_ray
 
 __all__ = ["normalize_scans", "check_scan_norm", "SCAN_NORM", "scan_sector_features", "polar_map_features",
@@ -43,11 +43,11 @@ def check_scan_norm(norm: Any) -> None:
         raise ValueError(f"scan normalization must be {expected}, got {type(norm).__name__} {norm!r}")
     if norm.get("kind") != SCAN_NORM:
         raise ValueError(f"unknown scan normalization {norm.get('kind')!r}; expected {expected}")
-    for key in ("scale", "no_return"):
-        v = norm.get(key)
-        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v) or \
-                (key == "scale" and v <= 0):
-            raise ValueError(f"scan normalization {key!r} is {v!r}; expected {expected}")
+    for key, low in (("scale", 0.0), ("no_return", None)):
+        try:
+            check_real(key, norm.get(key), low, low_open=True)
+        except (TypeError, ValueError):
+            raise ValueError(f"scan normalization {key!r} is {norm.get(key)!r}; expected {expected}") from None
 
 
 def normalize_scans(scans: np.ndarray, norm: Mapping[str, Any]) -> np.ndarray:

@@ -46,7 +46,7 @@ import torch
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
-from ..base import Localizer, check_scans
+from ..base import Localizer
 from .checkpoint import load_checkpoint, load_model
 from .features import normalize_scans, polar_map_features, scan_sector_features
 from .models import exp_from_max_, one_scan_path
@@ -255,9 +255,6 @@ class NeuralLocalizer(Localizer):
         else:
             for done in [_chunk_pool(workers).submit(worker_chunk, i) for i in starts]:
                 done.result()                 # re-raises a worker's error here
-        if not np.isfinite(out).all():    # update() checks its output in the base class; batches too
-            raise ValueError(f"the network of {self.checkpoint_path} returned beliefs with NaN or inf "
-                             f"(diverged or damaged weights?)")
         return out
 
     def _forward(self, scans: np.ndarray, out: np.ndarray) -> None:
@@ -296,5 +293,8 @@ class NeuralLocalizer(Localizer):
         arr = self._checked_batch(scans)
         with torch_threads(self.batch_threads):
             b = self.belief_batch(arr)
+        if not np.isfinite(b).all():      # update() has the base class check its output; a batch not
+            raise ValueError(f"the network of {self.checkpoint_path} returned beliefs with NaN or inf "
+                             f"(diverged or damaged weights?)")
         self.belief = b[-1] if len(b) else self.belief
         return b
