@@ -117,7 +117,7 @@ class GridLidarLocConfig:
         LidarSpec once the config is made).
     motion: ``"teleport"`` (an independent pose each step) or ``"random_walk"``.
     raycaster: ``"grid"`` (exact grid traversal, fast) or ``"pymunk"`` (segment queries
-        in the physics space, sees dynamic shapes; 4-11x fewer steps per second in
+        in the physics space, sees dynamic shapes; 4-13x fewer steps per second in
         `benchmarks/bench_core.py`).
     robot_radius: m; None = 0.2 cell.
     odometry_noise: an OdometryNoise or a dict of its fields; None = its defaults (held as
