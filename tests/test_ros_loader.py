@@ -284,6 +284,21 @@ class TestBadInput:
         with pytest.raises(ValueError, match="cannot read map image"):
             load_ros_map(path)
 
+    @pytest.mark.parametrize("error", [ValueError, SyntaxError, OSError])
+    def test_any_pillow_read_error_is_a_clear_error(self, tmp_path, monkeypatch, error):
+        # Pillow 10.0 raises ValueError("buffer is not large enough") for a truncated PGM
+        # where newer releases raise OSError; whichever it raises, the user gets our message.
+        from PIL import PpmImagePlugin
+
+        path = _write_map(tmp_path, PIXELS)
+
+        def broken_load(self):
+            raise error("broken")
+
+        monkeypatch.setattr(PpmImagePlugin.PpmImageFile, "load", broken_load)
+        with pytest.raises(ValueError, match="cannot read map image"):
+            load_ros_map(path)
+
     def test_corrupt_plain_image(self, tmp_path):
         (tmp_path / "x.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
         with pytest.raises(ValueError, match="cannot read map image"):

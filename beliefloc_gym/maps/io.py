@@ -144,20 +144,24 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     """Grey levels (0..255, top row first) and alpha (or None) of an image file."""
     from PIL import Image, UnidentifiedImageError
 
+    # Pillow reports truncated or malformed files as OSError, SyntaxError or (older
+    # versions, e.g. a PGM shorter than its header says) ValueError; all mean "unreadable".
     try:
         with Image.open(path) as img:
             img.load()
-            if img.mode in ("RGBA", "LA", "PA") or "transparency" in img.info:
-                rgba = np.asarray(img.convert("RGBA"), dtype=np.float64)
-                grey = rgba[..., :3].mean(axis=-1)
-                alpha = rgba[..., 3]
-            elif img.mode in ("I;16", "I;16B", "I", "F"):
-                raise ValueError(f"{path}: {img.mode} images are not supported; use 8-bit")
-            else:
-                grey = np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=-1)
-                alpha = None
-    except (UnidentifiedImageError, OSError) as exc:
+            img = img.copy()
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError,
+            Image.DecompressionBombError) as exc:
         raise ValueError(f"cannot read map image {path}: {exc}") from exc
+    if img.mode in ("RGBA", "LA", "PA") or "transparency" in img.info:
+        rgba = np.asarray(img.convert("RGBA"), dtype=np.float64)
+        grey = rgba[..., :3].mean(axis=-1)
+        alpha = rgba[..., 3]
+    elif img.mode in ("I;16", "I;16B", "I", "F"):
+        raise ValueError(f"{path}: {img.mode} images are not supported; use 8-bit")
+    else:
+        grey = np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=-1)
+        alpha = None
     return grey, alpha
 
 
