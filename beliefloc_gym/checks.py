@@ -2,6 +2,7 @@
 
     check_int("headings", k, low=1)                       -> int, or TypeError / ValueError
     check_real("sigma", s, low=0, low_open=True, unit="m") -> float
+    real_array(scan, "scan must be a numeric array of shape (720,)") -> float64 array
 
 Wrong types raise ``TypeError`` and out-of-range values ``ValueError``; both messages name
 the argument, what was expected and what was given. ``bool`` is refused for numbers:
@@ -15,7 +16,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["check_int", "check_real", "yaml_number"]
+__all__ = ["check_int", "check_real", "real_array", "yaml_number"]
 
 
 def _range(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -77,3 +78,19 @@ def yaml_number(value: object) -> float | None:
     except ValueError:
         return None
     return v if math.isfinite(v) else None
+
+
+def real_array(value: object, expected: str) -> np.ndarray:
+    """``value`` as a float64 array, or a ``TypeError`` "``expected``, got ..." when it is not
+    real numbers: complex values (numpy would drop the imaginary part with a warning),
+    text (``np.asarray(["1.0"], float)`` parses it), dates, ragged lists, None."""
+    try:
+        raw = np.asarray(value)
+        if raw.dtype.kind in "biuf" or (raw.dtype.kind == "O" and    # e.g. ints beside numpy floats
+                                        all(isinstance(v, numbers.Real) for v in raw.flat)):
+            return raw.astype(np.float64, copy=False)
+    except (TypeError, ValueError):
+        pass
+    else:
+        raise TypeError(f"{expected}, got {type(value).__name__} of dtype {raw.dtype}")
+    raise TypeError(f"{expected}, got {type(value).__name__}") from None

@@ -12,20 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from .checks import check_int
+from .checks import check_int, real_array
 
-__all__ = ["as_belief", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy", "score"]
+__all__ = ["as_belief", "divided_by_sum", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy", "score"]
 
 
 def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -> np.ndarray:
     """Validate and normalize a belief: a finite, non-negative ``shape`` array with positive
     mass. Returns a float64 copy that sums to 1. Raises TypeError/ValueError otherwise."""
-    try:
-        arr = np.asarray(belief, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(
-            f"{name} must be a numeric array of shape {tuple(shape)}, got {type(belief).__name__}"
-        ) from None
+    arr = real_array(belief, f"{name} must be a numeric array of shape {tuple(shape)}")
     if arr.shape != tuple(shape):
         raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
     if not np.isfinite(arr).all():
@@ -34,13 +29,13 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
         raise ValueError(f"{name} has negative entries (min {arr.min():.3g}); probabilities must be >= 0")
     if arr.max() == 0.0:
         raise ValueError(f"{name} has no mass (all zero); expected a distribution over cells")
-    return _divided(arr)
+    return divided_by_sum(arr)
 
 
 def _checked(belief: np.ndarray) -> np.ndarray:
     """``belief`` ``(H, W)`` or ``(N, H, W)`` as float64, or a ValueError when one of them
     has NaN/inf, negative entries or no mass (such a belief has no expected position)."""
-    b = np.asarray(belief, dtype=np.float64)
+    b = real_array(belief, "a belief must be a numeric array of shape (H, W) or (N, H, W)")
     if b.ndim < 2:
         raise ValueError(f"a belief must have shape (H, W) or (N, H, W), got {b.shape}")
     peak, low = b.max(axis=(-2, -1)), b.min(axis=(-2, -1))
@@ -54,11 +49,12 @@ def _checked(belief: np.ndarray) -> np.ndarray:
 
 def _normalized(belief: np.ndarray) -> np.ndarray:
     """Each ``(H, W)`` belief, checked by :func:`_checked`, divided by its sum."""
-    return _divided(_checked(belief))
+    return divided_by_sum(_checked(belief))
 
 
-def _divided(b: np.ndarray) -> np.ndarray:
-    """Each ``(H, W)`` of a checked float64 belief divided by its sum."""
+def divided_by_sum(b: np.ndarray) -> np.ndarray:
+    """Each ``(H, W)`` of a float64 belief (finite, >= 0, positive mass: the callers check)
+    divided by its sum."""
     with np.errstate(over="ignore"):   # an overflowing sum takes the path below
         total = b.sum(axis=(-2, -1), keepdims=True)
     if np.all(np.isfinite(total) & (total >= np.finfo(np.float64).tiny)):

@@ -9,14 +9,15 @@ clear errors for free.
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
 
+from beliefloc_gym.checks import real_array
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
+from beliefloc_gym.metrics import divided_by_sum
 
 __all__ = ["Localizer", "NotResetError", "check_scan", "check_scans", "check_odometry", "normalize_belief"]
 
@@ -29,10 +30,7 @@ class NotResetError(RuntimeError, ValueError):
 
 def _check_scan_array(scan: Any, spec: LidarSpec, batch: bool) -> np.ndarray:
     noun, shape = ("scans", f"(N, {spec.bins})") if batch else ("scan", f"({spec.bins},)")
-    try:
-        arr = np.asarray(scan, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{noun} must be a numeric array of shape {shape}, got {type(scan).__name__}") from None
+    arr = real_array(scan, f"{noun} must be a numeric array of shape {shape}")
     if (arr.ndim != 2 or arr.shape[1] != spec.bins) if batch else arr.shape != (spec.bins,):
         raise ValueError(f"{noun} must have shape {shape} (LidarSpec.bins), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -62,10 +60,7 @@ def check_odometry(odometry: Any) -> np.ndarray | None:
     frame), or None."""
     if odometry is None:
         return None
-    try:
-        arr = np.asarray(odometry, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"odometry must be (dx, dy, dtheta), got {type(odometry).__name__}") from None
+    arr = real_array(odometry, "odometry must be (dx, dy, dtheta)")
     if arr.shape != (3,):
         raise ValueError(f"odometry must have shape (3,) = (dx, dy, dtheta), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -75,13 +70,12 @@ def check_odometry(odometry: Any) -> np.ndarray | None:
 
 def normalize_belief(belief: np.ndarray, free_mask: np.ndarray) -> np.ndarray:
     """Zero the occupied cells and normalize; an all-zero result becomes uniform over free
-    cells (a localizer that rules out everything has no information left)."""
+    cells (a localizer that rules out everything has no information left), and so does one
+    with NaN, inf or negative values (callers that must refuse those check first)."""
     b = np.where(free_mask, np.asarray(belief, dtype=np.float64), 0.0)
-    total = b.sum()
-    if not math.isfinite(total) or total <= 0.0:
-        b = free_mask.astype(np.float64)
-        total = b.sum()
-    return b / total
+    if not (np.all(np.isfinite(b)) and b.min() >= 0.0 and b.max() > 0.0):
+        return divided_by_sum(free_mask.astype(np.float64))
+    return divided_by_sum(b)
 
 
 class Localizer(ABC):
@@ -136,6 +130,9 @@ class Localizer(ABC):
         batched model override this (after :meth:`_checked_batch`); the default loops over
         :meth:`update`, so the tracking state afterwards is the last scan's one-shot posterior."""
         scans = self._checked_batch(scans)
+        if len(scans) == 0:
+            assert self.map is not None
+            return np.zeros((0,) + self.map.shape)
         return np.stack([self.update(s) for s in scans])
 
     @property
@@ -169,7 +166,7 @@ class Localizer(ABC):
 
     def _check_output(self, belief: Any, what: str) -> np.ndarray:
         assert self.map is not None
-        b = np.asarray(belief, dtype=np.float64)
+        b = real_array(belief, f"{type(self).__name__} must return a numeric {what} array")
         if b.shape != self.map.shape:
             raise ValueError(f"{type(self).__name__} returned a {what} of shape {b.shape}; "
                              f"the map is {self.map.shape}")

@@ -26,6 +26,9 @@ _BUILTIN: dict[str, str] = {
     "markov": "localizers.markov:MarkovLocalizer",
 }
 _REGISTERED: dict[str, Factory] = {}
+# What resolve() imported (built-ins, plugins, "module:attr" paths): a cache, not a
+# registration, so a path tried once is not listed by available() or taken as a name.
+_LOADED: dict[str, Factory] = {}
 
 
 def register(name: str, factory: Factory | str, *, overwrite: bool = False) -> None:
@@ -37,6 +40,7 @@ def register(name: str, factory: Factory | str, *, overwrite: bool = False) -> N
         raise TypeError(f"factory for {name!r} must be callable or 'module:attr', got {factory!r}")
     if not overwrite and (name in _REGISTERED or name in _BUILTIN):
         raise ValueError(f"localizer {name!r} is already registered; pass overwrite=True to replace it")
+    _LOADED.pop(name, None)
     if isinstance(factory, str):
         _BUILTIN[name] = factory
         _REGISTERED.pop(name, None)
@@ -71,6 +75,8 @@ def resolve(name: str) -> Factory:
         raise TypeError(f"localizer name must be a string, got {type(name).__name__}")
     if name in _REGISTERED:
         return _REGISTERED[name]
+    if name in _LOADED:
+        return _LOADED[name]
     if name in _BUILTIN:
         factory = _import_path(_BUILTIN[name], name)
     elif ":" in name:  # a user plugin given as module:Class
@@ -87,7 +93,7 @@ def resolve(name: str) -> Factory:
                               f"{type(exc).__name__}: {exc}") from exc
     if not callable(factory):
         raise TypeError(f"localizer {name!r} resolved to {factory!r}, which is not callable")
-    _REGISTERED[name] = factory
+    _LOADED[name] = factory
     return factory
 
 

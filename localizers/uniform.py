@@ -27,4 +27,6 @@ class UniformLocalizer(Localizer):
     def update_batch(self, scans: np.ndarray) -> np.ndarray:
         n = self._checked_batch(scans).shape[0]
         assert self.map is not None
-        return np.broadcast_to(self.belief, (n,) + self.map.shape).copy()
+        # From the map, not self.belief: that array is the caller's, who may have changed it.
+        one = self.map.free_mask / self.map.n_free
+        return np.broadcast_to(one, (n,) + self.map.shape).copy()

@@ -20,3 +20,4 @@ def _restore_localizer_registry(monkeypatch):
 
     monkeypatch.setattr(registry, "_BUILTIN", dict(registry._BUILTIN))
     monkeypatch.setattr(registry, "_REGISTERED", dict(registry._REGISTERED))
+    monkeypatch.setattr(registry, "_LOADED", dict(registry._LOADED))

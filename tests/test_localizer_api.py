@@ -69,6 +69,8 @@ def test_base_normalizes_and_masks_the_subclass_output(m):
         (np.full(720, -3.0), "-1 \\(no return\\)"),
         (np.full(720, 11.0), "ranges in"),
         ("not a scan", "numeric array"),
+        (np.full(720, 1 + 1j), "numeric array.*complex"),     # numpy would drop the imaginary part
+        (np.full(720, "1.0"), "numeric array"),               # and parse the text
     ],
 )
 def test_bad_scans_raise(m, scan, match):
@@ -78,11 +80,11 @@ def test_bad_scans_raise(m, scan, match):
         loc.update(scan)
 
 
-@pytest.mark.parametrize("odom", [np.zeros(2), np.zeros((3, 1)), [0.0, np.nan, 0.0]])
+@pytest.mark.parametrize("odom", [np.zeros(2), np.zeros((3, 1)), [0.0, np.nan, 0.0], [0.1j, 0, 0], ["1", 0, 0]])
 def test_bad_odometry_raises(m, odom):
     loc = localizers.make("uniform")
     loc.reset(m, LidarSpec())
-    with pytest.raises(ValueError, match="odometry"):
+    with pytest.raises((ValueError, TypeError), match="odometry"):
         loc.update(np.full(720, -1.0), odometry=odom)
 
 
@@ -106,6 +108,36 @@ def test_non_finite_or_negative_output_is_caught(m, bad):
     loc.reset(m, None)
     with pytest.raises(ValueError, match="NaN, inf or negative"):
         loc.update(np.full(720, -1.0))
+
+
+def test_complex_output_is_caught(m):
+    class Complex(Peaked):
+        def _update(self, scan, odometry):
+            return np.ones(m.shape) * (1 + 1j)
+
+    loc = Complex()
+    loc.reset(m, None)
+    with pytest.raises(TypeError, match="numeric belief.*complex"):
+        loc.update(np.full(720, -1.0))
+
+
+def test_an_overflowing_sum_keeps_the_belief():
+    """Finite weights whose sum overflows are a belief too (it became uniform)."""
+    free = np.ones((2, 2), bool)
+    b = localizers.normalize_belief(np.array([[1e308, 1e308], [0.0, 0.0]]), free)
+    np.testing.assert_array_equal(b, [[0.5, 0.5], [0.0, 0.0]])
+    np.testing.assert_array_equal(localizers.normalize_belief(np.zeros((2, 2)), free), 0.25)
+
+
+@pytest.mark.parametrize("name", ["uniform", "markov"])
+def test_update_batch_of_no_scans_and_independent_of_returned_arrays(m, name):
+    loc = localizers.make(name)
+    loc.reset(m, LidarSpec())
+    assert loc.update_batch(np.zeros((0, 720))).shape == (0,) + m.shape
+    b = loc.update(np.full(720, -1.0))
+    want = b.copy()
+    b *= -1.0                                      # the caller's array, the caller's business
+    np.testing.assert_array_equal(loc.update_batch(np.full((2, 720), -1.0))[1], want)
 
 
 def test_wrong_output_shape_is_caught(m):
@@ -159,6 +191,13 @@ def test_module_colon_class_path(tmp_path, monkeypatch, m):
     assert loc.reset(m, None).sum() == pytest.approx(1.0)
     with pytest.raises(ImportError, match="my_plugin_mod:Nope"):
         localizers.make("my_plugin_mod:Nope")
+    # a path is a way to reach a class, not a registered name (a failed one was listed and
+    # then needed overwrite=True to register)
+    with pytest.raises(TypeError, match="not a localizers.Localizer"):
+        localizers.make("os:getcwd")
+    assert not any(":" in name for name in localizers.available())
+    localizers.register("os:getcwd", lambda: localizers.make("uniform"))   # no overwrite needed
+    assert localizers.make("os:getcwd").name == "uniform"
     sys.modules.pop("my_plugin_mod", None)
 
 
@@ -187,7 +226,6 @@ def test_entry_point_plugins_load_lazily_and_failures_name_the_plugin(monkeypatc
         localizers.make("broken-ep")
     for mod in ("good_ep_plugin", "broken_ep_plugin"):
         sys.modules.pop(mod, None)
-    registry._REGISTERED.pop("good-ep", None)
 
 
 def test_scoring_a_localizer_on_the_env():

@@ -356,6 +356,56 @@ def test_empty_scan_cache_is_exact():
     np.testing.assert_allclose(fresh.update(empty), a, atol=1e-15)
 
 
+@pytest.mark.parametrize("eps, q, r0", [(0.0, 0.0, 0.0), (0.0, 0.1, 0.5), (1e-12, 0.0, 0.0),
+                                         (0.05, 0.0, 0.0), (0.05, 0.1, 0.5), (0.0, 1.0, 0.0)])
+def test_beam_table_is_the_exact_log_likelihood(eps, q, r0):
+    """Every table entry against the module docstring's equations in 40-digit arithmetic:
+    far residuals (exp underflows beyond ~38 sigma) and -1 where a wall is well inside the
+    range (1 - p_in cancels) must stay exact, not -inf or off by cancellation."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 40
+    spec = LidarSpec(bins=8, max_range=6.0, min_range=r0, dropout=q)
+    m = OccupancyMap(np.pad(np.zeros((3, 3), np.uint8), 1, constant_values=1), 1.0)
+    bm = BeamModel(m, spec, headings=1, subcell=1, beams=None, sigma=0.05, p_rand=eps)
+    E, Q, R, sig = mpmath.mpf(eps), mpmath.mpf(q), spec.max_range, bm.sigma
+
+    def exact_log(p):
+        return float(mpmath.log(p)) if p > 0 else -math.inf
+
+    for d in range(-bm.Qe, bm.Q + 1, 3):                 # a return, d levels from zhat
+        p = (1 - E) * (1 - Q) * mpmath.npdf(mpmath.mpf(d) * bm.res / sig) / sig + E / 2 / (R - r0)
+        got, want = bm.table[bm.offset + d], exact_log(p)
+        assert got == want if math.isinf(want) else abs(got - want) <= 1e-12 * max(1.0, abs(want)), d
+    for lz in range(0, bm.Qe + 1, 3):                   # no return, expected range lz levels
+        zh = mpmath.mpf(lz) * bm.res
+        # 1 - p_in with p_in = (1 - q) (Phi((R - zh)/sig) - Phi((r0 - zh)/sig)), written with
+        # the tails (1 - Phi(x) = Phi(-x)): 40 digits cannot hold 1 - p_in = 1e-50 otherwise.
+        miss = Q + (1 - Q) * (mpmath.ncdf((zh - R) / sig) + mpmath.ncdf((r0 - zh) / sig))
+        p = (1 - E) * miss + E / 2
+        got, want = bm.table[bm.offset + bm.level_none - lz], exact_log(p)
+        assert got == want if math.isinf(want) else abs(got - want) <= 1e-12 * max(1.0, abs(want)), lz
+
+
+def test_no_uniform_term_survives_an_outlier_beam():
+    """p_rand = 0: one beam 50 sigma off, or one dropout before a near wall, is a finite
+    (very unlikely) term, so the other beams still place the robot (it was -inf for every
+    state and the filter fell back to the uniform prior)."""
+    grid = np.ones((7, 9), np.uint8)
+    grid[1:-1, 1:-1] = 0
+    grid[3, 3] = grid[2, 6] = 1
+    m = OccupancyMap(grid, 1.0)
+    spec = LidarSpec(bins=72, max_range=20.0)
+    pose = (2.5, 4.5, 0.0)                               # a lattice state: cell centre, heading 0
+    scan = _scan(m, spec, pose)
+    loc = MarkovLocalizer("beam", headings=8, subcell=1, beams=None, sigma=0.05, p_rand=0.0)
+    loc.reset(m, spec)
+    for value in (scan[10] + 2.5, -1.0):
+        bad = scan.copy()
+        bad[10] = value
+        assert np.all(np.isfinite(loc.loglik(bad)))
+        assert loc.update(bad)[m.cell_of(pose[0], pose[1])] > 0.99
+
+
 # ---------------------------------------------------------------------- errors
 def test_bad_inputs_give_clear_errors():
     loc = localizers.make("markov", mode="beam", headings=4, subcell=1)
@@ -378,6 +428,30 @@ def test_bad_inputs_give_clear_errors():
     paper = localizers.make("markov", mode="paper")
     with pytest.raises(RuntimeError, match="before reset"):
         paper.update(np.zeros(720))
+
+
+@pytest.mark.parametrize("mode", ["paper", "beam"])
+def test_public_loglik_checks_its_scan(mode):
+    """The models' kernels index their tables by the scan's values and length: a 1440-bin
+    scan on a 720-bin sensor crashed the interpreter in paper mode, 1e7 m read past a table."""
+    spec = LidarSpec()
+    loc = MarkovLocalizer(mode)
+    with pytest.raises(RuntimeError, match="before reset"):
+        loc.loglik(np.full(720, -1.0))
+    loc.reset(builtin_map("paper-10x10"), spec)
+    good = np.full(720, -1.0)
+    np.testing.assert_array_equal(loc.loglik(good), loc.model.loglik(good, checked=True))
+    for fn in (loc.loglik, loc.model.loglik):
+        with pytest.raises(ValueError, match=r"shape \(720,\)"):
+            fn(np.full(1440, 1.0))
+        for value in (1e7, -5.0, np.nan):
+            bad = good.copy()
+            bad[3] = value
+            with pytest.raises(ValueError, match="scan"):
+                fn(bad)
+    if mode == "beam":
+        with pytest.raises(ValueError, match="scan"):
+            loc.model.raw_loglik(np.full(10, 1.0))
 
 
 def test_use_before_reset_is_a_value_error_too():
@@ -535,19 +609,24 @@ def _translate_reference(bel, valid, shift_rc, covs):
 
 def _rotate_reference(bel, shift, var):
     """rotate_headings from its definition: layer k receives layer k - base - o with weight
-    N(o; f, var + f (1 - f) + 1e-4) over the window o in [-half, half] (taps <= 1e-12 dropped)."""
+    N(o; f, var + f (1 - f) + 1e-4) over the window o in [-half, half], half = 4 sigma + 1
+    (taps <= 1e-12 dropped; when the window is wider than the circle, half > K, the taps
+    of one layer are added up first: the Gaussian wrapped around the circle)."""
     K = bel.shape[0]
     base = math.floor(shift)
     f = shift - base
     v = var + f * (1 - f) + 1e-4
-    half = min(int(math.ceil(4.0 * math.sqrt(v))) + 1, K)
+    half = int(math.ceil(4.0 * math.sqrt(v))) + 1
     w = {o: math.exp(-0.5 * (o - f) ** 2 / v) for o in range(-half, half + 1)}
     z = sum(w.values())
+    taps = [(o, wo / z) for o, wo in w.items()]
+    if half > K:
+        taps = [(d, sum(wo for o, wo in taps if o % K == d)) for d in range(K)]
     out = np.zeros_like(bel)
     for k in range(K):
-        for o, wo in w.items():
-            if wo / z > 1e-12:
-                out[k] += wo / z * bel[(k - base - o) % K]
+        for o, wo in taps:
+            if wo > 1e-12:
+                out[k] += wo * bel[(k - base - o) % K]
     return out
 
 
@@ -562,7 +641,7 @@ def test_motion_kernels_match_the_reference_loops(seed):
     covs = a @ a.transpose(0, 2, 1)                                   # anisotropic, rotated
     np.testing.assert_allclose(translate_layers(bel, valid, shift, covs),
                                _translate_reference(bel, valid, shift, covs), rtol=1e-12, atol=1e-15)
-    for shift_k, var in ((float(rng.normal(0.0, 4.0)), 0.0), (-2.5, 0.3), (1.25, 4.0)):
+    for shift_k, var in ((float(rng.normal(0.0, 4.0)), 0.0), (-2.5, 0.3), (1.25, 4.0), (0.5, 1e4)):
         np.testing.assert_allclose(rotate_headings(bel, shift_k, var), _rotate_reference(bel, shift_k, var),
                                    rtol=1e-12, atol=1e-15)
 
@@ -579,6 +658,15 @@ def test_huge_odometry_is_cheap_and_leaves_only_the_prior():
     turn = MotionModel().rotation(np.array([0.0, 0.0, 1e25]), 8)
     assert turn is not None and abs(turn[0]) <= 4 and math.isfinite(turn[1])
     assert loc.update(scan, (0.0, 0.0, 1e25)).shape == m.shape
+    # a turn so large that its noise is wider than every heading: uniform headings (the
+    # variance overflowed to an OverflowError beyond ~1e154 rad)
+    bel = np.random.default_rng(2).random((8, 5, 6))
+    for dth in (1e200, 1.7e308):
+        shift, var = MotionModel().rotation(np.array([0.0, 0.0, dth]), 8)
+        moved = rotate_headings(bel, shift, var)
+        # (uniform up to the kernel's cut at 4 sigma, 6e-5 of its mass)
+        np.testing.assert_allclose(moved, np.broadcast_to(bel.mean(0), bel.shape), rtol=1e-4)
+        assert loc.update(scan, (0.0, 0.0, dth)).shape == m.shape
     # a whole turn more changes the shift not at all
     a = MotionModel().rotation(np.array([0.1, 0.0, 0.4]), 8)[0]
     b = MotionModel().rotation(np.array([0.1, 0.0, 0.4 + 4 * math.pi]), 8)[0]

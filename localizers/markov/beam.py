@@ -49,7 +49,8 @@ from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
-from .model import Lattice, normal_cdf
+from ..base import check_scan
+from .model import Lattice, log_normal_cdf
 
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
@@ -273,21 +274,30 @@ class BeamModel:
         n_bands = int(bands[-1]) + 1
         self.band_of_level = bands
         self.table_stride = T
-        u_hit = eps * 0.5 / (R - r0)
+        # Everything in log space, so that no term underflows or cancels: with p_rand = 0
+        # a residual of 40 sigma, or a -1 where a wall is well inside the range, must
+        # still score finitely (the density and 1 - p_in formed first are 0 there).
+        with np.errstate(divide="ignore"):
+            log_u_hit = math.log(eps * 0.5 / (R - r0)) if eps > 0 else -np.inf
+            log_u_none = math.log(eps * 0.5) if eps > 0 else -np.inf
+            log_keep = np.log1p(-eps)                       # log(1 - eps)
+            log_ret = np.log1p(-q) if q < 1 else -np.inf    # log(1 - q)
+            log_q = np.log(q)
         d = np.arange(-Qe, Q + 1)
         table = np.full((n_bands, T), np.nan)
         for b in range(n_bands):
             sig = float(self.sigma_at(b * width))
             t = table[b]
-            dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
-            t[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
-            t[self.offset - M: self.offset - Qe] = math.log(u_hit) if eps > 0 else -np.inf
+            log_dens = -0.5 * (d * res / sig) ** 2 - math.log(sig * math.sqrt(2.0 * math.pi))
+            t[self.offset + d] = np.logaddexp(log_keep + log_ret + log_dens, log_u_hit)
+            t[self.offset - M: self.offset - Qe] = log_u_hit
             mine = levels[bands == b]
             zhat = mine * res
-            p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
-            with np.errstate(divide="ignore"):
-                t[self.offset + D - mine] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
-                t[self.offset + D - M] = math.log((1 - eps) + eps * 0.5)
+            # 1 - p_in = q + (1 - q) (P(z > R) + P(z < r0)), from the two tails directly.
+            log_out = np.logaddexp(log_normal_cdf((zhat - R) / sig), log_normal_cdf((r0 - zhat) / sig))
+            log_miss = np.logaddexp(log_q, log_ret + log_out)
+            t[self.offset + D - mine] = np.logaddexp(log_keep + log_miss, log_u_none)
+            t[self.offset + D - M] = np.logaddexp(log_keep, log_u_none)
         self.table = table.ravel()
 
     def _precompute(self, shifts: np.ndarray) -> None:
@@ -348,20 +358,26 @@ class BeamModel:
         lv = np.where(hit, np.clip(np.round(np.where(hit, z, 0.0) / self.res), 0, self.Q), self.level_none)
         return lv.astype(np.int64)
 
-    def raw_loglik(self, scan: np.ndarray) -> np.ndarray:
-        """``(K*J, P)`` untempered ``sum_b log p(z_b | point, heading sample)``."""
+    def raw_loglik(self, scan: np.ndarray, checked: bool = False) -> np.ndarray:
+        """``(K*J, P)`` untempered ``sum_b log p(z_b | point, heading sample)``.
+        ``checked=True``: ``scan`` already passed :func:`localizers.check_scan`."""
+        if not checked:
+            scan = check_scan(scan, self.spec)
         base = self.offset + self.measured_levels(scan)
         out = np.empty((self.K * self.J, self.lattice.n_points))
         self._kernel(self.q0, self.scan_of, self.phase_of, self.offset_of, base, self.table, out)
         return out
 
-    def loglik(self, scan: np.ndarray) -> np.ndarray:
-        """``(K, P)`` log-likelihood of each heading state × valid lattice point."""
-        empty = not np.any(np.asarray(scan)[self.beam_idx] >= 0)
+    def loglik(self, scan: np.ndarray, checked: bool = False) -> np.ndarray:
+        """``(K, P)`` log-likelihood of each heading state × valid lattice point.
+        ``checked=True``: ``scan`` already passed :func:`localizers.check_scan`."""
+        if not checked:
+            scan = check_scan(scan, self.spec)
+        empty = not np.any(scan[self.beam_idx] >= 0)
         if empty and self._empty_ll is not None:
             # A scan without any return is common (open space) and always the same.
             return self._empty_ll.copy()
-        raw = self.raw_loglik(scan)
+        raw = self.raw_loglik(scan, checked=True)
         if self.J == 1:
             ll = raw
             ll *= self.beam_weight

@@ -140,7 +140,7 @@ class MarkovLocalizer(Localizer):
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
         assert self.model is not None and self.lattice is not None and self._bel is not None
-        logb = self.loglik(scan)          # a fresh array: updated in place below
+        logb = self.model.loglik(scan, checked=True)   # a fresh array: updated in place below
         if odometry is None:
             logb += self._log_prior
         else:
@@ -166,6 +166,7 @@ class MarkovLocalizer(Localizer):
     # ------------------------------------------------------------------ pieces
     def loglik(self, scan: np.ndarray) -> np.ndarray:
         """``(K, P)`` log-likelihood of ``scan`` for every heading × valid lattice point."""
+        self._require_reset("loglik")
         assert self.model is not None
         return self.model.loglik(scan)  # paper: the lattice points are the free cells, row-major
 

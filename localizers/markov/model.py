@@ -21,7 +21,7 @@ from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.maps import OccupancyMap
 from beliefloc_gym.world import clear_points
 
-__all__ = ["Lattice", "normal_cdf", "normal_interval", "logsumexp"]
+__all__ = ["Lattice", "log_normal_cdf", "normal_cdf", "normal_interval", "logsumexp"]
 
 
 def normal_cdf(x: np.ndarray | float) -> np.ndarray:
@@ -30,6 +30,24 @@ def normal_cdf(x: np.ndarray | float) -> np.ndarray:
     ``erfc`` keeps full relative precision in the lower tail, where ``1 + erf`` would
     cancel to zero."""
     f = np.frompyfunc(lambda v: 0.5 * math.erfc(-float(v) / math.sqrt(2.0)), 1, 1)
+    return np.asarray(f(np.asarray(x, dtype=np.float64)), dtype=np.float64)
+
+
+def _log_normal_cdf(x: float) -> float:
+    if x > -37.0:
+        return math.log(0.5 * math.erfc(-x / math.sqrt(2.0)))
+    # Below -37 erfc leaves the normal floats; the asymptotic (Mills ratio) series
+    # Phi(x) = phi(x)/|x| (1 - 1/x^2 + 3/x^4 - 15/x^6 + 105/x^8 - ...) is then exact to
+    # ~1e-12 relative (next term 945/x^10).
+    r = 1.0 / (x * x)
+    series = 1.0 + r * (-1.0 + r * (3.0 + r * (-15.0 + r * 105.0)))
+    return -0.5 * x * x - math.log(-x) - 0.5 * math.log(2.0 * math.pi) + math.log(series)
+
+
+def log_normal_cdf(x: np.ndarray | float) -> np.ndarray:
+    """``log Phi(x)`` of the standard normal CDF, elementwise, finite for every finite ``x``
+    (``log(normal_cdf(x))`` is ``-inf`` below about -38.5)."""
+    f = np.frompyfunc(lambda v: _log_normal_cdf(float(v)), 1, 1)
     return np.asarray(f(np.asarray(x, dtype=np.float64)), dtype=np.float64)
 
 

@@ -124,14 +124,20 @@ def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, c
 
 def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndarray]:
     """Integer layer shifts and weights of :func:`rotate_headings` (window of 4 standard
-    deviations plus one layer; taps of weight <= 1e-12 dropped)."""
+    deviations plus one layer; taps of weight <= 1e-12 dropped). Taps a whole turn apart
+    act on the same layer, so the kernel is the Gaussian wrapped around the circle."""
     base = math.floor(shift)
     f = shift - base
     v = var + f * (1 - f) + 1e-4
-    half = min(int(math.ceil(4.0 * math.sqrt(v))) + 1, K)
+    half = int(math.ceil(4.0 * math.sqrt(v))) + 1
     o = np.arange(-half, half + 1)
     w = np.exp(-0.5 * (o - f) ** 2 / v)
     w /= w.sum()
+    if half > K:
+        # Wider than the circle: fold the window onto the K distinct layers, K taps in all
+        # (the window was cut at +-K layers before, which left the heading non-uniform).
+        w = np.bincount(o % K, weights=w, minlength=K)
+        o = np.arange(K)
     keep = w > 1e-12
     return (base + o[keep]).astype(np.int64), w[keep]
 
@@ -194,8 +200,10 @@ class MotionModel:
         s_rot = self.rot_per_rad * abs(dth) + self.rot_per_m * dist + self.floor_rot
         step = 2.0 * math.pi / K
         # Whole turns change nothing but the noise (math.remainder keeps dth in [-pi, pi]
-        # bit-identical and keeps the layer shift an exact small integer for any dth).
-        return math.remainder(dth, 2.0 * math.pi) / step, (s_rot / step) ** 2
+        # bit-identical and keeps the layer shift an exact small integer for any dth). A
+        # blur wider than 4 K layers is a uniform heading already; capping it there keeps
+        # the variance finite for any dth (1e200 rad overflowed).
+        return math.remainder(dth, 2.0 * math.pi) / step, min(s_rot / step, 4.0 * K) ** 2
 
     def apply(self, bel: np.ndarray, valid: np.ndarray, spacing: float, odometry: np.ndarray) -> np.ndarray:
         """The motion update of ``bel`` ``(K, Hn, Wn)`` (lattice ``spacing`` m) by

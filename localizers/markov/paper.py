@@ -56,6 +56,7 @@ from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.maps import OccupancyMap
 
+from ..base import check_scan
 from .model import normal_interval
 
 __all__ = ["PaperModel", "compass_ranges", "paper_sections", "DIRECTIONS"]
@@ -179,8 +180,12 @@ class PaperModel:
         """Integer bin key of absolute differences (m)."""
         return np.floor(np.abs(diff) / self._div).astype(np.int64)
 
-    def loglik(self, scan: np.ndarray) -> np.ndarray:
-        """``(8, F)`` log-likelihood of heading states × free cells (row-major order)."""
+    def loglik(self, scan: np.ndarray, checked: bool = False) -> np.ndarray:
+        """``(8, F)`` log-likelihood of heading states × free cells (row-major order).
+        ``checked=True``: ``scan`` already passed :func:`localizers.check_scan` (the kernel
+        indexes its tables by the scan's values and length)."""
+        if not checked:
+            scan = check_scan(scan, self.spec)
         z = np.ascontiguousarray(scan, dtype=np.float64)
         out = np.empty((self.K, self.value_idx.shape[1]))
         return paper_loglik_kernel(z, self._sec_of, self.values, self._div, self.log_p, self.value_idx,
