@@ -93,6 +93,10 @@ class OdometryNoise:
 def _collides(grid, x0, y0, s, px, py, radius):
     """True when the disc (px, py, radius) overlaps an occupied or outside cell."""
     h, w = grid.shape
+    # A centre outside the grid (or NaN) is in occupied space; far away, the cell index
+    # below would overflow the integer conversion and wrap to an arbitrary cell.
+    if not (x0 <= px <= x0 + w * s and y0 <= py <= y0 + h * s):
+        return True
     c = int(math.floor((px - x0) / s))
     r = int(math.floor((py - y0) / s))
     k = int(math.ceil(radius / s))
@@ -121,7 +125,9 @@ def clear_points(grid, x0, y0, s, xs, ys, radius, out):
 
 @nb.njit(cache=True)
 def _feasible_cells(grid, x0, y0, s, radius, n):
-    """Mask of free cells holding at least one collision-free point of an n x n lattice."""
+    """Mask of free cells holding a collision-free point of an n x n lattice: cell-centred
+    points, and for n > 1 also points on the cell's edges and corners (a robot as wide as a
+    room fits only at its centre, which can be a cell corner)."""
     h, w = grid.shape
     out = np.zeros((h, w), dtype=np.bool_)
     for r in range(h):
@@ -129,17 +135,27 @@ def _feasible_cells(grid, x0, y0, s, radius, n):
             if grid[r, c] != 0:
                 continue
             found = False
-            for i in range(n):
-                for j in range(n):
-                    px = x0 + (c + (j + 0.5) / n) * s
-                    py = y0 + (r + (i + 0.5) / n) * s
-                    if not _collides(grid, x0, y0, s, px, py, radius):
-                        found = True
+            for lattice in range(2 if n > 1 else 1):
+                for i in range(n):
+                    for j in range(n):
+                        if lattice == 0:
+                            fx, fy = (j + 0.5) / n, (i + 0.5) / n
+                        else:
+                            fx, fy = j / (n - 1), i / (n - 1)
+                        if not _collides(grid, x0, y0, s, x0 + (c + fx) * s, y0 + (r + fy) * s, radius):
+                            found = True
+                            break
+                    if found:
                         break
                 if found:
                     break
             out[r, c] = found
     return out
+
+
+# sample_pose gives up after this many cells x 64 draws (about a second): the robot fits
+# only in slivers of its cells.
+_MAX_POSE_ROUNDS = 2_000
 
 
 def default_robot_radius(cell_size: float) -> float:
@@ -169,7 +185,11 @@ class World:
 
         # Without a single feasible cell there is nowhere to put the robot.
         n = 1 if robot_radius < 0.5 * self._s else 7
-        self.feasible = _feasible_cells(self._grid, self._x0, self._y0, self._s, self.robot_radius, n)
+        # Checked with a hair more than the radius: a cell whose only clear points are ones
+        # where the disc touches the walls (a robot exactly as wide as a corridor) has no
+        # area to draw random poses from, and sample_pose would never return.
+        self.feasible = _feasible_cells(self._grid, self._x0, self._y0, self._s,
+                                        self.robot_radius + 1e-9 * self._s, n)
         if not self.feasible.any():
             raise ValueError(
                 f"robot of radius {robot_radius} m fits in no free cell of {occupancy_map.name!r} "
@@ -184,13 +204,28 @@ class World:
         # twice that): the disc of this radius is what must be clear of walls.
         self.contact_radius = self.robot_radius - 2.0 * self.space.collision_slop
         self._add_walls()
+        self.n_wall_shapes = len(self.space.shapes)
+        self.body: pymunk.Body | None = None
+        self._new_robot()
+        self.lidar_filter = pymunk.ShapeFilter(group=_ROBOT_GROUP)
+
+    def _new_robot(self) -> None:
+        """(Re)create the robot's body and disc at the current pose. After a teleport the
+        old body would keep the solver's state of its last contact (Chipmunk's bias
+        velocity and the cached contact impulses), and the next move would depend on what
+        the robot hit before it was placed: a seeded reset would not replay."""
+        pose = None
+        if self.body is not None:
+            pose = (self.body.position, self.body.angle)
+            self.space.remove(self.body, self.robot_shape)
         self.body = pymunk.Body(1.0, math.inf)
         self.robot_shape = pymunk.Circle(self.body, self.robot_radius)
         self.robot_shape.filter = pymunk.ShapeFilter(group=_ROBOT_GROUP)
         self.robot_shape.friction = 0.0
+        if pose is not None:
+            self.body.position, self.body.angle = pose
         self.space.add(self.body, self.robot_shape)
-        self.lidar_filter = pymunk.ShapeFilter(group=_ROBOT_GROUP)
-        self.n_wall_shapes = len(self.space.shapes) - 1
+        self._teleported = False
 
     # ------------------------------------------------------------------ geometry
     def _add_walls(self) -> None:
@@ -242,12 +277,13 @@ class World:
         self.body.velocity = (0.0, 0.0)
         self.body.angular_velocity = 0.0
         self.space.reindex_shapes_for_body(self.body)
+        self._teleported = True       # a fresh body before the next physics step
 
     def sample_pose(self, rng: np.random.Generator) -> Pose:
         """A collision-free pose in a uniformly drawn feasible free cell (not applied)."""
         s, x0, y0 = self._s, self._x0, self._y0
         w = self._grid.shape[1]
-        while True:
+        for _ in range(_MAX_POSE_ROUNDS):
             flat = int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])])
             r, c = divmod(flat, w)
             for _ in range(64):
@@ -256,6 +292,11 @@ class World:
                 if not self.collides(x, y):
                     theta = math.pi - 2.0 * math.pi * rng.random()  # (-pi, pi]
                     return (x, y, theta)
+        raise ValueError(
+            f"no collision-free pose for a robot of radius {self.robot_radius} m in "
+            f"{64 * _MAX_POSE_ROUNDS} random draws on {self.map.name!r} (cell size {s} m): it "
+            "barely fits its free cells; use a smaller robot"
+        )
 
     def kidnap(self, rng: np.random.Generator) -> Pose:
         """Teleport the robot to a random collision-free pose and return it."""
@@ -282,6 +323,8 @@ class World:
         # A substep moves at most a tenth of the radius: no tunnelling, shallow impacts.
         substeps = max(int(substeps), math.ceil(abs(v) * duration / (0.1 * self.robot_radius)))
         dt = duration / substeps
+        if self._teleported:
+            self._new_robot()
         body = self.body
         # Chipmunk integrates positions at the *start* of a step with the velocity solved
         # in the previous one. Setting body.velocity between steps would bypass the

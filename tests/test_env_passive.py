@@ -60,6 +60,20 @@ def test_gymnasium_check_env(env_id, kwargs):
     env.close()
 
 
+def test_check_env_where_the_walk_keeps_touching_walls():
+    """A 0.6 m wide room: the robot is in contact nearly every step. Chipmunk's state of
+    the last contact (bias velocity, cached impulses) survived reset, so a seeded reset did
+    not replay and check_env failed ("Deterministic step observations are not equivalent")."""
+    m = OccupancyMap(np.zeros((2, 7), np.uint8), cell_size=0.3)
+    env = gym.make(PASSIVE, map=m, motion="random_walk")
+    gym_check_env(env.unwrapped)
+    runs = []
+    for _ in range(2):
+        env.reset(seed=123)
+        runs.append([env.step(_uniform(m.shape))[4]["pose"] for _ in range(5)])
+    assert runs[0] == runs[1]
+
+
 @pytest.mark.parametrize("env_id, kwargs", CHECK_CASES)
 def test_sb3_check_env(env_id, kwargs):
     env = gym.make(env_id, **kwargs)
@@ -375,7 +389,11 @@ class TestBadInput:
             env.step(action)
         env.close()
 
-    @pytest.mark.parametrize("action", ["uniform", {"cell": 3}, object()])
+    @pytest.mark.parametrize("action", [
+        "uniform", {"cell": 3}, object(),
+        # numpy would drop the imaginary part / parse the text / count days
+        np.full((12, 12), 1 + 1j), np.full((12, 12), "1"), np.ones((12, 12), "datetime64[D]"),
+    ], ids=["str", "dict", "object", "complex", "text", "dates"])
     def test_non_numeric_belief(self, action):
         env = GridLidarLocEnv()
         env.reset(seed=0)

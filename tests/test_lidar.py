@@ -458,6 +458,7 @@ class TestLidarSpec:
         (dict(rays=0), "rays"), (dict(rays=2.5), "rays"),
         (dict(max_range=0.0), "max_range"), (dict(max_range=-1.0), "max_range"),
         (dict(max_range=math.nan), "max_range"), (dict(max_range=math.inf), "max_range"),
+        (dict(max_range=1e100), "max_range.*float32"),    # finite, but no float32 scan holds it
         (dict(min_range=-0.1), "min_range"), (dict(min_range=10.0), "min_range"),
         (dict(min_range=12.0, max_range=10.0), "min_range"),
         (dict(noise_std=-0.01), "noise_std"), (dict(noise_std=math.nan), "noise_std"),

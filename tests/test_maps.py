@@ -103,6 +103,16 @@ class TestOccupancyMapValidation:
         with pytest.raises(ValueError):
             m.grid[0, 0] = 1
 
+    def test_pickled_and_copied_maps_stay_immutable(self):
+        import copy
+        import pickle
+
+        m = OccupancyMap(np.array([[0, 1], [0, 0]]), 0.5, origin=(1.0, -2.0), name="m")
+        for other in (pickle.loads(pickle.dumps(m)), copy.deepcopy(m), copy.copy(m)):
+            assert other == m and other.name == "m"
+            with pytest.raises(ValueError):
+                other.grid[0, 0] = 1        # numpy unpickles arrays writable
+
     def test_equality(self):
         g = np.array([[0, 1], [0, 0]])
         assert OccupancyMap(g, 1.0) == OccupancyMap(g.copy(), 1.0, name="other")
@@ -417,6 +427,12 @@ class TestGenerators:
         frac = interior.mean()
         # boxes are added until the target is reached; the last adds at most max_box^2 cells
         assert density <= frac <= density + max_box**2 / interior.size
+
+    @pytest.mark.parametrize("shape", [(4, 4), (4, 5), (5, 5)])
+    def test_clutter_on_the_smallest_maps_keeps_a_free_cell(self, shape):
+        # one box could cover the whole interior: 106 of 200 seeds failed at (4, 4)
+        for seed in range(200):
+            assert random_clutter(shape, seed=seed).n_free > 0
 
     @pytest.mark.parametrize("seed", range(15))
     @pytest.mark.parametrize("cells", [(1, 1), (1, 6), (5, 5), (7, 4)])

@@ -117,6 +117,31 @@ def test_feasible_cells_exclude_cells_too_tight_for_the_robot():
     assert World(m, robot_radius=0.45).feasible.sum() == 5
     with pytest.raises(ValueError, match="fits in no free cell"):
         World(m, robot_radius=0.55)
+    # exactly as wide as the corridor: it only touches both walls on the centre line, a
+    # set random poses never hit (reset hung forever)
+    with pytest.raises(ValueError, match="fits in no free cell"):
+        World(m, robot_radius=0.5)
+    # a hair narrower: poses exist but are a sliver; sample_pose gives up with a clear error
+    with pytest.raises(ValueError, match="barely fits"):
+        World(m, robot_radius=0.5 - 1e-7).sample_pose(np.random.default_rng(0))
+    assert World(m, robot_radius=0.4999).sample_pose(np.random.default_rng(0)) is not None
+
+
+def test_a_robot_as_wide_as_a_room_fits_at_its_centre():
+    g = np.ones((4, 4), np.uint8)
+    g[1:3, 1:3] = 0                                  # 2 x 2 m room: its centre is a cell corner
+    w = World(OccupancyMap(g, 1.0), robot_radius=0.95)
+    assert w.feasible[1:3, 1:3].all()
+    x, y, _ = w.sample_pose(np.random.default_rng(0))
+    assert abs(x - 2.0) < 0.05 and abs(y - 2.0) < 0.05 and not w.collides(x, y)
+
+
+@pytest.mark.parametrize("pose", [(1e20, 1e20, 0.0), (-1e300, 5.0, 0.0), (5.0, 1e300, 0.0), (120.5, 15.0, 0.0)])
+def test_poses_far_outside_the_map_are_refused(pose):
+    w = World(builtin_map("paper-10x10"), robot_radius=2.0)
+    assert w.collides(pose[0], pose[1]) and not w.placeable(pose[0], pose[1])
+    with pytest.raises(ValueError, match="not collision-free"):
+        w.set_pose(pose)          # a wrapped integer cell index let it through before
 
 
 def test_world_argument_errors():
@@ -218,6 +243,22 @@ def test_move_in_free_space_is_exact():
     odom = w.move(-math.pi / 2, 0.0, rng)  # turn in place
     np.testing.assert_allclose(odom, [0.0, 0.0, -math.pi / 2], atol=1e-6)
     assert w.pose[:2] == pytest.approx((x, y), abs=1e-9)
+
+
+def test_a_teleported_robot_forgets_its_last_contact():
+    """After driving into a wall, set_pose + move must equal the same move of a fresh
+    world (it kept Chipmunk's bias velocity and went up to 4.6 cm farther)."""
+    m = OccupancyMap(np.zeros((2, 7), np.uint8), cell_size=0.3)
+    noise = OdometryNoise(0, 0, 0)
+    fresh, used = World(m, 0.06, odometry_noise=noise), World(m, 0.06, odometry_noise=noise)
+    used.set_pose((0.5, 0.45, math.pi / 2))
+    used.move(0.0, 0.5, np.random.default_rng(0))               # into the top wall
+    for w in (fresh, used):
+        w.set_pose((1.2, 0.3, 0.1))
+    rng_a, rng_b = np.random.default_rng(1), np.random.default_rng(1)
+    for turn, dist in ((0.0, 0.4), (1.0, 0.7), (-2.0, 0.5)):
+        np.testing.assert_array_equal(fresh.move(turn, dist, rng_a), used.move(turn, dist, rng_b))
+        assert fresh.pose == used.pose
 
 
 def _hand_relative(p0, p1):

@@ -2,9 +2,12 @@
 
 Slower than :mod:`.grid_cast` but it sees every shape in the space, including dynamic
 ones (other robots, moving obstacles). On a static grid world both agree to 1e-6 m, faces
-at exactly ``max_range`` and rays along faces included; a ray that passes within rounding
-error of a cell corner may touch it in one backend and not the other (measured: 562 of
-120,000 rays cast on purpose from grid points through corners, none on random poses).
+at exactly ``max_range`` included. Rays that only graze a wall can differ: one that passes
+within rounding error of a cell corner (562 of 120,000 rays cast on purpose from grid
+points through corners) or runs exactly along a face from a point on its line (313 of
+4,000 axis-aligned rays: pymunk's segment query misses a collinear edge at some start
+points; the grid caster counts the touch, walls being closed squares). None of 384,000
+rays from random poses differed.
 """
 
 from __future__ import annotations

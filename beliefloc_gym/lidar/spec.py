@@ -21,6 +21,9 @@ NO_RETURN = -1.0
 """Scan value for a bin without any return (the paper's choice)."""
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 @dataclass(frozen=True)
 class LidarSpec:
     """A 360° planar LiDAR.
@@ -66,8 +69,9 @@ class LidarSpec:
         for name in ("max_range", "min_range", "noise_std", "angle_jitter"):
             object.__setattr__(self, name, _float(name, getattr(self, name)))
         object.__setattr__(self, "dropout", _float("dropout", self.dropout, 0.0, 1.0))
-        if self.max_range <= 0:
-            raise ValueError(f"LidarSpec.max_range must be > 0, got {self.max_range}")
+        if not 0 < self.max_range <= _FLOAT32_MAX:
+            raise ValueError(f"LidarSpec.max_range must be in (0, {_FLOAT32_MAX:.4g}] m (scans are "
+                             f"float32), got {self.max_range}")
         if self.min_range >= self.max_range:
             raise ValueError(
                 f"LidarSpec.min_range ({self.min_range}) must be below max_range ({self.max_range})"

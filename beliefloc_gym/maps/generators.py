@@ -117,13 +117,17 @@ def random_clutter(shape: tuple[int, int] = (24, 24), *, density: float = 0.15,
     max_box = check_int("max_box", max_box, 1)
     rng = _rng(seed)
     grid = _bordered(h, w)
-    target = density * (h - 2) * (w - 2)
+    inner = grid[1:-1, 1:-1]
+    target = density * inner.size
     for _ in range(10 * h * w):  # bounded: a box may land on filled cells
-        if grid[1:-1, 1:-1].sum() >= target:
+        if inner.sum() >= target:
             break
         bh, bw = rng.integers(1, max_box + 1, size=2)
         r = int(rng.integers(1, max(2, h - 1 - bh + 1)))
         c = int(rng.integers(1, max(2, w - 1 - bw + 1)))
+        box = inner[r - 1:r - 1 + bh, c - 1:c - 1 + bw]
+        if np.count_nonzero(box == 0) == inner.size - np.count_nonzero(inner):
+            continue  # on a small map one box can cover what is left: the robot needs a cell
         grid[r:r + bh, c:c + bw] = 1
     grid[-1, :] = grid[:, -1] = 1
     return OccupancyMap(grid, cell_size=cell_size, name="clutter")

@@ -88,6 +88,11 @@ class OccupancyMap:
         object.__setattr__(self, "cell_size", float(cs))
         object.__setattr__(self, "origin", (ox, oy))
 
+    def __reduce__(self):
+        # Through the constructor, so that a pickled or deep-copied map is checked and its
+        # grid frozen again (numpy unpickles arrays writable).
+        return (type(self), (self.grid, self.cell_size, self.origin, self.name))
+
     # ------------------------------------------------------------------ geometry
     @property
     def shape(self) -> tuple[int, int]:
