@@ -386,6 +386,20 @@ def test_beam_table_is_the_exact_log_likelihood(eps, q, r0):
         assert got == want if math.isinf(want) else abs(got - want) <= 1e-12 * max(1.0, abs(want)), lz
 
 
+def test_default_tables_keep_the_direct_formulas_bits():
+    """Near-twin cells tie to the last bit; top-1 of Table 1 moved from 0.107 to 0.098 when
+    the log-space table changed entries by 2e-15. Where the direct formulas are exact to
+    1e-12 (all of the default model), their bits are kept, so stored results replay."""
+    for name in ("paper-10x10", "paper-50x50"):
+        for kw in ({}, {"sigma_slope": 0.02}, {"p_rand": 1e-3}):
+            bm = BeamModel(builtin_map(name), LidarSpec(min_range=0.3, dropout=0.1), **kw)
+            levels = np.arange(bm.Qe + 1)
+            width = bm.band_levels if bm.sigma_slope > 0 else bm.Qe + 1
+            bands = levels // width
+            direct = bm._direct_table(levels, bands, width, int(bands[-1]) + 1, bm.table_stride).ravel()
+            np.testing.assert_array_equal(bm.table, direct)
+
+
 def test_no_uniform_term_survives_an_outlier_beam():
     """p_rand = 0: one beam 50 sigma off, or one dropout before a near wall, is a finite
     (very unlikely) term, so the other beams still place the robot (it was -inf for every

@@ -2,8 +2,6 @@
 
 import json
 
-import pytest
-
 from beliefloc_gym.cli import main
 
 

@@ -50,7 +50,7 @@ from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
 from ..base import check_scan
-from .model import Lattice, log_normal_cdf
+from .model import Lattice, log_normal_cdf, normal_cdf
 
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
@@ -274,9 +274,13 @@ class BeamModel:
         n_bands = int(bands[-1]) + 1
         self.band_of_level = bands
         self.table_stride = T
-        # Everything in log space, so that no term underflows or cancels: with p_rand = 0
-        # a residual of 40 sigma, or a -1 where a wall is well inside the range, must
-        # still score finitely (the density and 1 - p_in formed first are 0 there).
+        # In log space, so that no term underflows or cancels: with p_rand = 0 a residual of
+        # 40 sigma, or a -1 where a wall is well inside the range, must still score finitely
+        # (the density and 1 - p_in formed first are 0 there). Where the direct formula of
+        # the module docstring agrees to 1e-12 (every entry for the default p_rand), its value
+        # is kept: argmax ties between cells that are twins in exact arithmetic are decided
+        # by the last bits, and the stored studies replay to the bit.
+        direct = self._direct_table(levels, bands, width, n_bands, T)
         with np.errstate(divide="ignore"):
             log_u_hit = math.log(eps * 0.5 / (R - r0)) if eps > 0 else -np.inf
             log_u_none = math.log(eps * 0.5) if eps > 0 else -np.inf
@@ -298,7 +302,32 @@ class BeamModel:
             log_miss = np.logaddexp(log_q, log_ret + log_out)
             t[self.offset + D - mine] = np.logaddexp(log_keep + log_miss, log_u_none)
             t[self.offset + D - M] = np.logaddexp(log_keep, log_u_none)
-        self.table = table.ravel()
+        with np.errstate(invalid="ignore"):
+            agree = np.abs(direct - table) <= 1e-12 * np.maximum(1.0, np.abs(table))
+        self.table = np.where(agree, direct, table).ravel()
+
+    def _direct_table(self, levels: np.ndarray, bands: np.ndarray, width: int, n_bands: int, T: int) -> np.ndarray:
+        """The table from the module docstring's formulas as written (probabilities first,
+        then their log): exact but for far tails and cancellations; see :meth:`_build_table`."""
+        spec, res, eps = self.spec, self.res, self.p_rand
+        R, r0, q = spec.max_range, spec.min_range, spec.dropout
+        M, D, Qe = self.level_miss, self.level_none, self.Qe
+        u_hit = eps * 0.5 / (R - r0)
+        d = np.arange(-Qe, self.Q + 1)
+        table = np.full((n_bands, T), np.nan)
+        with np.errstate(divide="ignore"):
+            for b in range(n_bands):
+                sig = float(self.sigma_at(b * width))
+                t = table[b]
+                dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
+                t[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
+                t[self.offset - M: self.offset - Qe] = math.log(u_hit) if eps > 0 else -np.inf
+                mine = levels[bands == b]
+                zhat = mine * res
+                p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
+                t[self.offset + D - mine] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
+                t[self.offset + D - M] = math.log((1 - eps) + eps * 0.5)
+        return table
 
     def _precompute(self, shifts: np.ndarray) -> None:
         """Cast the expected scans (m) of every lattice point and quantize them to levels."""
