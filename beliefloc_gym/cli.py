@@ -46,9 +46,17 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv[1:])
         try:
             return int(module.run(args) or 0)
-        except (ValueError, TypeError, ImportError, FileNotFoundError) as exc:
+        except (ValueError, TypeError, ImportError, OSError) as exc:
+            # OSError: an --out that is a file, a read-only folder, a full disk, ...
             print(f"beliefloc {name}: error: {exc}", file=sys.stderr)
             return 2
+        except (KeyboardInterrupt, SystemError) as exc:
+            # Ctrl-C inside a numba kernel surfaces as a SystemError around the interrupt.
+            if not isinstance(exc, KeyboardInterrupt) and not isinstance(exc.__context__, KeyboardInterrupt):
+                raise
+            print(f"beliefloc {name}: interrupted; finished work is saved (rerun with --resume "
+                  "where the command has it)", file=sys.stderr)
+            return 130
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

@@ -78,6 +78,26 @@ def test_evaluate_rejects_bad_or_ignored_options(tmp_path, capsys, extra, says):
     assert not (out / "results.json").exists()
 
 
+def test_an_out_that_is_a_file_is_a_one_line_error(tmp_path, capsys):
+    (tmp_path / "taken").write_text("mine")
+    assert _evaluate(tmp_path / "taken") == 2          # was a FileExistsError traceback
+    err = capsys.readouterr().err
+    assert err.startswith("beliefloc evaluate: error:") and "Traceback" not in err
+    assert (tmp_path / "taken").read_text() == "mine"
+
+
+def test_evaluate_resume_refuses_a_regenerated_dataset(tmp_path, capsys):
+    from beliefloc_gym.data import collect_samples
+
+    data, out = tmp_path / "d.npz", tmp_path / "ev"
+    collect_samples(builtin_map("paper-10x10"), 6, seed=1).save(data)
+    args = ["--protocol", "dataset", "--dataset", str(data)]
+    assert _evaluate(out, *args) == 0
+    collect_samples(builtin_map("paper-10x10"), 6, seed=2).save(data)     # same name, new scans
+    assert _evaluate(out, *args, "--resume") == 2
+    assert "episode_sha256" in capsys.readouterr().err
+
+
 # ---------------------------------------------------------------------------- train
 @pytest.fixture
 def tiny_dataset(tmp_path):
@@ -106,6 +126,31 @@ def test_train_prints_the_resumable_state_it_writes(tmp_path, tiny_dataset, caps
     assert main(["train", "--data", str(tiny_dataset), "--out", str(out), "--epochs", "1", "--no-progress"]) == 0
     assert last_path(out).is_file()
     assert f"(resumable state: {last_path(out)})" in capsys.readouterr().out
+
+
+def test_train_never_overwrites_its_data_or_an_earlier_run(tmp_path, tiny_dataset, capsys):
+    base = ["train", "--data", str(tiny_dataset), "--epochs", "1", "--no-progress"]
+    before = tiny_dataset.read_bytes()
+    assert main([*base, "--out", str(tiny_dataset)]) == 2                 # it became a checkpoint
+    assert "training data" in capsys.readouterr().err and tiny_dataset.read_bytes() == before
+    out = tmp_path / "m.pt"
+    assert main([*base, "--out", str(out)]) == 0
+    first = out.read_bytes()
+    assert main([*base, "--out", str(out), "--seed", "1"]) == 2
+    assert "--overwrite" in capsys.readouterr().err and out.read_bytes() == first
+    assert main([*base, "--out", str(tmp_path)]) == 2                    # a folder, after an epoch before
+    assert "folder" in capsys.readouterr().err
+
+
+def test_a_run_that_never_improves_leaves_the_old_checkpoint(tmp_path, tiny_dataset, capsys):
+    out = tmp_path / "m.pt"
+    base = ["train", "--data", str(tiny_dataset), "--out", str(out), "--epochs", "1", "--no-progress"]
+    assert main(base) == 0
+    first = out.read_bytes()
+    # a NaN loss from the first step: it re-saved the old weights under this run's command
+    assert main([*base, "--overwrite", "--lr", "1e30", "--activation", "relu"]) == 2
+    assert "improved" in capsys.readouterr().err
+    assert out.read_bytes() == first
 
 
 # ---------------------------------------------------------------------------- README

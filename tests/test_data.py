@@ -112,6 +112,50 @@ def test_resume_after_interruption(tmp_path):
     np.testing.assert_array_equal(res.poses, full.poses)
 
 
+def test_ctrl_c_stops_a_multi_worker_collection_and_resume_completes_it(tmp_path):
+    """Ctrl-C reaches the whole process group. Workers of the old process pool, interrupted
+    too, left it locked: the command hung in 5 of 10 tries. Now it exits at once (code 130)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "c"
+    cmd = [sys.executable, "-m", "beliefloc_gym.cli", "collect", "--map", "paper-50x50", "-n", "200000",
+           "--bins", "72", "--chunk-size", "2000", "--out", str(out), "--seed", "5", "--no-progress", "--workers", "2"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not any(out.glob("shard_*.npz")) and time.time() < deadline:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        pytest.fail("collect did not exit within 60 s of Ctrl-C")
+    assert proc.returncode == 130 and "interrupted" in err, err
+    assert "Traceback" not in err, err
+    done = len(list(out.glob("shard_*.npz")))
+    assert 0 < done < 100
+    cfg = CollectConfig(n=200000, lidar=LidarSpec(bins=72).to_dict(), seed=5, chunk_size=2000,
+                        map=_map_cfg(builtin_map("paper-50x50"), n=1, chunk=1, seed=5).map)
+    res = load_dataset(collect(out, cfg, workers=2, resume=True, progress=False))
+    assert len(res) == 200000
+    first = load_dataset(collect(tmp_path / "ref.npz", CollectConfig(**{**cfg.__dict__, "n": 4000}),
+                                 workers=1, progress=False))
+    np.testing.assert_array_equal(res.scans[:4000], first.scans)
+
+
+def test_a_family_of_several_shapes_cannot_go_into_one_npz(tmp_path):
+    fam = MapFamily(size=(16, 24), cell_size=2.0)
+    cfg = CollectConfig(n=256, lidar=SPEC.to_dict(), seed=9, chunk_size=64, family=fam.to_dict(),
+                        samples_per_map=32)
+    with pytest.raises(ValueError, match="give a folder"):        # it failed after collecting it all
+        collect(tmp_path / "f.npz", cfg, workers=1, progress=False)
+    assert not list(tmp_path.iterdir())
+
+
 def test_family_collection(tmp_path):
     fam = MapFamily(size=(16, 24), cell_size=2.0)
     cfg = CollectConfig(n=256, lidar=SPEC.to_dict(), seed=9, chunk_size=128, family=fam.to_dict(),

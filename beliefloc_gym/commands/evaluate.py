@@ -71,9 +71,18 @@ def run(args: argparse.Namespace) -> int:
     tracking = bool(args.tracking)
     seed = None if args.protocol == "dataset" else args.seed  # a dataset's poses are not drawn
 
-    # Everything the scores depend on; --resume keeps results only if all of it matches.
+    if episode.spec != spec:
+        print(f"using the dataset's LiDAR {episode.spec.to_dict()} (--bins and --max-range apply to "
+              "point-cloud files)")
+    # Everything the scores depend on; --resume keeps results only if all of it matches: the
+    # sensor the scans were made with, and the scans and poses themselves (a dataset file
+    # regenerated under the same name must not keep the old scores).
+    digest = hashlib.sha256()
+    for a in (episode.scans, episode.poses, episode.odometry):
+        digest.update(np.ascontiguousarray(a).tobytes())
     meta = {"map": m.name, "map_shape": list(m.shape), "cell_size": m.cell_size, "origin": list(m.origin),
-            "map_sha256": hashlib.sha256(m.grid.tobytes()).hexdigest(), "lidar": spec.to_dict(),
+            "map_sha256": hashlib.sha256(m.grid.tobytes()).hexdigest(), "lidar": episode.spec.to_dict(),
+            "episode_sha256": digest.hexdigest(),
             "protocol": args.protocol, "n": len(episode), "seed": seed, "tracking": tracking,
             "episode": episode.meta, "localizers": []}
     runs: dict[str, LocalizerRun] = {}

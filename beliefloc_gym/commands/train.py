@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import shlex
 import sys
+from pathlib import Path
 
 __all__ = ["add_arguments", "run"]
 
@@ -64,13 +65,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--max-minutes", type=float, default=None, help="stop after this wall time")
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from <out>.last.pt")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint at --out")
     p.add_argument("--half", action="store_true", help="store the best checkpoint's weights as float16 (shipping)")
     p.add_argument("--no-progress", action="store_true")
+
+
+def _check_out(args: argparse.Namespace) -> None:
+    """Refuse an --out that would destroy something: the training data itself, a folder, or
+    an earlier run's checkpoint (unless --overwrite, or --resume continuing it)."""
+    from localizers.neural.training import last_path
+
+    out, data = Path(args.out).resolve(), Path(args.data).resolve()
+    if out == data or data in out.parents:
+        raise ValueError(f"--out {args.out} would overwrite the training data {args.data}; choose another path")
+    if out.is_dir():
+        raise ValueError(f"--out {args.out} is a folder; give the checkpoint's file name (e.g. {args.out}/model.pt)")
+    if not (args.resume or args.overwrite) and (out.exists() or last_path(out).exists()):
+        raise ValueError(f"{args.out} (or its resumable state {last_path(args.out)}) already exists; pass --resume "
+                         "to continue that run or --overwrite to start a new one in its place")
 
 
 def run(args: argparse.Namespace) -> int:
     from ..data.format import load_dataset
 
+    _check_out(args)
     ds = load_dataset(args.data)
     arch = args.arch or ("paper" if ds.single_map else "polar")
     d = _DEFAULTS[arch]
@@ -97,6 +115,10 @@ def run(args: argparse.Namespace) -> int:
                  "scan_convs": args.scan_convs}
         res = train_polar(ds, args.out, arch={k: v for k, v in given.items() if v is not None},
                           opts=opts, maps_per_batch=args.maps_per_batch, resume=args.resume, extra_config=extra)
+    if not res.best_epoch:
+        # Nothing was saved: an old checkpoint at --out must not pass for this run's result.
+        raise ValueError(f"no epoch of {res.epochs_run} improved the validation loss (it was NaN or inf: a "
+                         f"learning rate too high?); {args.out} was not written")
     model, cfg = load_model(args.out)
     cfg["training"]["command"] = command
     save_checkpoint(args.out, model, {k: v for k, v in cfg.items() if k != "weights_dtype"}, half=args.half)

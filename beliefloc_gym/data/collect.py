@@ -22,8 +22,8 @@ import math
 import multiprocessing as mp
 import os
 import re
+import signal
 import zipfile
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -331,6 +331,14 @@ def _shard_ok(path: Path, n: int, spec: LidarSpec) -> bool:
     return int(a["scans"].shape[0]) == n
 
 
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_chunk_job(job: tuple[str, int, str, bool]) -> int:
+    return _run_chunk(*job)
+
+
 def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
             resume: bool = False, overwrite: bool = False, compress: bool = False,
             progress: bool = True, log: Callable[[str], None] | None = None) -> Path:
@@ -346,6 +354,14 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     single = out.suffix == ".npz"
     work = out.with_name(out.name + ".parts") if single else out
     say = log or (lambda s: None)
+    if single and cfg.family is not None and cfg.n_chunks > 1:
+        lo, hi = MapFamily.from_dict(cfg.family).size
+        if lo != hi:
+            # Every chunk draws its maps' shape; one .npz holds maps of one shape only (the
+            # merge at the end would fail after the whole collection).
+            raise ValueError(f"a map family collected in {cfg.n_chunks} chunks has maps of several shapes "
+                             f"(sides {lo}..{hi}), which one .npz cannot hold: give a folder as --out, or "
+                             f"one map size (--family-size {lo}:{lo})")
 
     if single and out.exists():
         if not out.is_file():
@@ -412,20 +428,14 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
                     bar.update(n)
         elif todo:
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                pending = {pool.submit(_run_chunk, cfg_json, k, str(work / names[k]), compress)
-                           for k in todo[: 2 * workers]}
-                nxt = 2 * workers
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        n = f.result()
-                        if bar is not None:
-                            bar.update(n)
-                        if nxt < len(todo):
-                            k = todo[nxt]
-                            nxt += 1
-                            pending.add(pool.submit(_run_chunk, cfg_json, k, str(work / names[k]), compress))
+            jobs = [(cfg_json, k, str(work / names[k]), compress) for k in todo]
+            # The workers ignore Ctrl-C and the pool is terminated on it (leaving the `with`):
+            # interrupted workers of a ProcessPoolExecutor could leave its queues locked and
+            # the interpreter waiting forever at exit. Each chunk is saved whole or not at all.
+            with ctx.Pool(workers, initializer=_ignore_sigint) as pool:
+                for n in pool.imap_unordered(_run_chunk_job, jobs):
+                    if bar is not None:
+                        bar.update(n)
     finally:
         if bar is not None:
             bar.close()
