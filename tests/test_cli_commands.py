@@ -69,6 +69,7 @@ def test_evaluate_resume_draws_every_localizer(tmp_path, capsys, monkeypatch):
     (("--threshold", "0.5"), "--cell-size"),
     (("--tracking",), "--tracking"),
     (("--dataset", "clouds.npz"), "--protocol dataset"),
+    (("--seed", "-1"), "seed"),                      # was gymnasium's Error, a traceback
 ])
 def test_evaluate_rejects_bad_or_ignored_options(tmp_path, capsys, extra, says):
     out = tmp_path / "ev"

@@ -156,6 +156,12 @@ def test_a_family_of_several_shapes_cannot_go_into_one_npz(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+def test_a_manifest_that_is_not_an_object_is_a_clear_error(tmp_path):
+    (tmp_path / MANIFEST).write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a .* manifest"):         # was AttributeError
+        load_dataset(tmp_path)
+
+
 def test_family_collection(tmp_path):
     fam = MapFamily(size=(16, 24), cell_size=2.0)
     cfg = CollectConfig(n=256, lidar=SPEC.to_dict(), seed=9, chunk_size=128, family=fam.to_dict(),

@@ -559,6 +559,16 @@ def test_scan_norm_is_checked_before_use():
 
 # ---------------------------------------------------------------------------- shipped weights & CLI
 @pytest.mark.skipif(not {"paper-10x10", "general", "general-wide"} <= set(shipped_names()), reason="weights not shipped yet")
+@pytest.mark.parametrize("device, match", [("bogus", "torch device"), ("cuda", "no CUDA")])
+def test_bad_device_is_a_value_error(device, match):
+    import torch
+
+    if device == "cuda" and torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match=match):      # were RuntimeError / AssertionError
+        localizers.make("neural", device=device)
+
+
 def test_shipped_checkpoints(p10):
     loc = localizers.make("neural")
     assert loc.arch == "paper" and loc.checkpoint_path.endswith("paper-10x10.pt")

@@ -72,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
     if args.family is not None and args.map is not None:
         raise ValueError("give either --map or --family, not both")
     if args.family is not None:
+        if args.samples_per_map < 1:
+            raise ValueError(f"--samples-per-map must be >= 1, got {args.samples_per_map}")
         fam = MapFamily(kinds=tuple(k.strip() for k in args.family.split(",") if k.strip()),
                         size=args.family_size, cell_size=args.cell_size)
         chunk = args.chunk_size or max(args.samples_per_map, (1024 // args.samples_per_map) * args.samples_per_map)

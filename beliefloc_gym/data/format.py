@@ -253,7 +253,7 @@ def load_dataset(path: str | Path, spec: LidarSpec | None = None) -> Dataset:
             man = json.loads(man_path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise ValueError(f"{man_path}: not valid JSON ({exc})") from None
-        if man.get("format") != FORMAT or not isinstance(man.get("shards"), list):
+        if not isinstance(man, dict) or man.get("format") != FORMAT or not isinstance(man.get("shards"), list):
             raise ValueError(f"{man_path}: not a {FORMAT} manifest")
         files: Iterable[Path] = [path / s for s in man["shards"]]
     elif path.is_file():

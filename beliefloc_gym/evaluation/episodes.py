@@ -60,7 +60,8 @@ class Episode:
 
 def _record(env: gym.Env, n: int, seed: int, *, kidnap_at: int | None = None) -> dict[str, np.ndarray]:
     base = env.unwrapped
-    obs, info = env.reset(seed=seed)
+    # gymnasium's own error for a negative seed is not a ValueError
+    obs, info = env.reset(seed=check_int("seed", seed, 0))
     uniform = base.occupancy_map.free_mask.astype(np.float32)
     scans, poses, cells, odom = [], [], [], []
     for i in range(n):

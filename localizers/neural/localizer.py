@@ -155,7 +155,12 @@ class NeuralLocalizer(Localizer):
         self.checkpoint_path = obj["path"]
         self.model, self.config = load_model(obj)
         self.arch = self.config["architecture"]["kind"]
-        self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+        try:
+            self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+        except (RuntimeError, TypeError) as exc:
+            raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda', got {device!r} ({exc})") from None
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device {device!r}: this torch build or machine has no CUDA; use device='cpu'")
         self.model.to(self.device)
         self.batch_size = int(batch_size if batch_size is not None else 256)
         if self.batch_size < 1:
