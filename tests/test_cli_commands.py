@@ -97,6 +97,36 @@ def test_evaluate_resume_refuses_a_regenerated_dataset(tmp_path, capsys):
     collect_samples(builtin_map("paper-10x10"), 6, seed=2).save(data)     # same name, new scans
     assert _evaluate(out, *args, "--resume") == 2
     assert "episode_sha256" in capsys.readouterr().err
+    # independent poses: zero odometry between them is no trajectory to track
+    assert _evaluate(tmp_path / "ev2", *args, "--tracking") == 2
+    assert "no odometry" in capsys.readouterr().err
+
+
+def test_evaluate_resume_reruns_a_localizer_whose_checkpoint_changed(tmp_path, capsys):
+    pytest.importorskip("torch")
+    from localizers.neural.checkpoint import resolve_checkpoint
+
+    ckpt, out = tmp_path / "mine.pt", tmp_path / "ev"
+    shutil.copy(resolve_checkpoint("paper-10x10"), ckpt)
+    spec = f"neural[checkpoint={ckpt}]"
+    assert main(["evaluate", "-l", spec, "--n", "4", "--quiet", "--figures", "0", "--out", str(out)]) == 0
+    again = ["evaluate", "-l", spec, "--n", "4", "--quiet", "--figures", "0", "--out", str(out), "--resume"]
+    capsys.readouterr()
+    assert main(again) == 0
+    assert "kept from the previous run" in capsys.readouterr().out
+    with open(ckpt, "ab") as f:          # a different file under the same name (it still loads)
+        f.write(b"\0")
+    assert main(again) == 0
+    assert "checkpoint file changed" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra, says", [
+    (("--chunk-size", "0"), "--chunk-size"), (("--workers", "0"), "--workers"), (("--workers", "-2"), "--workers"),
+    (("--family", "rooms", "--map-cell-size", "4"), "--map-cell-size"),
+])
+def test_collect_refuses_options_it_would_replace_or_ignore(tmp_path, capsys, extra, says):
+    assert main(["collect", "-n", "10", "--out", str(tmp_path / "c.npz"), "--no-progress", *extra]) == 2
+    assert says in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------- train

@@ -59,3 +59,9 @@ def test_demo_bad_argument_exits_with_usage_error(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["demo", "--out", str(tmp_path), "--motion", "fly"])
     assert exc.value.code != 0
+
+
+def test_demo_runs_the_steps_asked_for_beyond_the_env_limit(tmp_path, capsys):
+    # the registered 100-step truncation ended a --steps 500 demo at 100 without a word
+    assert main(["demo", "--out", str(tmp_path), "--steps", "102"]) == 0
+    assert len(list(tmp_path.glob("frame_*.png"))) == 103

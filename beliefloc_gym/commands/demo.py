@@ -37,7 +37,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = gym.make("GridLidarLoc-v0", map=args.map, motion=args.motion, render_mode="rgb_array")
+    # The registered 100-step limit would cut a longer demo short without a word.
+    env = gym.make("GridLidarLoc-v0", map=args.map, motion=args.motion, render_mode="rgb_array",
+                   max_episode_steps=max(args.steps, 100))
     loc = localizers.make(args.localizer)
     obs, info = env.reset(seed=args.seed)
     base = env.unwrapped

@@ -69,6 +69,9 @@ def run(args: argparse.Namespace) -> int:
         make = oneshot_episode if args.protocol == "oneshot" else trajectory_episode
         episode = make(m, n=args.n, seed=args.seed, lidar=spec, **env_kwargs)
     tracking = bool(args.tracking)
+    if tracking and not np.any(episode.odometry):
+        raise ValueError(f"{args.dataset} has no odometry (independent poses, as `beliefloc collect` makes): "
+                         "--tracking needs a trajectory")
     seed = None if args.protocol == "dataset" else args.seed  # a dataset's poses are not drawn
 
     if episode.spec != spec:
@@ -93,8 +96,11 @@ def run(args: argparse.Namespace) -> int:
             stored = load_runs(out, "results")
         except ValueError as exc:
             raise ValueError(f"{exc}; remove it or drop --resume") from None
+    sources = {label: _source_sha256(loc) for label, loc in locs}
+    stored_sources: dict[str, str | None] = {}
     if stored is not None:
-        changed = meta_changes(stored[0], meta, ignore=("localizers",))
+        stored_sources = dict(stored[0].get("sources", {}))
+        changed = meta_changes(stored[0], meta, ignore=("localizers", "sources"))
         if changed:
             raise ValueError(f"{saved} was made with other settings (differs in: {', '.join(changed)}); "
                              "use a new --out or drop --resume")
@@ -104,14 +110,18 @@ def run(args: argparse.Namespace) -> int:
 
     def save() -> dict[str, Path]:
         meta["localizers"] = list(runs)  # what the results hold, kept ones included
+        meta["sources"] = {label: sources.get(label, stored_sources.get(label)) for label in runs}
         return save_runs(out, "results", runs, meta)
 
     for label, loc in locs:
         if label in runs:
-            if covers(runs[label], keep):
+            if stored_sources.get(label) != sources[label]:
+                print(f"{label}: run again: its checkpoint file changed since the saved run")
+            elif covers(runs[label], keep):
                 print(f"{label}: kept from the previous run")
                 continue
-            print(f"{label}: run again: its saved beliefs miss poses of the figure")
+            else:
+                print(f"{label}: run again: its saved beliefs miss poses of the figure")
         runs[label] = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep,
                                     progress=not args.quiet)
         save()  # partial results survive an interruption
@@ -131,6 +141,15 @@ def run(args: argparse.Namespace) -> int:
     print(markdown_table(summaries(runs)))
     print(f"results: {files['json'].resolve()}  (also results.md and figures in {out.resolve()})")
     return 0
+
+
+def _source_sha256(loc: object) -> str | None:
+    """Digest of the file a localizer was built from (a neural checkpoint), or None: --resume
+    must not keep the scores of a checkpoint replaced under the same path since."""
+    path = getattr(loc, "checkpoint_path", None)
+    if path is None or not Path(path).is_file():
+        return None
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _check(args: argparse.Namespace) -> None:
