@@ -11,6 +11,7 @@ the argument, what was expected and what was given. ``bool`` is refused for numb
 
 from __future__ import annotations
 
+import decimal
 import math
 import numbers
 
@@ -87,8 +88,10 @@ def real_array(value: object, expected: str) -> np.ndarray:
     try:
         raw = np.asarray(value)
         if raw.dtype.kind in "biuf" or (raw.dtype.kind == "O" and    # e.g. ints beside numpy floats
-                                        all(isinstance(v, numbers.Real) for v in raw.flat)):
+                                        all(isinstance(v, (numbers.Real, decimal.Decimal)) for v in raw.flat)):
             return raw.astype(np.float64, copy=False)
+    except OverflowError:
+        raise ValueError(f"{expected}, got numbers beyond the float64 range") from None
     except (TypeError, ValueError):
         pass
     else:

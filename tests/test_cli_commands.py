@@ -100,6 +100,21 @@ def test_evaluate_resume_refuses_a_regenerated_dataset(tmp_path, capsys):
     # independent poses: zero odometry between them is no trajectory to track
     assert _evaluate(tmp_path / "ev2", *args, "--tracking") == 2
     assert "no odometry" in capsys.readouterr().err
+    # a one-step trajectory has no odometry either, and is no mistake
+    assert _evaluate(tmp_path / "ev3", "--protocol", "trajectory", "--tracking", "--n", "1") == 0
+
+
+def test_evaluate_resume_keeps_results_saved_before_the_episode_hash(tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert _evaluate(out) == 0
+    path = out / "results.json"
+    saved = json.loads(path.read_text())
+    for key in ("episode_sha256", "sources"):          # what results.json held before this change
+        del saved["meta"][key]
+    path.write_text(json.dumps(saved))
+    capsys.readouterr()
+    assert _evaluate(out, "--resume") == 0
+    assert "kept from the previous run" in capsys.readouterr().out
 
 
 def test_evaluate_resume_reruns_a_localizer_whose_checkpoint_changed(tmp_path, capsys):

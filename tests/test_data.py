@@ -147,6 +147,34 @@ def test_ctrl_c_stops_a_multi_worker_collection_and_resume_completes_it(tmp_path
     np.testing.assert_array_equal(res.scans[:4000], first.scans)
 
 
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(),
+                    reason="the patched chunk function reaches the workers by fork")
+@pytest.mark.parametrize("how", ["dies", "raises"])
+def test_a_failing_worker_ends_the_collection_with_an_error(tmp_path, monkeypatch, how):
+    """A worker killed (OOM killer) or raising: an error at once, not a wait (a
+    multiprocessing.Pool drops the dead worker's task and waits forever)."""
+    import os
+    import signal
+    import time
+
+    C = importlib.import_module("beliefloc_gym.data.collect")     # the module, not the function
+    orig = C._run_chunk
+
+    def failing(cfg_json, k, path, compress):
+        if k == 1:
+            if how == "dies":
+                os.kill(os.getpid(), signal.SIGKILL)
+            raise ValueError("chunk 1 is broken")
+        return orig(cfg_json, k, path, compress)
+
+    monkeypatch.setattr(C, "_run_chunk", failing)
+    t0 = time.time()
+    want = (ChildProcessError, "worker died") if how == "dies" else (ValueError, "chunk 1 is broken")
+    with pytest.raises(want[0], match=want[1]):
+        collect(tmp_path / "c", _map_cfg(builtin_map("paper-10x10"), n=300, chunk=100), workers=2, progress=False)
+    assert time.time() - t0 < 30
+
+
 def test_a_family_of_several_shapes_cannot_go_into_one_npz(tmp_path):
     fam = MapFamily(size=(16, 24), cell_size=2.0)
     cfg = CollectConfig(n=256, lidar=SPEC.to_dict(), seed=9, chunk_size=64, family=fam.to_dict(),

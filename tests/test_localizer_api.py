@@ -241,3 +241,15 @@ def test_tiny_map_roundtrip():
     m = OccupancyMap(np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]]), cell_size=1.0)
     loc = localizers.make("uniform")
     assert loc.reset(m, LidarSpec(bins=8, max_range=2.0))[1, 1] == 1.0
+
+
+def test_real_array_takes_every_real_number_type_and_refuses_overflow():
+    import decimal
+    import fractions
+
+    from beliefloc_gym.checks import real_array
+
+    np.testing.assert_array_equal(real_array([decimal.Decimal("1.5"), fractions.Fraction(1, 2), 2, True], "x"),
+                                  [1.5, 0.5, 2.0, 1.0])
+    with pytest.raises(ValueError, match="float64 range"):            # was a raw OverflowError
+        real_array([10 ** 400], "x must be numeric")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from collections import deque
 from pathlib import Path
@@ -43,6 +45,11 @@ def _free_edges(grid: np.ndarray) -> int:
 
 
 # ---------------------------------------------------------------------- validation
+@dataclasses.dataclass(frozen=True, eq=False)
+class _TaggedMap(OccupancyMap):
+    tag: str = "default"
+
+
 class TestOccupancyMapValidation:
     @pytest.mark.parametrize(
         "grid, match",
@@ -112,6 +119,9 @@ class TestOccupancyMapValidation:
             assert other == m and other.name == "m"
             with pytest.raises(ValueError):
                 other.grid[0, 0] = 1        # numpy unpickles arrays writable
+        t = _TaggedMap(np.array([[0, 1], [0, 0]]), 0.5, tag="semantic")    # a subclass keeps its fields
+        for other in (pickle.loads(pickle.dumps(t)), copy.deepcopy(t)):
+            assert type(other) is _TaggedMap and other.tag == "semantic" and not other.grid.flags.writeable
 
     def test_equality(self):
         g = np.array([[0, 1], [0, 0]])

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import platform
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -398,6 +400,30 @@ def test_default_tables_keep_the_direct_formulas_bits():
             bands = levels // width
             direct = bm._direct_table(levels, bands, width, int(bands[-1]) + 1, bm.table_stride).ravel()
             np.testing.assert_array_equal(bm.table, direct)
+
+
+@pytest.mark.skipif(sys.platform != "linux" or platform.machine() != "x86_64",
+                    reason="the pinned bits are glibc's exp/log/erfc on x86-64 (CI's platform)")
+def test_default_tables_are_the_ones_the_stored_results_were_made_with():
+    """sha256 of the tables at 65b1d65, before the log-space build: the stored studies replay."""
+    import hashlib
+
+    cases = [("paper-10x10", LidarSpec(), {}, "9cd0d08f85100e1575ee686fe2a0a07cda705be8be7daccec884dca69d9be154"),
+             ("paper-50x50", LidarSpec(), {}, "6aa99671f7db64a2bc31aa1852269fe468a2cd4b02f1b9a23a9fcc440b243507"),
+             ("paper-50x50", LidarSpec(min_range=0.3, dropout=0.1, noise_std=0.02), {"sigma_slope": 0.02},
+              "c2d0d03d38ea39ef2f4438ec0c5d37c83b9eeeb5f0b2d9e06b9bac406783ec32")]
+    for name, spec, kw, digest in cases:
+        assert hashlib.sha256(BeamModel(builtin_map(name), spec, **kw).table.tobytes()).hexdigest() == digest, name
+
+
+def test_log_normal_cdf_against_mpmath():
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 60
+    from localizers.markov.model import log_normal_cdf
+
+    for x in (-1e6, -500.0, -40.0, -37.0001, -36.9, -10.0, -1.0, 0.0, 0.5, 3.0, 8.5, 15.0, 30.0):
+        exact = float(mpmath.log1p(-mpmath.ncdf(-x)) if x > 0 else mpmath.log(mpmath.ncdf(x)))
+        assert abs(float(log_normal_cdf(x)) - exact) <= 1e-12 * abs(exact), x
 
 
 def test_no_uniform_term_survives_an_outlier_beam():

@@ -558,7 +558,7 @@ def test_scan_norm_is_checked_before_use():
 
 
 # ---------------------------------------------------------------------------- shipped weights & CLI
-@pytest.mark.skipif(not {"paper-10x10", "general", "general-wide"} <= set(shipped_names()), reason="weights not shipped yet")
+@pytest.mark.skipif("paper-10x10" not in shipped_names(), reason="weights not shipped yet")
 @pytest.mark.parametrize("device, match", [("bogus", "torch device"), ("cuda", "no CUDA")])
 def test_bad_device_is_a_value_error(device, match):
     import torch
@@ -569,6 +569,7 @@ def test_bad_device_is_a_value_error(device, match):
         localizers.make("neural", device=device)
 
 
+@pytest.mark.skipif(not {"paper-10x10", "general", "general-wide"} <= set(shipped_names()), reason="weights not shipped yet")
 def test_shipped_checkpoints(p10):
     loc = localizers.make("neural")
     assert loc.arch == "paper" and loc.checkpoint_path.endswith("paper-10x10.pt")

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         make = oneshot_episode if args.protocol == "oneshot" else trajectory_episode
         episode = make(m, n=args.n, seed=args.seed, lidar=spec, **env_kwargs)
     tracking = bool(args.tracking)
-    if tracking and not np.any(episode.odometry):
+    if tracking and args.protocol == "dataset" and len(episode) > 1 and not np.any(episode.odometry):
         raise ValueError(f"{args.dataset} has no odometry (independent poses, as `beliefloc collect` makes): "
                          "--tracking needs a trajectory")
     seed = None if args.protocol == "dataset" else args.seed  # a dataset's poses are not drawn
@@ -100,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
     stored_sources: dict[str, str | None] = {}
     if stored is not None:
         stored_sources = dict(stored[0].get("sources", {}))
-        changed = meta_changes(stored[0], meta, ignore=("localizers", "sources"))
+        # Results saved before the episode hash was recorded are compared on the rest.
+        legacy = () if "episode_sha256" in stored[0] else ("episode_sha256",)
+        changed = meta_changes(stored[0], meta, ignore=("localizers", "sources", *legacy))
         if changed:
             raise ValueError(f"{saved} was made with other settings (differs in: {', '.join(changed)}); "
                              "use a new --out or drop --resume")

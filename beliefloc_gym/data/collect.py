@@ -335,8 +335,54 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _run_chunk_job(job: tuple[str, int, str, bool]) -> int:
-    return _run_chunk(*job)
+def _worker(cfg_json: str, jobs: list[tuple[int, str]], compress: bool, done: Any) -> None:
+    """A collect worker: its share of the chunks, each size (or its exception) to ``done``."""
+    _ignore_sigint()
+    try:
+        for k, path in jobs:
+            done.put(_run_chunk(cfg_json, k, path, compress))
+    except Exception as exc:                      # re-raised in the main process
+        done.put(exc)
+
+
+def _run_workers(ctx: Any, workers: int, cfg_json: str, jobs: list[tuple[int, str]], compress: bool,
+                 report: Callable[[int], Any] | None) -> None:
+    """Collect ``jobs`` (chunk, path) in ``workers`` processes, every ``workers``-th job each.
+
+    Plain processes rather than a pool: on Ctrl-C (the workers ignore it) or any error they
+    are terminated at once, and a worker that dies (OOM killer, a crash) is an error. A
+    ProcessPoolExecutor interrupted this way could hang at interpreter exit, and a
+    multiprocessing.Pool drops a dead worker's task and waits forever. Each chunk is saved
+    whole or not at all, so --resume continues from what finished."""
+    import queue
+
+    done = ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(cfg_json, jobs[i::workers], compress, done), daemon=True)
+             for i in range(workers)]
+    try:
+        for proc in procs:
+            proc.start()
+        left = len(jobs)
+        while left:
+            try:
+                item = done.get(timeout=0.2)
+            except queue.Empty:
+                dead = [proc.exitcode for proc in procs if proc.exitcode not in (None, 0)]
+                if dead:
+                    raise ChildProcessError(f"a collect worker died (exit code {dead[0]}); what finished is saved: "
+                                       "rerun with --resume") from None
+                continue
+            if isinstance(item, BaseException):
+                raise item
+            left -= 1
+            if report is not None:
+                report(item)
+    finally:
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+        for proc in procs:
+            proc.join()
 
 
 def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
@@ -428,14 +474,8 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
                     bar.update(n)
         elif todo:
             ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-            jobs = [(cfg_json, k, str(work / names[k]), compress) for k in todo]
-            # The workers ignore Ctrl-C and the pool is terminated on it (leaving the `with`):
-            # interrupted workers of a ProcessPoolExecutor could leave its queues locked and
-            # the interpreter waiting forever at exit. Each chunk is saved whole or not at all.
-            with ctx.Pool(workers, initializer=_ignore_sigint) as pool:
-                for n in pool.imap_unordered(_run_chunk_job, jobs):
-                    if bar is not None:
-                        bar.update(n)
+            _run_workers(ctx, workers, cfg_json, [(k, str(work / names[k])) for k in todo], compress,
+                         bar.update if bar is not None else None)
     finally:
         if bar is not None:
             bar.close()

@@ -88,10 +88,12 @@ class OccupancyMap:
         object.__setattr__(self, "cell_size", float(cs))
         object.__setattr__(self, "origin", (ox, oy))
 
-    def __reduce__(self):
-        # Through the constructor, so that a pickled or deep-copied map is checked and its
-        # grid frozen again (numpy unpickles arrays writable).
-        return (type(self), (self.grid, self.cell_size, self.origin, self.name))
+    def __setstate__(self, state: dict) -> None:
+        # pickle and copy restore the fields directly; numpy unpickles arrays writable, and
+        # a copied map must not share the original's grid object either: freeze a copy.
+        grid = validate_grid(state["grid"]).copy()
+        grid.setflags(write=False)
+        self.__dict__.update({**state, "grid": grid})
 
     # ------------------------------------------------------------------ geometry
     @property

@@ -34,6 +34,8 @@ def normal_cdf(x: np.ndarray | float) -> np.ndarray:
 
 
 def _log_normal_cdf(x: float) -> float:
+    if x > 0.0:
+        return math.log1p(-0.5 * math.erfc(x / math.sqrt(2.0)))      # log(1 - upper tail)
     if x > -37.0:
         return math.log(0.5 * math.erfc(-x / math.sqrt(2.0)))
     # Below -37 erfc leaves the normal floats; the asymptotic (Mills ratio) series
@@ -45,8 +47,9 @@ def _log_normal_cdf(x: float) -> float:
 
 
 def log_normal_cdf(x: np.ndarray | float) -> np.ndarray:
-    """``log Phi(x)`` of the standard normal CDF, elementwise, finite for every finite ``x``
-    (``log(normal_cdf(x))`` is ``-inf`` below about -38.5)."""
+    """``log Phi(x)`` of the standard normal CDF, elementwise, to full relative precision
+    wherever it is a normal float (``log(normal_cdf(x))`` is ``-inf`` below about -38.5;
+    this is finite down to x = -1.9e154, where -x^2/2 leaves the float range)."""
     f = np.frompyfunc(lambda v: _log_normal_cdf(float(v)), 1, 1)
     return np.asarray(f(np.asarray(x, dtype=np.float64)), dtype=np.float64)
 
