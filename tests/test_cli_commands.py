@@ -92,14 +92,21 @@ def test_evaluate_resume_refuses_a_regenerated_dataset(tmp_path, capsys):
 
     data, out = tmp_path / "d.npz", tmp_path / "ev"
     collect_samples(builtin_map("paper-10x10"), 6, seed=1).save(data)
-    args = ["--protocol", "dataset", "--dataset", str(data)]
-    assert _evaluate(out, *args) == 0
+    def evaluate(folder, *extra):
+        return main(["evaluate", "-l", "uniform", "--quiet", "--figures", "0", "--out", str(folder),
+                     "--protocol", "dataset", "--dataset", str(data), *extra])
+
+    assert evaluate(out) == 0
     collect_samples(builtin_map("paper-10x10"), 6, seed=2).save(data)     # same name, new scans
-    assert _evaluate(out, *args, "--resume") == 2
+    assert evaluate(out, "--resume") == 2
     assert "episode_sha256" in capsys.readouterr().err
     # independent poses: zero odometry between them is no trajectory to track
-    assert _evaluate(tmp_path / "ev2", *args, "--tracking") == 2
+    assert evaluate(tmp_path / "ev2", "--tracking") == 2
     assert "no odometry" in capsys.readouterr().err
+    # a dataset's poses are its own: --n and --seed were ignored silently
+    for extra in (("--n", "3"), ("--seed", "5")):
+        assert evaluate(tmp_path / "ev4", *extra) == 2
+        assert "--protocol dataset scores every sample" in capsys.readouterr().err
     # a one-step trajectory has no odometry either, and is no mistake
     assert _evaluate(tmp_path / "ev3", "--protocol", "trajectory", "--tracking", "--n", "1") == 0
 

@@ -32,8 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bins", type=int, default=720, help="scan bins (default 720)")
     p.add_argument("--robot-radius", type=float, default=None, help="robot radius in m (default 0.2 cell)")
     p.add_argument("--protocol", choices=["oneshot", "trajectory", "dataset"], default="oneshot")
-    p.add_argument("--n", type=int, default=500, help="number of poses / trajectory steps (default 500)")
-    p.add_argument("--seed", type=int, default=2024, help="seed of the poses / trajectory (default 2024)")
+    # None = not given: a dataset has its own poses, so a given --n or --seed is refused there.
+    p.add_argument("--n", type=int, default=None, help="number of poses / trajectory steps (default 500)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the poses / trajectory (default 2024)")
     p.add_argument("--tracking", action="store_true",
                    help="trajectory or dataset protocol: pass odometry to the localizers (default: one-shot)")
     p.add_argument("--dataset", default=None, help="dataset protocol: a dataset or point-cloud file")
@@ -156,6 +157,13 @@ def _source_sha256(loc: object) -> str | None:
 
 def _check(args: argparse.Namespace) -> None:
     """Reject values and combinations that would fail late or be silently ignored."""
+    if args.protocol == "dataset":
+        given = [flag for flag, v in (("--n", args.n), ("--seed", args.seed)) if v is not None]
+        if given:
+            raise ValueError(f"{' and '.join(given)} apply to drawn poses; --protocol dataset scores every "
+                             "sample of the dataset")
+    args.n = 500 if args.n is None else args.n
+    args.seed = 2024 if args.seed is None else args.seed
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
     if args.figures < 0:
