@@ -123,11 +123,36 @@ class _DuckTyped:
     (lambda s: -np.ones(s), "cannot be scored"),
     (lambda s: 1.0, r"shape \(\) at step 0"),
     (lambda s: np.ones(s[1]), "at step 0"),
+    # numpy's assignment into the scoring buffer dropped the imaginary part / parsed the text
+    (lambda s: np.ones(s) * (1 + 1j), "numeric belief.*complex"),
+    (lambda s: np.full(s, "1"), "numeric belief"),
 ])
 def test_runner_refuses_beliefs_it_cannot_score(answer, match):
     ep = oneshot_episode("paper-10x10", n=5, seed=0)
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises((ValueError, TypeError), match=match):
         run_localizer(_DuckTyped(answer), ep, label="duck", progress=False)
+
+
+@pytest.mark.parametrize("keep", [[-1], [5], [2.9], ["x"]])
+def test_runner_refuses_keep_indices_outside_the_episode(keep):
+    # they were dropped (or 2.9 cut to 2) without a word, and the figure then lacked them
+    ep = oneshot_episode("paper-10x10", n=5, seed=0)
+    with pytest.raises((ValueError, TypeError), match="keep index"):
+        run_localizer(localizers.make("uniform"), ep, keep=keep, progress=False)
+
+
+def test_belief_panels_scale_a_tiny_belief_like_any_other(tmp_path):
+    from PIL import Image
+
+    from beliefloc_gym.evaluation.figures import belief_panels
+
+    ep = oneshot_episode("paper-10x10", n=1, seed=0)
+    free = ep.map.free_mask.astype(float)
+    pixels = []
+    for scale in (1.0, 1e-320):
+        run = run_localizer(_DuckTyped(lambda s, c=scale: free * c), ep, label="duck", keep=[0], progress=False)
+        pixels.append(np.asarray(Image.open(belief_panels(ep, {"duck": run}, [0], tmp_path / f"{scale}.png"))))
+    np.testing.assert_array_equal(pixels[0], pixels[1])      # 1e-320 was drawn nearly black
 
 
 @pytest.mark.parametrize("kidnap_at", [0, -3, 10, 15, 2.5])

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from beliefloc_gym import builtin_map
-from beliefloc_gym.evaluation.external import WALL_TOLERANCE, load_episode, load_point_clouds, save_point_clouds
+from beliefloc_gym.evaluation.external import (WALL_TOLERANCE, convert_airsim, load_episode, load_point_clouds,
+                                               save_point_clouds)
 
 
 @pytest.fixture(scope="module")
@@ -71,14 +72,21 @@ def test_float_counts_are_a_clear_error(tmp_path, p10):
 def test_non_finite_odometry_is_an_error(tmp_path, p10, bad):
     odom = np.zeros((3, 3))
     odom[1, 2] = bad
-    path = save_point_clouds(tmp_path / "odo.npz", _empty(3), _free_poses(p10, 3), odometry=odom)
+    poses = _free_poses(p10, 3)
+    with pytest.raises(ValueError, match="odometry contain NaN or inf"):   # the writer refuses too
+        save_point_clouds(tmp_path / "odo.npz", _empty(3), poses, odometry=odom)
+    path = tmp_path / "odo.npz"
+    np.savez(path, points=np.zeros((0, 2)), counts=np.zeros(3, np.int64), poses=poses, odometry=odom)
     with pytest.raises(ValueError, match=r"odo\.npz: odometry contain NaN or inf"):
         load_episode(path, p10)
 
 
 def test_odometry_of_the_wrong_shape_or_type_is_an_error(tmp_path, p10):
     poses = _free_poses(p10, 3)
-    path = save_point_clouds(tmp_path / "short.npz", _empty(3), poses, odometry=np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"odometry must have shape \(3, 3\)"):   # the writer refuses too
+        save_point_clouds(tmp_path / "short.npz", _empty(3), poses, odometry=np.zeros((2, 3)))
+    path = tmp_path / "short.npz"
+    np.savez(path, points=np.zeros((0, 2)), counts=np.zeros(3, np.int64), poses=poses, odometry=np.zeros((2, 3)))
     with pytest.raises(ValueError, match=r"odometry must have shape \(3, 3\), got \(2, 3\)"):
         load_episode(path, p10)
     np.savez(tmp_path / "text.npz", points=np.zeros((0, 2)), counts=np.zeros(3, np.int64), poses=poses,
@@ -103,3 +111,23 @@ def test_an_episode_refuses_non_finite_odometry():
     odo[1, 2] = np.nan
     with pytest.raises(ValueError, match="episode odometry contain NaN or inf"):
         dataclasses.replace(ep, odometry=odo)
+
+
+@pytest.mark.parametrize("cloud", [np.array([[1.0, 0.0, 9.0], [0.0, 2.0, 9.0]]),   # x, y, z
+                                   np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]),   # (2, n): transposed
+                                   np.array([1.0, 2.0, 3.0, 4.0])])                # flat
+def test_clouds_of_another_shape_are_refused_not_reshaped(tmp_path, p10, cloud):
+    # reshape(-1, 2) ran before the shape check: an x, y, z cloud was saved scrambled
+    poses = _free_poses(p10, 1)
+    with pytest.raises(ValueError, match=r"cloud 0 must have shape \(n, 2\)"):
+        save_point_clouds(tmp_path / "c.npz", [cloud], poses)
+    with pytest.raises(ValueError, match=r"cloud 0 must have shape \(n, 2\)"):
+        convert_airsim([cloud], poses, tmp_path / "a.npz")
+    assert not list(tmp_path.iterdir())
+
+
+def test_counts_that_wrap_around_int64_are_refused(tmp_path, p10):
+    np.savez(tmp_path / "w.npz", points=np.zeros((2, 2)), counts=np.array([2 ** 62] * 4 + [2], np.int64),
+             poses=_free_poses(p10, 5))
+    with pytest.raises(ValueError, match="counts must be"):
+        load_point_clouds(tmp_path / "w.npz")

@@ -26,6 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from ..atomic import atomic_write
+from ..checks import real_array
 from ..lidar import LidarSpec, scan_from_points
 from ..maps import OccupancyMap
 from .episodes import Episode
@@ -37,22 +38,39 @@ WALL_TOLERANCE = 0.05
 :func:`load_episode`)."""
 
 
+def _finite(arr: np.ndarray, name: str) -> np.ndarray:
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contain NaN or inf; expected finite values")
+    return arr
+
+
+def _cloud(c: object, i: int) -> np.ndarray:
+    """Cloud ``i`` as a finite float64 ``(n, 2)`` array (x, y; m), shape checked before
+    anything is reshaped: an (n, 3) x, y, z cloud or a transposed (2, n) one is an error,
+    not a scrambled cloud."""
+    arr = real_array(c, f"cloud {i} must be a numeric (n, 2) array of (x, y) points")
+    if arr.size == 0:
+        return np.zeros((0, 2))
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"cloud {i} must have shape (n, 2) = (x, y) per point, got {arr.shape}")
+    return _finite(arr, f"cloud {i}")
+
+
 def save_point_clouds(path: "str | Path", clouds: Sequence[np.ndarray], poses: np.ndarray,
                       odometry: np.ndarray | None = None) -> Path:
     """Write ``clouds`` (a list of ``(n_i, 2)`` robot-frame arrays) and ``poses`` ``(N, 3)``."""
-    poses = np.asarray(poses, dtype=np.float64)
+    # The checks of load_point_clouds, so that a file written is a file that loads.
+    poses = _finite(real_array(poses, "poses must be a numeric (N, 3) array"), "poses")
     if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] != len(clouds):
         raise ValueError(f"poses must have shape ({len(clouds)}, 3), got {poses.shape}")
-    arrays = []
-    for i, c in enumerate(clouds):
-        c = np.asarray(c, dtype=np.float64).reshape(-1, 2) if np.size(c) else np.zeros((0, 2))
-        if c.ndim != 2 or c.shape[1] != 2:
-            raise ValueError(f"cloud {i} must have shape (n, 2), got {np.shape(c)}")
-        arrays.append(c)
+    arrays = [_cloud(c, i) for i, c in enumerate(clouds)]
     data = {"points": np.concatenate(arrays) if arrays else np.zeros((0, 2)),
             "counts": np.array([len(a) for a in arrays], np.int64), "poses": poses}
     if odometry is not None:
-        data["odometry"] = np.asarray(odometry, dtype=np.float64)
+        odom = _finite(real_array(odometry, "odometry must be a numeric (N, 3) array"), "odometry")
+        if odom.shape != poses.shape:
+            raise ValueError(f"odometry must have shape {poses.shape} (dx, dy, dtheta per scan), got {odom.shape}")
+        data["odometry"] = odom
 
     def write(f) -> None:
         buf = io.BytesIO()
@@ -81,7 +99,8 @@ def load_point_clouds(path: "str | Path") -> tuple[list[np.ndarray], np.ndarray,
     n = counts.shape[0] if counts.ndim == 1 else -1
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f"{path}: points must have shape (P, 2), got {points.shape}")
-    if n < 0 or counts.sum() != points.shape[0] or np.any(counts < 0):
+    # Each count at most P before summing: int64 counts near 2**63 would wrap to the sum.
+    if n < 0 or np.any(counts < 0) or np.any(counts > points.shape[0]) or counts.sum() != points.shape[0]:
         raise ValueError(f"{path}: counts must be (N,) non-negative and sum to {points.shape[0]} points")
     if poses.shape != (n, 3):
         raise ValueError(f"{path}: poses must have shape ({n}, 3), got {poses.shape}")
@@ -115,8 +134,7 @@ def convert_airsim(clouds: Sequence[np.ndarray], poses_ned: np.ndarray, path: "s
         raise ValueError(f"poses_ned must have shape (N, 3) = (x, y, yaw), got {poses_ned.shape}")
     if len(clouds) != poses_ned.shape[0]:
         raise ValueError(f"{len(clouds)} clouds but {poses_ned.shape[0]} poses")
-    ours = [np.column_stack([c[:, 0], -c[:, 1]]) if np.size(c) else np.zeros((0, 2))
-            for c in (np.asarray(c, dtype=np.float64).reshape(-1, 2) for c in clouds)]
+    ours = [np.column_stack([c[:, 0], -c[:, 1]]) for c in (_cloud(c, i) for i, c in enumerate(clouds))]
     theta = np.angle(np.exp(1j * (math.pi / 2 - poses_ned[:, 2])))  # wrap to (-pi, pi]
     poses = np.column_stack([poses_ned[:, 1] - origin[0], poses_ned[:, 0] - origin[1], theta])
     return save_point_clouds(path, ours, poses)

@@ -47,7 +47,9 @@ def save_figure(fig, path: "str | Path", dpi: int = 130) -> Path:
 def _draw_belief(ax, episode: Episode, belief: np.ndarray, i: int) -> None:
     m = episode.map
     x0, x1, y0, y1 = m.extent
-    b = np.ma.masked_where(m.grid == 1, belief / max(belief.max(), 1e-300))
+    peak = float(belief.max())
+    # Scaled by the peak, whatever its size (a floor of 1e-300 drew a 1e-320 belief black).
+    b = np.ma.masked_where(m.grid == 1, belief / peak if peak > 0 else belief)
     cmap = pyplot().get_cmap("magma").with_extremes(bad="#2d2d37")
     ax.imshow(b, origin="lower", extent=(x0, x1, y0, y1), cmap=cmap, vmin=0, vmax=1,
               interpolation="nearest")

@@ -15,7 +15,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
-from ..checks import yaml_number
+from ..checks import check_int, real_array, yaml_number
 from ..metrics import cell_error, entropy, log_likelihood, top_k
 from ..progress import progress_bar
 from .episodes import Episode
@@ -96,8 +96,9 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
     ``warmup`` runs one untimed update first (JIT compilation, lazy initialisation), then
     resets the localizer, so the timings are steady-state costs."""
     label = label or getattr(localizer, "name", type(localizer).__name__)
-    keep = set(int(k) for k in keep)
     n = len(episode)
+    # A typo (a negative index, a float) must not leave a figure without its beliefs.
+    keep = {check_int(f"keep index (a step of the {n}-step episode)", k, 0, n - 1) for k in keep}
     out = {k: np.empty(n) for k in LocalizerRun.PER_STEP}
     beliefs: dict[int, np.ndarray] = {}
     buf = np.empty((min(chunk, n),) + episode.map.shape)
@@ -114,6 +115,8 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
         t0 = clock()
         belief = update(scans[i], odom)
         seconds[i] = clock() - t0
+        # Assigning into buf would drop a complex belief's imaginary part and parse text.
+        belief = real_array(belief, f"{label}: update must return a numeric belief (at step {i})")
         if np.shape(belief) != buf.shape[1:]:   # assigning into buf would broadcast a scalar or a row
             raise ValueError(f"{label}: update returned a belief of shape {np.shape(belief)} at step {i}; "
                              f"expected the map's {buf.shape[1:]}")
