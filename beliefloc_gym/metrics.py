@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .checks import check_int, real_array
+from .checks import check_int, check_real, real_array
 
 __all__ = ["as_belief", "divided_by_sum", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy", "score"]
 
@@ -141,7 +141,8 @@ def _log_likelihood_of(b: np.ndarray, idx: np.ndarray, floor: float) -> np.ndarr
 
 def log_likelihood(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0) -> np.ndarray | float:
     """``log Bel(true cell)`` of the normalized belief, with the probability clipped at
-    ``floor`` (0 gives ``-inf`` for zero mass)."""
+    ``floor`` in [0, 1] (0 gives ``-inf`` for zero mass)."""
+    floor = check_real("floor", floor, 0.0, 1.0)     # floor=2 gave a positive log-likelihood
     return _log_likelihood_of(_normalized(belief), _flat_index(belief, true_cell), floor)
 
 
@@ -154,6 +155,7 @@ def score(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *,
     if checked:
         b, cells = belief, np.asarray(true_cell, dtype=np.int64)
     else:
+        floor = check_real("floor", floor, 0.0, 1.0)
         b = _normalized(belief)
         cells = _true_cells(b, true_cell)
     idx = cells[..., 0] * b.shape[-1] + cells[..., 1]

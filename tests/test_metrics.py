@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from beliefloc_gym import OccupancyMap
+from beliefloc_gym import metrics
 from beliefloc_gym.metrics import as_belief, cell_error, entropy, expected_cell, log_likelihood, top_k
 
 
@@ -202,3 +203,20 @@ def test_score_is_the_three_metrics_at_once():
     assert fast == score(beliefs[0], tuple(cells[0]))
     with pytest.raises(ValueError, match="outside"):
         score(beliefs[0], (9, 9))
+
+
+@pytest.mark.parametrize("floor", [2.0, -0.1, float("nan")])
+def test_log_likelihood_floor_is_a_probability(floor):
+    # floor=2 gave a positive log-likelihood, nan a NaN
+    b = np.ones((3, 3))
+    with pytest.raises(ValueError, match="floor"):
+        log_likelihood(b, (1, 1), floor=floor)
+    with pytest.raises(ValueError, match="floor"):
+        metrics.score(b, (1, 1), floor=floor)
+
+
+def test_a_pipe_in_a_label_stays_in_its_cell():
+    from beliefloc_gym.evaluation.report import markdown_table
+
+    row = markdown_table({"a|b": {"mean_cell_error": 1.0}}).splitlines()[-1]
+    assert row == "| `a\\|b` | 1.000 |"

@@ -35,7 +35,8 @@ def markdown_table(rows: Mapping[str, Mapping[str, Any]], columns: Sequence[tupl
              "|" + "---|" * (len(cols) + 1)]
     for label, r in rows.items():
         cells = [fmt.format(r[k]) if isinstance(r.get(k), (int, float)) else str(r.get(k, "")) for k, _, fmt in cols]
-        lines.append("| " + " | ".join([f"`{label}`"] + cells) + " |")
+        # A "|" in a label (a -l spec may hold one) would end the cell: escaped, as GFM asks.
+        lines.append("| " + " | ".join([f"`{label}`".replace("|", "\\|")] + cells) + " |")
     return "\n".join(lines)
 
 
