@@ -163,6 +163,14 @@ def auto_beams(bins: int, target: int = 60) -> int:
     return min(d for d in divs if d >= target)
 
 
+def _direct_where_exact(direct: np.ndarray | float, logspace: np.ndarray | float) -> np.ndarray:
+    """``direct`` where it agrees with ``logspace`` to 1e-12 (relative, or absolute below 1),
+    else ``logspace``: see :meth:`BeamModel._build_table`."""
+    with np.errstate(invalid="ignore"):
+        agree = np.abs(direct - logspace) <= 1e-12 * np.maximum(1.0, np.abs(logspace))
+    return np.where(agree, direct, logspace)
+
+
 class BeamModel:
     """Per-beam likelihood on a lattice of positions × K headings; see the module docstring.
 
@@ -276,58 +284,41 @@ class BeamModel:
         self.table_stride = T
         # In log space, so that no term underflows or cancels: with p_rand = 0 a residual of
         # 40 sigma, or a -1 where a wall is well inside the range, must still score finitely
-        # (the density and 1 - p_in formed first are 0 there). Where the direct formula of
-        # the module docstring agrees to 1e-12 (every entry for the default p_rand), its value
-        # is kept: argmax ties between cells that are twins in exact arithmetic are decided
-        # by the last bits, and the stored studies replay to the bit.
-        direct = self._direct_table(levels, bands, width, n_bands, T)
+        # (the density and 1 - p_in formed first are 0 there). Each entry keeps the value of
+        # the direct formula (module docstring: probabilities first, then their log) where the
+        # two agree to 1e-12, which is every entry for the default p_rand: argmax ties between
+        # cells that are twins in exact arithmetic are decided by the last bits, and the stored
+        # studies replay to the bit.
+        u_hit = eps * 0.5 / (R - r0)
         with np.errstate(divide="ignore"):
-            log_u_hit = math.log(eps * 0.5 / (R - r0)) if eps > 0 else -np.inf
+            log_u_hit = math.log(u_hit) if eps > 0 else -np.inf
             log_u_none = math.log(eps * 0.5) if eps > 0 else -np.inf
             log_keep = np.log1p(-eps)                       # log(1 - eps)
             log_ret = np.log1p(-q) if q < 1 else -np.inf    # log(1 - q)
             log_q = np.log(q)
         d = np.arange(-Qe, Q + 1)
         table = np.full((n_bands, T), np.nan)
-        for b in range(n_bands):
-            sig = float(self.sigma_at(b * width))
-            t = table[b]
-            log_dens = -0.5 * (d * res / sig) ** 2 - math.log(sig * math.sqrt(2.0 * math.pi))
-            t[self.offset + d] = np.logaddexp(log_keep + log_ret + log_dens, log_u_hit)
-            t[self.offset - M: self.offset - Qe] = log_u_hit
-            mine = levels[bands == b]
-            zhat = mine * res
-            # 1 - p_in = q + (1 - q) (P(z > R) + P(z < r0)), from the two tails directly.
-            log_out = np.logaddexp(log_normal_cdf((zhat - R) / sig), log_normal_cdf((r0 - zhat) / sig))
-            log_miss = np.logaddexp(log_q, log_ret + log_out)
-            t[self.offset + D - mine] = np.logaddexp(log_keep + log_miss, log_u_none)
-            t[self.offset + D - M] = np.logaddexp(log_keep, log_u_none)
-        with np.errstate(invalid="ignore"):
-            agree = np.abs(direct - table) <= 1e-12 * np.maximum(1.0, np.abs(table))
-        self.table = np.where(agree, direct, table).ravel()
-
-    def _direct_table(self, levels: np.ndarray, bands: np.ndarray, width: int, n_bands: int, T: int) -> np.ndarray:
-        """The table from the module docstring's formulas as written (probabilities first,
-        then their log): exact but for far tails and cancellations; see :meth:`_build_table`."""
-        spec, res, eps = self.spec, self.res, self.p_rand
-        R, r0, q = spec.max_range, spec.min_range, spec.dropout
-        M, D, Qe = self.level_miss, self.level_none, self.Qe
-        u_hit = eps * 0.5 / (R - r0)
-        d = np.arange(-Qe, self.Q + 1)
-        table = np.full((n_bands, T), np.nan)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore"):     # log(0) = -inf is a valid entry (p_rand = 0)
             for b in range(n_bands):
                 sig = float(self.sigma_at(b * width))
                 t = table[b]
-                dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
-                t[self.offset + d] = np.log((1 - eps) * (1 - q) * dens + u_hit)
-                t[self.offset - M: self.offset - Qe] = math.log(u_hit) if eps > 0 else -np.inf
+                z2 = (d * res / sig) ** 2
+                dens = np.exp(-0.5 * z2) / (sig * math.sqrt(2.0 * math.pi))
+                t[self.offset + d] = _direct_where_exact(
+                    np.log((1 - eps) * (1 - q) * dens + u_hit),
+                    np.logaddexp(log_keep + log_ret - 0.5 * z2 - math.log(sig * math.sqrt(2.0 * math.pi)), log_u_hit))
+                t[self.offset - M: self.offset - Qe] = log_u_hit
                 mine = levels[bands == b]
                 zhat = mine * res
                 p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
-                t[self.offset + D - mine] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
-                t[self.offset + D - M] = math.log((1 - eps) + eps * 0.5)
-        return table
+                # 1 - p_in = q + (1 - q) (P(z > R) + P(z < r0)), from the two tails directly.
+                log_out = np.logaddexp(log_normal_cdf((zhat - R) / sig), log_normal_cdf((r0 - zhat) / sig))
+                t[self.offset + D - mine] = _direct_where_exact(
+                    np.log((1 - eps) * (1 - p_in) + eps * 0.5),
+                    np.logaddexp(log_keep + np.logaddexp(log_q, log_ret + log_out), log_u_none))
+                t[self.offset + D - M] = _direct_where_exact(math.log((1 - eps) + eps * 0.5),
+                                                             np.logaddexp(log_keep, log_u_none))
+        self.table = table.ravel()
 
     def _precompute(self, shifts: np.ndarray) -> None:
         """Cast the expected scans (m) of every lattice point and quantize them to levels."""
