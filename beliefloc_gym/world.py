@@ -124,32 +124,22 @@ def clear_points(grid, x0, y0, s, xs, ys, radius, out):
 
 
 @nb.njit(cache=True)
-def _feasible_cells(grid, x0, y0, s, radius, n):
-    """Mask of free cells holding a collision-free point of an n x n lattice: cell-centred
-    points, and for n > 1 also points on the cell's edges and corners (a robot as wide as a
-    room fits only at its centre, which can be a cell corner)."""
+def _feasible_cells(grid, x0, y0, s, radius, fractions):
+    """Mask of free cells holding a collision-free point ``(c + fx, r + fy) * s`` for some
+    ``fx, fy`` in ``fractions`` (positions within the cell, 0..1)."""
     h, w = grid.shape
     out = np.zeros((h, w), dtype=np.bool_)
     for r in range(h):
         for c in range(w):
             if grid[r, c] != 0:
                 continue
-            found = False
-            for lattice in range(2 if n > 1 else 1):
-                for i in range(n):
-                    for j in range(n):
-                        if lattice == 0:
-                            fx, fy = (j + 0.5) / n, (i + 0.5) / n
-                        else:
-                            fx, fy = j / (n - 1), i / (n - 1)
-                        if not _collides(grid, x0, y0, s, x0 + (c + fx) * s, y0 + (r + fy) * s, radius):
-                            found = True
-                            break
-                    if found:
+            for fy in fractions:
+                for fx in fractions:
+                    if not _collides(grid, x0, y0, s, x0 + (c + fx) * s, y0 + (r + fy) * s, radius):
+                        out[r, c] = True
                         break
-                if found:
+                if out[r, c]:
                     break
-            out[r, c] = found
     return out
 
 
@@ -184,12 +174,16 @@ class World:
         self._s = occupancy_map.cell_size
 
         # Without a single feasible cell there is nowhere to put the robot.
-        n = 1 if robot_radius < 0.5 * self._s else 7
+        # A robot narrower than a cell fits at the centre of every free cell. A wider one is
+        # tried at 7 x 7 points per cell and on its edges and corners (a robot as wide as a
+        # room fits only at the room's centre, which can be a cell corner).
+        fractions = (np.array([0.5]) if robot_radius < 0.5 * self._s else
+                     np.concatenate([(np.arange(7) + 0.5) / 7, np.arange(7) / 6]))
         # Checked with a hair more than the radius: a cell whose only clear points are ones
         # where the disc touches the walls (a robot exactly as wide as a corridor) has no
         # area to draw random poses from, and sample_pose would never return.
         self.feasible = _feasible_cells(self._grid, self._x0, self._y0, self._s,
-                                        self.robot_radius + 1e-9 * self._s, n)
+                                        self.robot_radius + 1e-9 * self._s, fractions)
         if not self.feasible.any():
             raise ValueError(
                 f"robot of radius {robot_radius} m fits in no free cell of {occupancy_map.name!r} "

@@ -73,8 +73,17 @@ def normalize_belief(belief: np.ndarray, free_mask: np.ndarray) -> np.ndarray:
     cells (a localizer that rules out everything has no information left), and so does one
     with NaN, inf or negative values (callers that must refuse those check first)."""
     b = np.where(free_mask, np.asarray(belief, dtype=np.float64), 0.0)
-    if not (np.all(np.isfinite(b)) and b.min() >= 0.0 and b.max() > 0.0):
-        return divided_by_sum(free_mask.astype(np.float64))
+    if not (np.all(np.isfinite(b)) and b.min() >= 0.0):
+        b = free_mask.astype(np.float64)
+    return _normalized_on_free(b, free_mask)
+
+
+def _normalized_on_free(b: np.ndarray, free_mask: np.ndarray) -> np.ndarray:
+    """A finite belief ``b`` >= 0, zeroed on occupied cells (where not already) and divided
+    by its sum; uniform over free cells when no mass is left."""
+    b = np.where(free_mask, b, 0.0)
+    if not b.max() > 0.0:
+        b = free_mask.astype(np.float64)
     return divided_by_sum(b)
 
 
@@ -173,4 +182,4 @@ class Localizer(ABC):
         if not np.all(np.isfinite(b)) or np.any(b < 0):
             raise ValueError(f"{type(self).__name__} returned a {what} with NaN, inf or negative values "
                              f"(expected finite weights >= 0 per cell)")
-        return normalize_belief(b, self.map.free_mask)
+        return _normalized_on_free(b, self.map.free_mask)   # checked above: not again

@@ -331,13 +331,10 @@ def _shard_ok(path: Path, n: int, spec: LidarSpec) -> bool:
     return int(a["scans"].shape[0]) == n
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _worker(cfg_json: str, jobs: list[tuple[int, str]], compress: bool, done: Any) -> None:
-    """A collect worker: its share of the chunks, each size (or its exception) to ``done``."""
-    _ignore_sigint()
+    """A collect worker: its share of the chunks, each size (or its exception) to ``done``.
+    Ctrl-C is the main process's to handle (it terminates the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         for k, path in jobs:
             done.put(_run_chunk(cfg_json, k, path, compress))

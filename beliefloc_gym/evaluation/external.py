@@ -111,8 +111,7 @@ def load_point_clouds(path: "str | Path") -> tuple[list[np.ndarray], np.ndarray,
             continue
         if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
             raise ValueError(f"{path}: {name} must be real numbers (float64), got dtype {arr.dtype}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{path}: {name} contain NaN or inf; expected finite values")
+        _finite(arr, f"{path}: {name}")
     clouds = np.split(points, np.cumsum(counts)[:-1]) if n else []
     return clouds, poses, odom
 
