@@ -2,7 +2,8 @@
 
 * **cell error**: the expected position ``sum(center(cell) * Bel(cell))`` falls in some cell;
   the error is the L2 distance between that cell's (row, col) and the true cell's, in cells.
-* **top-k**: the true cell is among the k most probable cells.
+* **top-k**: the true cell is among the k most probable cells; probabilities within a
+  relative :data:`TIE_RTOL` of each other are tied.
 * **log-likelihood**: ``log Bel(true cell)``.
 
 All functions take a single belief ``(H, W)`` or a batch ``(N, H, W)``.
@@ -14,7 +15,16 @@ import numpy as np
 
 from .checks import check_int, check_real, real_array
 
-__all__ = ["as_belief", "divided_by_sum", "expected_cell", "cell_error", "top_k", "log_likelihood", "entropy", "score"]
+__all__ = ["TIE_RTOL", "as_belief", "divided_by_sum", "expected_cell", "cell_error", "top_k", "log_likelihood",
+           "entropy", "score"]
+
+#: Probabilities ``p`` and ``q`` with ``|p - q| <= TIE_RTOL * p`` are tied (top-k, argmax).
+#: Two cells a map's symmetry makes equally likely come out of a filter a few rounding
+#: errors apart (sums in another order, another FFT or batch position), so exact equality
+#: made top-1 depend on last bits: perturbing a likelihood table by 2e-15 moved one stored
+#: top-1 from 0.107 to 0.098. 1e-6 is a few float32 ulps (1.2e-7), for localizers that
+#: compute in float32, and a log-likelihood difference of 1e-6 nats, far below evidence.
+TIE_RTOL = 1e-6
 
 
 def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -> np.ndarray:
@@ -110,9 +120,10 @@ def _flat_index(belief: np.ndarray, true_cell: np.ndarray) -> np.ndarray:
 def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray | float:
     """Top-k accuracy: 1 where the true cell is among the ``k`` most probable cells.
 
-    Ties are broken uniformly at random *in expectation*: with ``g`` cells strictly more
-    probable than the true one and ``e`` cells (itself included) as probable, the score is
-    ``clip((k - g) / e, 0, 1)``. So a uniform belief over n cells scores 1/n, not 1.
+    Ties are broken uniformly at random *in expectation*: with ``g`` cells more probable
+    than the true one and ``e`` cells (itself included) tied with it (within a relative
+    :data:`TIE_RTOL`), the score is ``clip((k - g) / e, 0, 1)``. So a uniform belief over n
+    cells scores 1/n, not 1, and so does one whose n top cells differ by rounding errors.
     """
     try:
         check_int("k", k, 1)
@@ -125,8 +136,10 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
 def _top_k_of(b: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray | float:
     flat = b.reshape(b.shape[:-2] + (-1,))
     p_true = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)
-    greater = (flat > p_true).sum(axis=-1)
-    equal = (flat == p_true).sum(axis=-1)
+    with np.errstate(over="ignore"):        # p_true near the float64 maximum: hi = inf is right
+        hi = p_true * (1.0 + TIE_RTOL)
+    greater = (flat > hi).sum(axis=-1)
+    equal = ((flat >= p_true * (1.0 - TIE_RTOL)) & (flat <= hi)).sum(axis=-1)
     score = np.clip((k - greater) / equal, 0.0, 1.0)
     return float(score) if np.ndim(score) == 0 else score
 

@@ -34,6 +34,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ..metrics import TIE_RTOL
 from ..progress import progress_bar
 from .episodes import Episode, check_kidnap_at, oneshot_episode, trajectory_episode
 from .runner import build_localizer, run_all
@@ -88,10 +89,11 @@ def oneshot_study(localizers: "Mapping[str, Any] | Iterable[Any]", map: Any = "p
     return ep, out
 
 
-def argmax_distance(belief: np.ndarray, cell: Sequence[int], rtol: float = 1e-6) -> int:
-    """Chebyshev distance (cells) from ``cell`` to the most probable cell; with (near)
-    ties, to the *farthest* of the tied cells: a filter torn between the true place and
-    a twin elsewhere in a self-similar map is not localized."""
+def argmax_distance(belief: np.ndarray, cell: Sequence[int], rtol: float = TIE_RTOL) -> int:
+    """Chebyshev distance (cells) from ``cell`` to the most probable cell; with ties
+    (within a relative ``rtol`` of the peak, as top-k ties), to the *farthest* of the tied
+    cells: a filter torn between the true place and a twin elsewhere in a self-similar map
+    is not localized."""
     b = np.asarray(belief)
     top = np.argwhere(b >= (1.0 - rtol) * b.max())
     return int(np.abs(top - np.asarray(cell)).max())
