@@ -85,6 +85,60 @@ class TestTopK:
         with pytest.raises(ValueError, match="k"):
             top_k(np.ones((2, 2)), (0, 0), 0)
 
+    @pytest.mark.parametrize("ulps", [1, 4, 1000])
+    def test_rounding_noise_is_a_tie(self, ulps):
+        # Two twins of a symmetric map, computed along different paths: a few ulps apart.
+        p = 0.3
+        q = p + ulps * np.spacing(p)
+        b = np.array([[p, q], [0.2, 0.2]])
+        for truth in ((0, 0), (0, 1)):
+            assert top_k(b, truth, 1) == 0.5
+
+    def test_float32_noise_is_a_tie_but_evidence_is_not(self):
+        p = 0.25
+        noisy = float(np.float32(p) + 3 * np.spacing(np.float32(p)))   # 3 float32 ulps
+        assert top_k(np.array([[p, noisy], [0.1, 0.1]]), (0, 0), 1) == 0.5
+        # A likelihood ratio of 1 + 1e-5 is evidence, however small.
+        b = np.array([[p, p * (1 + 1e-5)], [0.1, 0.1]])
+        assert top_k(b, (0, 1), 1) == 1.0 and top_k(b, (0, 0), 1) == 0.0
+        assert top_k(b, (0, 0), 2) == 1.0
+
+    def test_against_reference(self, rng):
+        """Slow reference: rank the true cell against every other cell by the tie rule."""
+        def reference(b, truth, k):
+            p = b[truth]
+            greater = sum(1 for q in b.flat if q > p * (1 + metrics.TIE_RTOL))
+            tied = sum(1 for q in b.flat if abs(q - p) <= metrics.TIE_RTOL * p)
+            return min(max((k - greater) / tied, 0.0), 1.0)
+
+        for _ in range(200):
+            # Few distinct levels, each jittered by rounding-sized or evidence-sized noise.
+            levels = rng.choice([0.0, 0.1, 0.2, 0.7], size=(3, 4))
+            jitter = rng.choice([0.0, 1e-15, 1e-9, 1e-5], size=(3, 4)) * rng.standard_normal((3, 4))
+            b = levels * (1 + jitter)
+            truth = (int(rng.integers(3)), int(rng.integers(4)))
+            for k in (1, 2, 5):
+                assert top_k(b, truth, k) == pytest.approx(reference(b, truth, k), abs=1e-15)
+
+    def test_agrees_with_score_on_near_ties(self, rng):
+        # Twin pairs an ulp apart. Under exact equality the ulp decided 89 % of them, and
+        # score(), which ranks the normalized belief (division moves values by an ulp),
+        # disagreed with top_k on the raw one in 0.03 % (seed 0, 20,000 cases).
+        from beliefloc_gym.metrics import score
+
+        base = rng.random((2000, 3, 3)) * 1e-3
+        base[:, 0, 0] = base[:, 2, 2] = 0.5
+        beliefs = base * (1 + 4e-16 * rng.standard_normal(base.shape))
+        cells = np.zeros((2000, 2), dtype=np.int64)
+        np.testing.assert_array_equal(score(beliefs, cells)["top1"], top_k(beliefs, cells, 1))
+        np.testing.assert_array_equal(top_k(beliefs, cells, 1), 0.5)
+
+    def test_huge_probabilities_do_not_overflow(self):
+        big = np.finfo(np.float64).max
+        b = np.array([[big, big], [1.0, 0.0]])
+        with np.errstate(all="raise"):
+            assert top_k(b, (0, 0), 1) == 0.5
+
 
 class TestLogLikelihoodAndEntropy:
     def test_log_likelihood(self):
