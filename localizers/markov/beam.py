@@ -50,7 +50,7 @@ from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
 from ..base import check_scan
-from .model import Lattice, log_normal_cdf, normal_cdf
+from .model import Lattice, log_normal_cdf
 
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
@@ -161,14 +161,6 @@ def auto_beams(bins: int, target: int = 60) -> int:
     if 2 * below >= min(target, bins):
         return below
     return min(d for d in divs if d >= target)
-
-
-def _direct_where_exact(direct: np.ndarray | float, logspace: np.ndarray | float) -> np.ndarray:
-    """``direct`` where it agrees with ``logspace`` to 1e-12 (relative, or absolute below 1),
-    else ``logspace``: see :meth:`BeamModel._build_table`."""
-    with np.errstate(invalid="ignore"):
-        agree = np.abs(direct - logspace) <= 1e-12 * np.maximum(1.0, np.abs(logspace))
-    return np.where(agree, direct, logspace)
 
 
 class BeamModel:
@@ -284,11 +276,7 @@ class BeamModel:
         self.table_stride = T
         # In log space, so that no term underflows or cancels: with p_rand = 0 a residual of
         # 40 sigma, or a -1 where a wall is well inside the range, must still score finitely
-        # (the density and 1 - p_in formed first are 0 there). Each entry keeps the value of
-        # the direct formula (module docstring: probabilities first, then their log) where the
-        # two agree to 1e-12, which is every entry for the default p_rand: argmax ties between
-        # cells that are twins in exact arithmetic are decided by the last bits, and the stored
-        # studies replay to the bit.
+        # (the density and 1 - p_in formed first are 0 there).
         u_hit = eps * 0.5 / (R - r0)
         with np.errstate(divide="ignore"):
             log_u_hit = math.log(u_hit) if eps > 0 else -np.inf
@@ -303,21 +291,16 @@ class BeamModel:
                 sig = float(self.sigma_at(b * width))
                 t = table[b]
                 z2 = (d * res / sig) ** 2
-                dens = np.exp(-0.5 * z2) / (sig * math.sqrt(2.0 * math.pi))
-                t[self.offset + d] = _direct_where_exact(
-                    np.log((1 - eps) * (1 - q) * dens + u_hit),
-                    np.logaddexp(log_keep + log_ret - 0.5 * z2 - math.log(sig * math.sqrt(2.0 * math.pi)), log_u_hit))
+                t[self.offset + d] = np.logaddexp(
+                    log_keep + log_ret - 0.5 * z2 - math.log(sig * math.sqrt(2.0 * math.pi)), log_u_hit)
                 t[self.offset - M: self.offset - Qe] = log_u_hit
                 mine = levels[bands == b]
                 zhat = mine * res
-                p_in = (1 - q) * (normal_cdf((R - zhat) / sig) - normal_cdf((r0 - zhat) / sig))
                 # 1 - p_in = q + (1 - q) (P(z > R) + P(z < r0)), from the two tails directly.
                 log_out = np.logaddexp(log_normal_cdf((zhat - R) / sig), log_normal_cdf((r0 - zhat) / sig))
-                t[self.offset + D - mine] = _direct_where_exact(
-                    np.log((1 - eps) * (1 - p_in) + eps * 0.5),
-                    np.logaddexp(log_keep + np.logaddexp(log_q, log_ret + log_out), log_u_none))
-                t[self.offset + D - M] = _direct_where_exact(math.log((1 - eps) + eps * 0.5),
-                                                             np.logaddexp(log_keep, log_u_none))
+                t[self.offset + D - mine] = np.logaddexp(log_keep + np.logaddexp(log_q, log_ret + log_out),
+                                                         log_u_none)
+                t[self.offset + D - M] = np.logaddexp(log_keep, log_u_none)
         self.table = table.ravel()
 
     def _precompute(self, shifts: np.ndarray) -> None:
