@@ -133,8 +133,13 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     return _top_k_of(b, _flat_index(b, true_cell), k)
 
 
+def _flat(b: np.ndarray) -> np.ndarray:
+    """``(..., H, W)`` as ``(..., H * W)``; ``(-1,)`` would fail on an empty batch."""
+    return b.reshape(b.shape[:-2] + (b.shape[-2] * b.shape[-1],))
+
+
 def _top_k_of(b: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray | float:
-    flat = b.reshape(b.shape[:-2] + (-1,))
+    flat = _flat(b)
     p_true = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)
     with np.errstate(over="ignore"):        # p_true near the float64 maximum: hi = inf is right
         hi = p_true * (1.0 + TIE_RTOL)
@@ -145,7 +150,7 @@ def _top_k_of(b: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray | float:
 
 
 def _log_likelihood_of(b: np.ndarray, idx: np.ndarray, floor: float) -> np.ndarray | float:
-    flat = b.reshape(b.shape[:-2] + (-1,))
+    flat = _flat(b)
     p = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)[..., 0]
     with np.errstate(divide="ignore"):
         ll = np.log(np.maximum(p, floor))

@@ -274,3 +274,13 @@ def test_a_pipe_in_a_label_stays_in_its_cell():
 
     row = markdown_table({"a|b": {"mean_cell_error": 1.0}}).splitlines()[-1]
     assert row == "| `a\\|b` | 1.000 |"
+
+
+def test_empty_batch_gives_empty_scores():
+    from beliefloc_gym.metrics import score
+
+    b, cells = np.ones((0, 3, 4)), np.zeros((0, 2), dtype=np.int64)
+    for got in (cell_error(b, cells), top_k(b, cells, 1), log_likelihood(b, cells), entropy(b),
+                *score(b, cells).values()):
+        assert got.shape == (0,)
+    assert expected_cell(b).shape == (0, 2)
