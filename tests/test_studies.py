@@ -29,6 +29,22 @@ def test_argmax_distance_counts_twins_as_not_localized():
     assert argmax_distance(b, (1, 1)) == 3
 
 
+@pytest.mark.parametrize("answer, match", [(lambda shape: np.full(shape, np.nan), "NaN"),
+                                           (lambda shape: np.ones(3), "shape")])
+def test_tracking_study_refuses_bad_beliefs(answer, match):
+    class Plugin:                        # duck-typed: no Localizer base class checks its output
+        name = "plugin"
+
+        def reset(self, occupancy_map, lidar_spec):
+            self.shape = occupancy_map.shape
+
+        def update(self, scan, odometry=None):
+            return answer(self.shape)
+
+    with pytest.raises(ValueError, match=f"(?s)plugin.*step 0.*{match}"):
+        tracking_study(Plugin, episodes=1, steps=3, kidnap_at=None, label="plugin", progress=False, bounds=False)
+
+
 def test_oneshot_study_runs_labels_and_specs():
     ep, rows = oneshot_study({"uniform": localizers.make("uniform"),
                               "paper": MarkovLocalizer("paper")}, n=6, seed=1, progress=False)

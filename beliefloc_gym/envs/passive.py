@@ -36,8 +36,9 @@ Never terminates (localization has no terminal state); truncated after
 ## Info
 ``pose`` (x, y, θ) and ``cell`` (row, col) of the robot for the returned observation; after
 a step also ``cell_error`` (paper eq. 5, in cells), ``top1`` (1 if the most probable cell is
-the true one, ties shared), ``log_likelihood`` of the true cell, ``scored_pose`` /
-``scored_cell`` (the pose that belief was scored against) and ``kidnapped``.
+the true one; cells within a relative ``metrics.TIE_RTOL`` = 1e-6 tie and share it),
+``log_likelihood`` of the true cell, ``scored_pose`` / ``scored_cell`` (the pose that belief
+was scored against) and ``kidnapped``.
 
 ## Arguments
 ``gym.make("GridLidarLoc-v0", **kwargs)`` where ``kwargs`` are fields of

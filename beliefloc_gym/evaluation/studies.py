@@ -34,7 +34,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from ..metrics import TIE_RTOL
+from ..metrics import TIE_RTOL, as_belief
 from ..progress import progress_bar
 from .episodes import Episode, check_kidnap_at, oneshot_episode, trajectory_episode
 from .runner import build_localizer, run_all
@@ -330,6 +330,9 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
             t0 = time.perf_counter()
             belief = loc.update(ep.scans[t], ep.odometry[t])
             total += time.perf_counter() - t0
+            # A duck-typed localizer's NaN belief had no argmax, and a wrongly shaped one a
+            # meaningless one.
+            belief = as_belief(belief, ep.map.shape, name=f"{label or 'the localizer'}'s belief at step {t}")
             far[e, t] = argmax_distance(belief, ep.cells[t])
     return TrackingResult.from_far(label, far, phases, 1e3 * total / (episodes * steps),
                                    meta={"map": str(map), "episodes": episodes, "steps": steps,
