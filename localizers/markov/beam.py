@@ -277,9 +277,8 @@ class BeamModel:
         # In log space, so that no term underflows or cancels: with p_rand = 0 a residual of
         # 40 sigma, or a -1 where a wall is well inside the range, must still score finitely
         # (the density and 1 - p_in formed first are 0 there).
-        u_hit = eps * 0.5 / (R - r0)
         with np.errstate(divide="ignore"):
-            log_u_hit = math.log(u_hit) if eps > 0 else -np.inf
+            log_u_hit = math.log(eps * 0.5 / (R - r0)) if eps > 0 else -np.inf
             log_u_none = math.log(eps * 0.5) if eps > 0 else -np.inf
             log_keep = np.log1p(-eps)                       # log(1 - eps)
             log_ret = np.log1p(-q) if q < 1 else -np.inf    # log(1 - q)
