@@ -114,7 +114,10 @@ def test_resume_after_interruption(tmp_path):
 
 def test_ctrl_c_stops_a_multi_worker_collection_and_resume_completes_it(tmp_path):
     """Ctrl-C reaches the whole process group. Workers of the old process pool, interrupted
-    too, left it locked: the command hung in 5 of 10 tries. Now it exits at once (code 130)."""
+    too, left it locked: the command hung in 5 of 10 tries. Now it exits at once (code 130).
+    The child gets SIGINT's default disposition: a suite run as a background job of a
+    non-interactive shell inherits SIGINT ignored, and a process started so rightly keeps
+    ignoring Ctrl-C (the test then saw the collection finish, exit code 0)."""
     import os
     import signal
     import subprocess
@@ -124,7 +127,8 @@ def test_ctrl_c_stops_a_multi_worker_collection_and_resume_completes_it(tmp_path
     out = tmp_path / "c"
     cmd = [sys.executable, "-m", "beliefloc_gym.cli", "collect", "--map", "paper-50x50", "-n", "200000",
            "--bins", "72", "--chunk-size", "2000", "--out", str(out), "--seed", "5", "--no-progress", "--workers", "2"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while not any(out.glob("shard_*.npz")) and time.time() < deadline:
         time.sleep(0.1)
