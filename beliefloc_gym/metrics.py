@@ -124,6 +124,10 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     than the true one and ``e`` cells (itself included) tied with it (within a relative
     :data:`TIE_RTOL`), the score is ``clip((k - g) / e, 0, 1)``. So a uniform belief over n
     cells scores 1/n, not 1, and so does one whose n top cells differ by rounding errors.
+    The tie set is the one around the true cell's value, so where values form a chain each
+    within TIE_RTOL of the next, neighbours in the chain see different sets (one of 2,000
+    default-beam beliefs on paper-10x10 scores otherwise than by a partition into tie groups,
+    which would need a sort per belief).
     """
     try:
         check_int("k", k, 1)
