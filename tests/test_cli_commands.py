@@ -143,7 +143,8 @@ def test_evaluate_resume_reruns_a_localizer_whose_checkpoint_changed(tmp_path, c
 
 
 @pytest.mark.parametrize("extra, says", [
-    (("--chunk-size", "0"), "--chunk-size"), (("--workers", "0"), "--workers"), (("--workers", "-2"), "--workers"),
+    (("--chunk-size", "0"), "--chunk-size"), (("--workers", "0"), "workers (processes) must be an integer >= 1"),
+    (("--workers", "-2"), "workers (processes) must be an integer >= 1"),
     (("--family", "rooms", "--map-cell-size", "4"), "--map-cell-size"),
 ])
 def test_collect_refuses_options_it_would_replace_or_ignore(tmp_path, capsys, extra, says):

@@ -112,6 +112,14 @@ def test_resume_after_interruption(tmp_path):
     np.testing.assert_array_equal(res.poses, full.poses)
 
 
+@pytest.mark.parametrize("workers", [0, -2, 1.5])
+def test_collect_refuses_a_worker_count_below_one(tmp_path, workers):
+    # 0 silently meant one per core and -2 one process
+    with pytest.raises((ValueError, TypeError), match="workers"):
+        collect(tmp_path / "c.npz", _map_cfg(builtin_map("paper-10x10"), n=10), workers=workers, progress=False)
+    assert not (tmp_path / "c.npz").exists()
+
+
 def test_ctrl_c_stops_a_multi_worker_collection_and_resume_completes_it(tmp_path):
     """Ctrl-C reaches the whole process group. Workers of the old process pool, interrupted
     too, left it locked: the command hung in 5 of 10 tries. Now it exits at once (code 130).

@@ -73,9 +73,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give either --map or --family, not both")
     if args.family is not None and args.map_cell_size is not None:
         raise ValueError("--map-cell-size resamples --map; generated maps take --cell-size")
-    for flag, value in (("--chunk-size", args.chunk_size), ("--workers", args.workers)):
-        if value is not None and value < 1:   # 0 fell back to the default before
-            raise ValueError(f"{flag} must be >= 1 (or left out for the default), got {value}")
+    if args.chunk_size is not None and args.chunk_size < 1:   # `or` below took 0 for the default
+        raise ValueError(f"--chunk-size must be >= 1 (or left out for the default), got {args.chunk_size}")
     if args.family is not None:
         if args.samples_per_map < 1:
             raise ValueError(f"--samples-per-map must be >= 1, got {args.samples_per_map}")

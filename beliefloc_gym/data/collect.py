@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from ..checks import check_int
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map
@@ -390,8 +391,10 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     ``overwrite`` replaces an existing output: a ``.npz`` only when the new one is saved (an
     interrupted run leaves the old file), a folder only if it holds a collection, deleting
     only the collection's own files. ``resume`` on a finished ``.npz`` made with the same
-    settings returns it as it is."""
+    settings returns it as it is. ``workers``: processes, None = one per core."""
     cfg.validate()
+    if workers is not None:   # 0 and negative counts silently meant the default / one before
+        workers = check_int("workers (processes)", workers, 1)
     spec = LidarSpec.from_dict(cfg.lidar)
     out = Path(out)
     single = out.suffix == ".npz"
@@ -457,7 +460,7 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     done_n = cfg.n - sum(cfg.chunk_len(k) for k in todo)
     if done_n:
         say(f"resuming: {cfg.n_chunks - len(todo)} of {cfg.n_chunks} chunks ({done_n} samples) already done")
-    workers = max(1, min(int(workers or os.cpu_count() or 1), max(1, len(todo))))
+    workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
     cfg_json = cfg.to_json()
 
     bar = None
