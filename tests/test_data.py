@@ -187,6 +187,33 @@ def test_a_failing_worker_ends_the_collection_with_an_error(tmp_path, monkeypatc
     assert time.time() - t0 < 30
 
 
+def test_a_worker_that_cannot_start_is_reported_as_such(tmp_path, monkeypatch):
+    """The second worker fails to start (out of processes, a spawn error): its error
+    reaches the caller and the first worker is stopped (joining the unstarted one raised
+    an AssertionError that hid it)."""
+    import multiprocessing as mp
+
+    C = importlib.import_module("beliefloc_gym.data.collect")
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    started = []
+
+    class Flaky(ctx.Process):
+        def start(self):
+            if started:
+                raise OSError("no more processes")
+            started.append(self)
+            super().start()
+
+    class Ctx:
+        Queue = ctx.Queue
+        Process = Flaky
+
+    monkeypatch.setattr(C.mp, "get_context", lambda method=None: Ctx)
+    with pytest.raises(OSError, match="no more processes"):
+        collect(tmp_path / "c", _map_cfg(builtin_map("paper-10x10"), n=300, chunk=100), workers=2, progress=False)
+    assert started and not started[0].is_alive()
+
+
 def test_a_family_of_several_shapes_cannot_go_into_one_npz(tmp_path):
     fam = MapFamily(size=(16, 24), cell_size=2.0)
     cfg = CollectConfig(n=256, lidar=SPEC.to_dict(), seed=9, chunk_size=64, family=fam.to_dict(),

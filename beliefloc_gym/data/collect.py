@@ -380,7 +380,8 @@ def _run_workers(ctx: Any, workers: int, cfg_json: str, jobs: list[tuple[int, st
             if proc.is_alive():
                 proc.terminate()
         for proc in procs:
-            proc.join()
+            if proc.pid is not None:   # one that failed to start cannot be joined: keep its error
+                proc.join()
 
 
 def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
