@@ -129,12 +129,16 @@ def top_k(belief: np.ndarray, true_cell: np.ndarray, k: int = 1) -> np.ndarray |
     default-beam beliefs on paper-10x10 scores otherwise than by a partition into tie groups,
     which would need a sort per belief).
     """
-    try:
-        check_int("k", k, 1)
-    except TypeError as exc:            # k=1.5 is a bad value of k, like k=0
-        raise ValueError(str(exc)) from None
+    k = _checked_k(k)
     b = _checked(belief)
     return _top_k_of(b, _flat_index(b, true_cell), k)
+
+
+def _checked_k(k: object) -> int:
+    try:
+        return check_int("k", k, 1)
+    except TypeError as exc:            # k=1.5 is a bad value of k, like k=0
+        raise ValueError(str(exc)) from None
 
 
 def _flat(b: np.ndarray) -> np.ndarray:
@@ -142,15 +146,25 @@ def _flat(b: np.ndarray) -> np.ndarray:
     return b.reshape(b.shape[:-2] + (b.shape[-2] * b.shape[-1],))
 
 
-def _top_k_of(b: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray | float:
+def _rank_of(b: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How many cells are more probable than the true one (``greater``), and how many are
+    tied with it, itself included (``equal``), each ``b.shape[:-2]``."""
     flat = _flat(b)
     p_true = np.take_along_axis(flat, np.asarray(idx)[..., None], axis=-1)
     with np.errstate(over="ignore"):        # p_true near the float64 maximum: hi = inf is right
         hi = p_true * (1.0 + TIE_RTOL)
+    above_lo = flat >= p_true * (1.0 - TIE_RTOL)
     greater = (flat > hi).sum(axis=-1)
-    equal = ((flat >= p_true * (1.0 - TIE_RTOL)) & (flat <= hi)).sum(axis=-1)
+    return greater, above_lo.sum(axis=-1) - greater
+
+
+def _top_k_from_rank(greater: np.ndarray, equal: np.ndarray, k: int) -> np.ndarray | float:
     score = np.clip((k - greater) / equal, 0.0, 1.0)
     return float(score) if np.ndim(score) == 0 else score
+
+
+def _top_k_of(b: np.ndarray, idx: np.ndarray, k: int) -> np.ndarray | float:
+    return _top_k_from_rank(*_rank_of(b, idx), k)
 
 
 def _log_likelihood_of(b: np.ndarray, idx: np.ndarray, floor: float) -> np.ndarray | float:
@@ -168,26 +182,38 @@ def log_likelihood(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0
     return _log_likelihood_of(_normalized(belief), _flat_index(belief, true_cell), floor)
 
 
-def score(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *,
-          checked: bool = False) -> dict[str, np.ndarray | float]:
-    """``cell_error``, ``top1`` and ``log_likelihood`` (with ``floor``) of one belief
-    ``(H, W)`` or a batch, checked and normalized once. ``checked=True`` skips both: for a
-    belief :func:`as_belief` returned and a true cell known to be in the map (the env's
-    step, where the checks would double its cost)."""
+def score(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *, checked: bool = False,
+          top: tuple[int, ...] = (1,), with_entropy: bool = False) -> dict[str, np.ndarray | float]:
+    """``cell_error``, ``top{k}`` for each k in ``top``, ``log_likelihood`` (with ``floor``)
+    and, with ``with_entropy``, ``entropy`` of one belief ``(H, W)`` or a batch, checked and
+    normalized once (the evaluation harness scores every step this way). ``checked=True``
+    skips both: for a belief :func:`as_belief` returned and a true cell known to be in the
+    map (the env's step, where the checks would double its cost)."""
     if checked:
         b, cells = belief, np.asarray(true_cell, dtype=np.int64)
     else:
         floor = check_real("floor", floor, 0.0, 1.0)
         b = _normalized(belief)
         cells = _true_cells(b, true_cell)
+    ks = [_checked_k(k) for k in top]
     idx = cells[..., 0] * b.shape[-1] + cells[..., 1]
-    return {"cell_error": _cell_error_of(b, cells), "top1": _top_k_of(b, idx, 1),
-            "log_likelihood": _log_likelihood_of(b, idx, floor)}
+    out = {"cell_error": _cell_error_of(b, cells)}
+    rank = _rank_of(b, idx)
+    out.update({f"top{k}": _top_k_from_rank(*rank, k) for k in ks})
+    out["log_likelihood"] = _log_likelihood_of(b, idx, floor)
+    if with_entropy:
+        out["entropy"] = _entropy_of(b)
+    return out
+
+
+def _entropy_of(b: np.ndarray) -> np.ndarray | float:
+    flat = _flat(b)
+    log_b = np.zeros_like(flat)     # log 0 is left 0: 0 * log 0 = 0, without a NaN on the way
+    np.log(flat, out=log_b, where=flat > 0)
+    h = -np.einsum("...i,...i->...", flat, log_b)
+    return float(h) if np.ndim(h) == 0 else h
 
 
 def entropy(belief: np.ndarray) -> np.ndarray | float:
     """Shannon entropy (nats) of the normalized belief."""
-    b = _normalized(belief)
-    # log(1) = 0 stands in for 0 * log 0 = 0, without a NaN on the way.
-    h = -(b * np.log(np.where(b > 0, b, 1.0))).sum(axis=(-2, -1))
-    return float(h) if np.ndim(h) == 0 else h
+    return _entropy_of(_normalized(belief))

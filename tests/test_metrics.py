@@ -157,6 +157,22 @@ class TestLogLikelihoodAndEntropy:
         assert entropy(b * 4) == pytest.approx(entropy(b))
         assert np.isfinite(entropy(b))
 
+    def test_entropy_matches_a_loop_over_cells(self, rng):
+        # Slow reference straight from H = -sum_c p_c log p_c over the cells with p_c > 0.
+        beliefs = rng.random((30, 6, 9)) ** 4
+        beliefs[rng.random(beliefs.shape) < 0.5] = 0.0
+        beliefs[:, 2, 2] += 1e-300                     # subnormal-scale mass: no NaN, no -inf
+        beliefs[7] = 0.0
+        beliefs[7, 1, 1] = 3.0                         # one-hot: exactly 0
+        want = []
+        for b in beliefs:
+            p = b / b.sum()
+            want.append(-sum(float(p[r, c]) * math.log(p[r, c])
+                             for r in range(p.shape[0]) for c in range(p.shape[1]) if p[r, c] > 0))
+        got = entropy(beliefs)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+        assert got[7] == 0.0
+
 
 class TestBatched:
     def test_batched_equals_single(self, rng):
@@ -252,6 +268,14 @@ def test_score_is_the_three_metrics_at_once():
     np.testing.assert_array_equal(got["cell_error"], cell_error(beliefs, cells))
     np.testing.assert_array_equal(got["top1"], top_k(beliefs, cells, 1))
     np.testing.assert_array_equal(got["log_likelihood"], log_likelihood(beliefs, cells, floor=1e-12))
+    every = score(beliefs, cells, floor=1e-12, top=(1, 3, 5), with_entropy=True)
+    assert list(every) == ["cell_error", "top1", "top3", "top5", "log_likelihood", "entropy"]
+    for k in (1, 3, 5):
+        np.testing.assert_array_equal(every[f"top{k}"], top_k(beliefs, cells, k))
+    np.testing.assert_array_equal(every["entropy"], entropy(beliefs))
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="k must be"):
+            score(beliefs, cells, top=(1, bad))
     one = as_belief(beliefs[0], (5, 7))
     fast = score(one, tuple(cells[0]), checked=True)
     assert fast == score(beliefs[0], tuple(cells[0]))

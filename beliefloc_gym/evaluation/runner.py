@@ -16,7 +16,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from ..checks import check_int, real_array, yaml_number
-from ..metrics import cell_error, entropy, log_likelihood, top_k
+from ..metrics import score
 from ..progress import progress_bar
 from .episodes import Episode
 
@@ -79,12 +79,10 @@ class LocalizerRun:
 
 
 def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], sl: slice) -> None:
-    """Vectorized scores of a chunk of beliefs ``(n, H, W)`` against true ``cells`` ``(n, 2)``."""
-    out["cell_error"][sl] = cell_error(beliefs, cells)
-    out["top1"][sl] = top_k(beliefs, cells, 1)
-    out["top5"][sl] = top_k(beliefs, cells, 5)
-    out["log_likelihood"][sl] = log_likelihood(beliefs, cells, floor=LL_FLOOR)
-    out["entropy"][sl] = entropy(beliefs)
+    """Vectorized scores of a chunk of beliefs ``(n, H, W)`` against true ``cells`` ``(n, 2)``,
+    checked and normalized once: the harness' cost per step is mostly this."""
+    for key, values in score(beliefs, cells, floor=LL_FLOOR, top=(1, 5), with_entropy=True).items():
+        out[key][sl] = values
 
 
 def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None, tracking: bool = False,
