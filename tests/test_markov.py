@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import gymnasium as gym
@@ -507,8 +508,22 @@ def test_a_failed_reset_leaves_no_half_bound_localizer():
         loc.reset(SMALL, SPEC)                       # 60 beams do not divide 72 bins
     with pytest.raises(ValueError, match="before reset.*failed"):
         loc.update(np.full(72, -1.0))
+    assert loc.belief_full is None          # was the old map's (8, 12, 12) belief
     loc.reset(builtin_map("paper-10x10"), LidarSpec())
     assert loc.update(np.full(720, -1.0)).shape == (12, 12)
+    assert loc.belief_full.shape == (8, 12, 12)
+
+
+@pytest.mark.parametrize("mode", ["beam", "paper"])
+def test_a_sensor_with_bins_no_ray_reaches_is_refused(mode):
+    # rays=360 of 720 bins: every other bin always reads -1, which the models took for "no
+    # wall there" (default beams are even bins, the rays land in odd ones: cell error 18.8,
+    # worse than the uniform belief's 19.1 on paper-50x50 only by luck).
+    loc = localizers.make("markov", mode=mode, **({"subcell": 1, "headings": 8} if mode == "beam" else {}))
+    with pytest.raises(ValueError, match=r"ray in every scan bin.*rays=360, bins=720.*bins=360"):
+        loc.reset(builtin_map("paper-10x10"), LidarSpec(rays=360))
+    for ok in (LidarSpec(rays=1440), LidarSpec(bins=360, rays=360)):
+        assert loc.reset(builtin_map("paper-10x10"), ok).shape == (12, 12)
 
 
 @pytest.mark.parametrize("name", ["uniform", "markov"])
@@ -618,53 +633,122 @@ def test_translate_layers_handles_fractional_shifts():
     assert out.sum() == pytest.approx(1.0)
 
 
+def _noise_points(sds, dim):
+    """The quadrature of the motion noise from its definition: standard-normal points on a
+    grid of step 0.5 / max(1, widest sd) over [-4, 4]^dim, weights exp(-|z|^2 / 2), normalized."""
+    step = 0.5 / max(1.0, max(sds))
+    n = math.ceil(4.0 / step)
+    axis = [i * step for i in range(-n, n + 1)]
+    pts = [p for p in itertools.product(axis, repeat=dim)]
+    w = [math.exp(-0.5 * sum(z * z for z in p)) for p in pts]
+    return pts, [x / sum(w) for x in w]
+
+
+def _linear_taps(x):
+    """Linear interpolation of the point x (one axis): {lattice point: weight}."""
+    lo = math.floor(x)
+    return {lo: 1.0 - (x - lo), lo + 1: x - lo}
+
+
 def _translate_reference(bel, valid, shift_rc, covs):
-    """translate_layers from its definition: every source point spreads its mass over the
-    window of integer offsets around it, with Gaussian weights normalized on that window."""
+    """translate_layers from its definition: every source point sends its mass to
+    ``point + shift + e`` for the noise points ``e = V diag(sd) z`` of covs[k] (eigenvectors
+    V, standard deviations sd), each shared among its four lattice neighbours bilinearly."""
     K, H, W = bel.shape
-    base = np.floor(shift_rc)
-    frac = shift_rc - base
-    full = [covs[k] + np.diag(frac[k] * (1 - frac[k]) + 1e-4) for k in range(K)]
-    half = int(math.ceil(4.0 * math.sqrt(max(np.linalg.eigvalsh(c).max() for c in full)))) + 1
     out = np.zeros_like(bel)
+    sds = [math.sqrt(max(v, 0.0)) for k in range(K) for v in np.linalg.eigh(covs[k])[0]]
+    pts, wts = _noise_points(sds, 2)
     for k in range(K):
-        inv = np.linalg.inv(full[k])
-        offsets = [(a, b) for a in range(-half, half + 1) for b in range(-half, half + 1)]
-        g = {}
-        for a, b in offsets:
-            d = np.array([a - frac[k, 0], b - frac[k, 1]])
-            g[a, b] = math.exp(-0.5 * d @ inv @ d)
-        z = sum(g.values())
+        vals, vecs = np.linalg.eigh(covs[k])
+        sd = np.sqrt(np.maximum(vals, 0.0))
+        kernel = {}
+        for z, wz in zip(pts, wts):
+            e = vecs @ (sd * np.array(z))
+            for r, wr in _linear_taps(shift_rc[k, 0] + e[0]).items():
+                for c, wc in _linear_taps(shift_rc[k, 1] + e[1]).items():
+                    kernel[r, c] = kernel.get((r, c), 0.0) + wz * wr * wc
         for i in range(H):
             for j in range(W):
-                for a, b in offsets:
-                    ti, tj = i + int(base[k, 0]) + a, j + int(base[k, 1]) + b
+                for (r, c), wk in kernel.items():
+                    ti, tj = i + r, j + c
                     if 0 <= ti < H and 0 <= tj < W and valid[ti, tj]:
-                        out[k, ti, tj] += bel[k, i, j] * g[a, b] / z
+                        out[k, ti, tj] += bel[k, i, j] * wk
     return out
 
 
 def _rotate_reference(bel, shift, var):
-    """rotate_headings from its definition: layer k receives layer k - base - o with weight
-    N(o; f, var + f (1 - f) + 1e-4) over the window o in [-half, half], half = 4 sigma + 1
-    (taps <= 1e-12 dropped; when the window is wider than the circle, half > K, the taps
-    of one layer are added up first: the Gaussian wrapped around the circle)."""
+    """rotate_headings from its definition: layer k sends its mass to heading
+    ``k + shift + sd z`` for the noise points z, each shared between its two neighbouring
+    layers linearly, circularly (taps <= 1e-12, after adding up those a whole turn apart
+    when the window is longer than the circle, dropped)."""
     K = bel.shape[0]
-    base = math.floor(shift)
-    f = shift - base
-    v = var + f * (1 - f) + 1e-4
-    half = int(math.ceil(4.0 * math.sqrt(v))) + 1
-    w = {o: math.exp(-0.5 * (o - f) ** 2 / v) for o in range(-half, half + 1)}
-    z = sum(w.values())
-    taps = [(o, wo / z) for o, wo in w.items()]
-    if half > K:
-        taps = [(d, sum(wo for o, wo in taps if o % K == d)) for d in range(K)]
+    pts, wts = _noise_points([math.sqrt(var)], 1)
+    taps = {}
+    for (z,), wz in zip(pts, wts):
+        for o, wo in _linear_taps(shift + math.sqrt(var) * z).items():
+            taps[o] = taps.get(o, 0.0) + wz * wo
+    if max(taps) - min(taps) + 1 > K:
+        folded = {}
+        for o, wo in taps.items():
+            folded[o % K] = folded.get(o % K, 0.0) + wo
+        taps = folded
     out = np.zeros_like(bel)
     for k in range(K):
-        for o, wo in taps:
+        for o, wo in taps.items():
             if wo > 1e-12:
-                out[k] += wo * bel[(k - base - o) % K]
+                out[(k + o) % K] += wo * bel[k]
     return out
+
+
+def _moments(kernel_out, axis_offsets):
+    """Mean and variance of a 1-D distribution over integer offsets."""
+    p = np.asarray(kernel_out, dtype=float)
+    mean = float((p * axis_offsets).sum() / p.sum())
+    return mean, float((p * (axis_offsets - mean) ** 2).sum() / p.sum())
+
+
+@pytest.mark.parametrize("frac", [0.0, 0.1, 0.2, 0.5, 0.77, 0.9])
+@pytest.mark.parametrize("var", [0.0, 0.01, 0.09, 0.6, 4.0])
+def test_motion_moves_the_mean_by_exactly_the_shift(frac, var):
+    # A Gaussian centred between lattice points and sampled on them has its mean pulled to
+    # the nearest point (0.2 moved 0.121): 10 steps of 0.2 moved 1.2, not 2.
+    H = W = 41
+    bel = np.zeros((1, H, W))
+    bel[0, 20, 20] = 1.0
+    cov = np.array([[[var, 0.3 * var], [0.3 * var, 0.5 * var]]])
+    out = translate_layers(bel, np.ones((H, W), bool), np.array([[3.0 + frac, -2.0 + 0.5 * frac]]), cov)
+    rows, cols = np.arange(H) - 20.0, np.arange(W) - 20.0
+    mr, vr = _moments(out[0].sum(axis=1), rows)
+    mc, vc = _moments(out[0].sum(axis=0), cols)
+    assert out.sum() == pytest.approx(1.0, abs=1e-12)
+    assert mr == pytest.approx(3.0 + frac, abs=1e-12) and mc == pytest.approx(-2.0 + 0.5 * frac, abs=1e-12)
+    # the noise's variance is kept (to the quadrature's 4-sigma cut) and interpolation adds
+    # at most 1/4 per axis
+    assert 0.998 * var - 1e-12 <= vr <= var + 0.25 + 1e-12
+    assert 0.998 * 0.5 * var - 1e-12 <= vc <= 0.5 * var + 0.25 + 1e-12
+    K = 40                                       # wider than the kernel: no wrapping
+    hb = np.zeros((K, 1, 1))
+    hb[0] = 1.0
+    moved = rotate_headings(hb, 2.0 + frac, var)[:, 0, 0]
+    offsets = np.arange(K, dtype=float)
+    offsets[offsets > K // 2] -= K               # the circle, unrolled around layer 0
+    m, v = _moments(moved, offsets)
+    assert m == pytest.approx(2.0 + frac, abs=1e-12)
+    assert 0.998 * var - 1e-12 <= v <= var + 0.25 + 1e-12
+
+
+def test_many_small_steps_add_up():
+    # A filter that under-moves by a fraction of a lattice step each step loses the robot.
+    H = W = 40
+    bel = np.zeros((1, H, W))
+    bel[0, 5, 5] = 1.0
+    valid = np.ones((H, W), bool)
+    mm = MotionModel()
+    for _ in range(10):
+        bel = mm.apply(bel, valid, 1.0, np.array([0.2, 0.0, 0.0]))
+    cols = np.arange(W)
+    mean, _ = _moments(bel[0].sum(axis=0), cols)
+    assert mean == pytest.approx(5.0 + 2.0, abs=1e-9)
 
 
 @pytest.mark.parametrize("seed", range(6))

@@ -6,7 +6,8 @@
 * :mod:`.beam` — the full per-beam model on a sub-cell lattice × K headings;
 * :mod:`.motion` — the odometry motion update;
 * :mod:`.model` — the state lattice and shared helpers;
-* :mod:`.evaluate` — the one-shot and tracking measurements (reusable for any localizer).
+* its one-shot and tracking measurements (for any localizer) are in
+  :mod:`beliefloc_gym.evaluation.studies`.
 """
 
 from .beam import BeamModel, auto_sigma

@@ -28,9 +28,10 @@ Design of the ``beam`` default (see :mod:`.beam`; chosen on validation seed 7):
   count as more than 72 independent ones): the budget goes to positions, where it buys more;
 * **likelihood**: Gaussian hit censored at min/max range (consistent with -1) + uniform,
   in log space, exact table look-ups (1 cm quantization), one cast per point;
-* **motion**: per heading layer, translation by the odometry rotated into that heading,
-  Gaussian blur (odometry noise + the heading bin's lateral spread + the fractional-shift
-  discretization), heading rotation with blur, then a 1e-3 uniform floor (kidnapping).
+* **motion**: per heading layer, translation by the odometry rotated into that heading
+  (fractions of a lattice step by linear interpolation, so the mean moves exactly), Gaussian
+  blur (odometry noise + the heading bin's lateral spread), heading rotation interpolated
+  and blurred the same way, then a 1e-3 uniform floor (kidnapping).
 
 The defaults are sized for the one-shot cost budget. A filter used for tracking alone gains
 from a finer lattice: ``subcell=12`` (twice ``auto``) on paper-10x10 is localized within 10
@@ -120,22 +121,29 @@ class MarkovLocalizer(Localizer):
         return self._marginal(self._bel)
 
     def _build(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> None:
+        if spec.rays is not None and spec.rays < spec.bins:
+            # Such a bin always reads -1, which both models take for "no wall within range".
+            raise ValueError(f"markov needs a ray in every scan bin: LidarSpec(rays={spec.rays}, bins={spec.bins}) "
+                             f"leaves {spec.bins - spec.rays} bins that no ray reaches; use bins={spec.rays} "
+                             f"(one bin per ray) or rays >= bins")
         if self.mode == "beam":
-            kw = dict(self.model_kwargs, headings=self.K, sigma=self.sigma)
-            self.model = BeamModel(occupancy_map, spec, **kw)
-            self.lattice = self.model.lattice
+            model: BeamModel | PaperModel = BeamModel(occupancy_map, spec, **dict(
+                self.model_kwargs, headings=self.K, sigma=self.sigma))
+            lat = model.lattice
         else:
             kw = dict(self.model_kwargs)
             if self.sigma is not None:
                 kw["sigma"] = self.sigma
-            self.model = PaperModel(occupancy_map, spec, **kw)
-            self.lattice = Lattice(occupancy_map, 1)
-        lat = self.lattice
+            model = PaperModel(occupancy_map, spec, **kw)
+            lat = Lattice(occupancy_map, 1)
         # Every free cell gets the same prior mass, spread over its valid points.
         counts = np.bincount(lat.cells, minlength=occupancy_map.grid.size)
         w = 1.0 / counts[lat.cells]
-        self._prior_pts = w / (w.sum() * self.K)                       # (P,) per heading
-        self._prior = np.broadcast_to(self._prior_pts, (self.K, lat.n_points)).copy()
+        prior_pts = w / (w.sum() * self.K)                             # (P,) per heading
+        # Assigned together, after everything that can fail: a failed build leaves the
+        # previous model, lattice and prior consistent with each other.
+        self.model, self.lattice, self._prior_pts = model, lat, prior_pts
+        self._prior = np.broadcast_to(prior_pts, (self.K, lat.n_points)).copy()
         self._log_prior = np.log(self._prior)
 
     def _update(self, scan: np.ndarray, odometry: np.ndarray | None) -> np.ndarray:
@@ -159,7 +167,7 @@ class MarkovLocalizer(Localizer):
     @property
     def belief_full(self) -> np.ndarray | None:
         """``(K, H, W)`` belief over headings ``theta_k = 2 pi k / K`` × cells."""
-        if self._bel is None or self.lattice is None:
+        if self.map is None or self._bel is None or self.lattice is None:   # unbound (a reset failed)
             return None
         return self.lattice.to_cells(self.lattice.scatter(self._bel))
 

@@ -5,15 +5,16 @@ headings ``theta_k = 2 pi k / K``. Odometry ``(dx, dy, dtheta)`` is the motion i
 *previous* robot frame (DESIGN §5), so
 
 1. **translate** every heading layer ``k`` by the displacement rotated into the world
-   frame for that heading, ``R(theta_k) (dx, dy) / a`` lattice units, with a Gaussian blur
-   whose covariance sums (i) the odometry noise (isotropic, ``trans_per_m`` × distance),
-   (ii) the heading's spread inside its bin (lateral, ``distance * (2 pi / K) / sqrt(12)``)
-   and (iii) the discretization of a fractional shift (``f (1 - f)`` per axis: what linear
-   interpolation would spread). Mass that lands on an invalid point (a wall, outside) is
-   dropped: odometry from a collision-resolved simulator never moves the robot into a
-   wall, so those hypotheses are refuted.
-2. **rotate** the headings by ``dtheta / (2 pi / K)`` layers (circular), blurred the same
-   way with ``rot_per_rad * |dtheta| + rot_per_m * distance`` and the discretization term.
+   frame for that heading, ``R(theta_k) (dx, dy) / a`` lattice units: the integer part is
+   a shift, the fractional part ``f`` a linear interpolation between the two neighbouring
+   points per axis (so the mass moves by exactly the displacement on average, and spreads
+   by ``f (1 - f)`` per axis), and a zero-mean Gaussian blur whose covariance sums (i) the
+   odometry noise (isotropic, ``trans_per_m`` × distance) and (ii) the heading's spread
+   inside its bin (lateral, ``distance * (2 pi / K) / sqrt(12)``). Mass that lands on an
+   invalid point (a wall, outside) is dropped: odometry from a collision-resolved
+   simulator never moves the robot into a wall, so those hypotheses are refuted.
+2. **rotate** the headings by ``dtheta / (2 pi / K)`` layers (circular), interpolated and
+   blurred the same way with ``rot_per_rad * |dtheta| + rot_per_m * distance``.
 3. mix in a small uniform floor (done by the caller), so the filter can recover from a
    kidnapping.
 """
@@ -84,67 +85,99 @@ def _roll_sum(bel, shifts, weights, out):
     return out
 
 
-def _gauss_kernels(frac: np.ndarray, covs: np.ndarray, half: int) -> np.ndarray:
-    """``(K, L, L)`` normalized Gaussian weights on integer offsets in ``[-half, half]^2``
-    around ``frac[k]`` (row, col; lattice units) with 2x2 covariance ``covs[k]``: all layers
-    in one broadcast (a loop over the K layers cost 1 ms a tracking update; the same
-    arithmetic per element, so the same kernels to the bit)."""
-    o = np.arange(-half, half + 1, dtype=np.float64)
-    dr = o[None, :, None] - frac[:, 0, None, None]
-    dc = o[None, None, :] - frac[:, 1, None, None]
-    inv = np.linalg.inv(covs)
-    q = (inv[:, 0, 0, None, None] * dr * dr + 2 * inv[:, 0, 1, None, None] * dr * dc
-         + inv[:, 1, 1, None, None] * dc * dc)
-    w = np.exp(-0.5 * (q - q.min(axis=(1, 2), keepdims=True)))
-    return w / w.reshape(w.shape[0], -1).sum(axis=1)[:, None, None]
+#: The motion noise is integrated over a symmetric grid of standard-normal points within
+#: +-Z_REACH standard deviations (99.9 % of the variance), spaced at most Z_STEP standard
+#: deviations (a grid that fine has the variance of the Gaussian it samples, to rounding)
+#: and Z_STEP lattice units (so a blur wider than a lattice step stays smooth).
+Z_REACH, Z_STEP = 4.0, 0.5
+
+
+def _standard_grid(widest_sd: float, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``(N, dim)`` of a symmetric grid over ``[-Z_REACH, Z_REACH]^dim`` and their
+    normalized standard-normal weights ``(N,)``; ``widest_sd`` (lattice units) sets the
+    spacing so that no two neighbours are more than Z_STEP lattice units apart."""
+    step = Z_STEP / max(1.0, widest_sd)
+    z = np.arange(-math.ceil(Z_REACH / step), math.ceil(Z_REACH / step) + 1) * step
+    grid = np.stack(np.meshgrid(*[z] * dim, indexing="ij"), axis=-1).reshape(-1, dim)
+    w = np.exp(-0.5 * (grid ** 2).sum(axis=1))
+    return grid, w / w.sum()
+
+
+def _splat(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int]:
+    """Kernels ``(K, L, L)`` on the integer offsets ``[-half, half]^2`` (and ``half``) of the
+    points ``x`` ``(K, N, 2)`` (rows, cols; lattice units) with weights ``w`` ``(N,)``, each
+    point shared among its four lattice neighbours by bilinear interpolation. Linear
+    interpolation reproduces linear functions, so a kernel's mean is its points' mean."""
+    K, N, _ = x.shape
+    lo = np.floor(x)
+    t = x - lo
+    lo = lo.astype(np.int64)
+    half = int(max(-lo.min(), lo.max() + 1))
+    L = 2 * half + 1
+    flat = np.zeros(K * L * L)
+    layer = (np.arange(K) * L * L)[:, None]
+    for dr in (0, 1):
+        wr = t[..., 0] if dr else 1.0 - t[..., 0]
+        for dc in (0, 1):
+            wc = t[..., 1] if dc else 1.0 - t[..., 1]
+            idx = layer + (lo[..., 0] + dr + half) * L + (lo[..., 1] + dc + half)
+            flat += np.bincount(idx.ravel(), weights=(w * wr * wc).ravel(), minlength=flat.size)
+    return flat.reshape(K, L, L), half
 
 
 def translate_plan(shift_rc: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Integer shifts ``(K, 2)``, kernels ``(K, L, L)`` and half-width of
-    :func:`translate_layers`: the fractional part of each shift goes into its kernel, whose
-    window reaches 4 standard deviations (of the widest direction) plus one point."""
+    :func:`translate_layers`. Kernel k is the expected bilinear interpolation of the point
+    ``frac[k] + e``, ``e ~ N(0, covs[k])`` (``frac`` the fractional part of the shift):
+    its mean is exactly ``frac[k]`` and its covariance ``covs[k]`` plus the interpolation's
+    own spread (``f (1 - f)`` per axis without noise, at most 1/4), for a noise of any
+    size, below a lattice step too."""
     base = np.floor(shift_rc).astype(np.int64)
     frac = shift_rc - base
-    full = covs.copy()
-    full[:, 0, 0] += frac[:, 0] * (1 - frac[:, 0]) + 1e-4
-    full[:, 1, 1] += frac[:, 1] * (1 - frac[:, 1]) + 1e-4
-    sd = math.sqrt(float(np.max(np.linalg.eigvalsh(full))))
-    half = int(math.ceil(4.0 * sd)) + 1
-    return base, _gauss_kernels(frac, full, half), half
+    vals, vecs = np.linalg.eigh(covs)
+    sd = np.sqrt(np.maximum(vals, 0.0))                        # a rank-deficient blur is fine
+    z, w = _standard_grid(float(sd.max(initial=0.0)), 2)
+    # e = V diag(sd) z per layer: the grid mapped onto each layer's own ellipse
+    e = z @ (vecs * sd[:, None, :]).transpose(0, 2, 1)
+    kernels, half = _splat(frac[:, None, :] + e, w)
+    return base, kernels, half
 
 
 def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, covs: np.ndarray) -> np.ndarray:
     """Move layer k of ``bel`` ``(K, H, W)`` by ``shift_rc[k]`` = (rows, cols) lattice units
-    with a Gaussian blur of covariance ``covs[k]`` (2x2, lattice units², the fractional
-    discretization term is added here); zero on ``~valid``. Not renormalized."""
+    (fractions by linear interpolation) with a Gaussian blur of covariance ``covs[k]``
+    (2x2, lattice units²); zero on ``~valid``. Not renormalized."""
     base, kernels, half = translate_plan(shift_rc, covs)
     return _translate(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(), kernels, half,
                       np.zeros_like(bel))
 
 
 def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndarray]:
-    """Integer layer shifts and weights of :func:`rotate_headings` (window of 4 standard
-    deviations plus one layer; taps of weight <= 1e-12 dropped). Taps a whole turn apart
-    act on the same layer, so the kernel is the Gaussian wrapped around the circle."""
+    """Integer layer shifts and weights of :func:`rotate_headings`: the expected linear
+    interpolation of ``shift + e``, ``e ~ N(0, var)`` (mean exactly ``shift``; taps of
+    weight <= 1e-12 dropped). Taps a whole turn apart act on the same layer, so a window
+    longer than the circle is folded onto the K layers: the Gaussian wrapped around it."""
     base = math.floor(shift)
-    f = shift - base
-    v = var + f * (1 - f) + 1e-4
-    half = int(math.ceil(4.0 * math.sqrt(v))) + 1
-    o = np.arange(-half, half + 1)
-    w = np.exp(-0.5 * (o - f) ** 2 / v)
-    w /= w.sum()
-    if half > K:
-        # Wider than the circle: fold the window onto the K distinct layers, K taps in all
-        # (the window was cut at +-K layers before, which left the heading non-uniform).
-        w = np.bincount(o % K, weights=w, minlength=K)
+    sd = math.sqrt(var)
+    z, w = _standard_grid(sd, 1)
+    x = shift - base + sd * z[:, 0]
+    lo = np.floor(x)
+    t = x - lo
+    lo = lo.astype(np.int64)
+    first = int(lo.min())
+    taps = (np.bincount(lo - first, weights=w * (1.0 - t), minlength=int(lo.max()) - first + 2)
+            + np.bincount(lo + 1 - first, weights=w * t, minlength=int(lo.max()) - first + 2))
+    o = first + np.arange(taps.size)
+    if o.size > K:
+        taps = np.bincount(o % K, weights=taps, minlength=K)
         o = np.arange(K)
-    keep = w > 1e-12
-    return (base + o[keep]).astype(np.int64), w[keep]
+    keep = taps > 1e-12
+    return (base + o[keep]).astype(np.int64), taps[keep]
 
 
 def rotate_headings(bel: np.ndarray, shift: float, var: float) -> np.ndarray:
-    """Circularly shift the heading axis (0) of ``bel`` by ``shift`` layers (float) with a
-    Gaussian blur of variance ``var`` (layers²) plus the fractional discretization term."""
+    """Circularly shift the heading axis (0) of ``bel`` by ``shift`` layers (float; fractions
+    by linear interpolation) with a Gaussian blur of variance ``var`` (layers²)."""
     shifts, weights = rotation_taps(shift, var, bel.shape[0])
     return _roll_sum(np.ascontiguousarray(bel), shifts, weights, np.zeros_like(bel))
 
