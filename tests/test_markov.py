@@ -537,6 +537,33 @@ def test_update_batch_checks_its_scans(name):
     assert loc.update_batch(np.full((3, 72), -1.0)).shape == (3,) + SMALL.shape
 
 
+@pytest.mark.parametrize("kwargs, spec, match", [
+    ({"sigma": 1e12}, LidarSpec(), "likelihood table would have"),            # MemoryError
+    ({"sigma": 1e5}, LidarSpec(), "likelihood table would have"),             # 60 s and more
+    ({"sigma_slope": 1e6}, LidarSpec(), "likelihood table would have"),       # MemoryError
+    ({"range_resolution": 1e-7}, LidarSpec(), "likelihood table would have"), # hung
+    ({}, LidarSpec(max_range=1e6), "likelihood table would have"),            # MemoryError
+    ({"mode": "paper", "bin_width": 1e-9}, LidarSpec(), "bin_width of at least"),   # MemoryError
+])
+def test_settings_whose_tables_outgrow_memory_are_refused(kwargs, spec, match):
+    kwargs = dict(kwargs)
+    mode = kwargs.pop("mode", "beam")
+    if mode == "beam":
+        kwargs.update(headings=8, subcell=1)
+    loc = localizers.make("markov", mode=mode, **kwargs)
+    with pytest.raises(ValueError, match=match):
+        loc.reset(builtin_map("paper-10x10"), spec)
+
+
+def test_a_lattice_that_outgrows_memory_is_refused():
+    # 1e6 m cells and a 5 m range: 'auto' asked for 1.2 million points per cell axis, and
+    # the lattice died in np.meshgrid before the beam model's own size check.
+    huge = OccupancyMap(np.pad(np.zeros((4, 4), np.uint8), 1, constant_values=1), 1e6)
+    loc = localizers.make("markov", headings=8)
+    with pytest.raises(ValueError, match="smaller subcell"):
+        loc.reset(huge, LidarSpec(bins=72, max_range=5.0))
+
+
 def test_auto_beams_never_starves_a_bin_count_without_divisors():
     from localizers.markov.beam import auto_beams
 
@@ -735,6 +762,30 @@ def test_motion_moves_the_mean_by_exactly_the_shift(frac, var):
     m, v = _moments(moved, offsets)
     assert m == pytest.approx(2.0 + frac, abs=1e-12)
     assert 0.998 * var - 1e-12 <= v <= var + 0.25 + 1e-12
+
+
+def test_noise_that_leaves_the_lattice_is_left_out_exactly():
+    # A blur wider than the lattice: the noise points that land beyond it from everywhere
+    # are not generated, and what stays is what the whole grid would give.
+    rng = np.random.default_rng(5)
+    bel = rng.random((2, 5, 6))
+    valid = rng.random((5, 6)) < 0.8
+    shift = np.array([[0.3, -1.2], [2.5, 0.7]])
+    covs = np.array([[[9.0, 2.0], [2.0, 6.0]], [[16.0, 0.0], [0.0, 1.0]]])   # sd 2.4-4: 4 sd > reach
+    np.testing.assert_allclose(translate_layers(bel, valid, shift, covs),
+                               _translate_reference(bel, valid, shift, covs), rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("motion", [{"trans_per_m": 1e3}, {"floor_trans": 1e4}, {"rot_per_m": 1e6}])
+def test_absurd_motion_noise_is_cheap_and_spreads_the_belief(motion):
+    # The blur kernel of trans_per_m = 1e3 outgrew memory (MemoryError in the first update).
+    loc = localizers.make("markov", headings=8, subcell=2, motion=motion)
+    m = builtin_map("paper-10x10")
+    loc.reset(m, LidarSpec())
+    scan = _scan(m, LidarSpec(), _free_pose(m, np.random.default_rng(1)))
+    loc.update(scan)
+    after = loc.update(np.full(720, -1.0), (2.0, 0.5, 0.1))
+    assert after.shape == m.shape and np.isfinite(after).all()
 
 
 def test_many_small_steps_add_up():

@@ -54,6 +54,10 @@ from .model import Lattice, log_normal_cdf
 
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
+#: Entries the likelihood table may have (float64; building one costs about a microsecond
+#: per range level): 100x the default's.
+MAX_TABLE_ENTRIES = 20_000_000
+
 
 def _kernel_body(q0, scan_of, phase_of, offset_of, base, table, out, p):
     for h in range(scan_of.shape[0]):
@@ -268,10 +272,15 @@ class BeamModel:
         self.Q, self.Qe, self.level_miss, self.level_none = Q, Qe, M, D
         self.offset = M                                 # table index = offset + d, d in [-M, D]
         T = M + D + 1
-        levels = np.arange(Qe + 1)
         width = self.band_levels if self.sigma_slope > 0 else Qe + 1   # a constant sigma: one band
+        n_bands = Qe // width + 1
+        if n_bands * T > MAX_TABLE_ENTRIES:
+            raise ValueError(f"the beam likelihood table would have {n_bands * T:,} entries (at most "
+                             f"{MAX_TABLE_ENTRIES:,}): ranges up to max_range + 5 sigma = {self.r_ext:.4g} m "
+                             f"at range_resolution {res:g} m{f' in {n_bands:,} sigma bands' if n_bands > 1 else ''}; "
+                             f"use a coarser range_resolution, a smaller sigma or sigma_slope, or a shorter max_range")
+        levels = np.arange(Qe + 1)
         bands = levels // width
-        n_bands = int(bands[-1]) + 1
         self.band_of_level = bands
         self.table_stride = T
         # In log space, so that no term underflows or cancels: with p_rand = 0 a residual of

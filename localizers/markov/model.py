@@ -78,6 +78,10 @@ def logsumexp(a: np.ndarray, axis: int | tuple[int, ...]) -> np.ndarray:
     return np.squeeze(out, axis=axis)
 
 
+#: Points a lattice may have (valid or not): each costs about 40 bytes while it is built.
+MAX_LATTICE_POINTS = 20_000_000
+
+
 class Lattice:
     """``n × n`` position samples per cell over a map; see the module docstring.
 
@@ -96,6 +100,11 @@ class Lattice:
         x0, y0 = occupancy_map.origin
         self.spacing = s / self.n
         self.shape = (h * self.n, w * self.n)
+        if self.shape[0] * self.shape[1] > MAX_LATTICE_POINTS:
+            raise ValueError(f"a lattice of {self.n} x {self.n} points per cell on the {h}x{w} map has "
+                             f"{self.shape[0] * self.shape[1]:,} points (at most {MAX_LATTICE_POINTS:,}): choose a "
+                             f"smaller subcell (points per cell axis; 'auto' spaces them max_range / 6 apart, "
+                             f"so cells much larger than the range ask for many) or a finer map")
         ii, jj = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
         free = np.repeat(np.repeat(occupancy_map.free_mask, self.n, axis=0), self.n, axis=1)
         xs = x0 + (jj + 0.5) * self.spacing

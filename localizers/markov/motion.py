@@ -92,54 +92,81 @@ def _roll_sum(bel, shifts, weights, out):
 Z_REACH, Z_STEP = 4.0, 0.5
 
 
-def _standard_grid(widest_sd: float, dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """Points ``(N, dim)`` of a symmetric grid over ``[-Z_REACH, Z_REACH]^dim`` and their
-    normalized standard-normal weights ``(N,)``; ``widest_sd`` (lattice units) sets the
-    spacing so that no two neighbours are more than Z_STEP lattice units apart."""
+def _axis_grid(sd: float, widest_sd: float, reach: float | None = None) -> tuple[np.ndarray, float, bool]:
+    """Standard-normal points ``z`` for one axis of a blur whose widest axis is ``widest_sd``
+    lattice units (which sets the spacing, so that no two neighbours land more than Z_STEP
+    lattice units apart), the sum of their weights ``exp(-z^2 / 2)`` over the whole
+    +-Z_REACH grid, and whether some were left out. ``reach``: points that move farther
+    than this (lattice units, along an axis of ``sd``) are left out: they leave the lattice
+    anyway."""
     step = Z_STEP / max(1.0, widest_sd)
     z = np.arange(-math.ceil(Z_REACH / step), math.ceil(Z_REACH / step) + 1) * step
-    grid = np.stack(np.meshgrid(*[z] * dim, indexing="ij"), axis=-1).reshape(-1, dim)
-    w = np.exp(-0.5 * (grid ** 2).sum(axis=1))
-    return grid, w / w.sum()
+    total = float(np.exp(-0.5 * z * z).sum())
+    if reach is not None and sd * Z_REACH > reach:
+        return z[np.abs(z) * sd <= reach], total, True
+    return z, total, False
 
 
-def _splat(x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int]:
+def _splat(frac: np.ndarray, axes: np.ndarray, z: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, int]:
     """Kernels ``(K, L, L)`` on the integer offsets ``[-half, half]^2`` (and ``half``) of the
-    points ``x`` ``(K, N, 2)`` (rows, cols; lattice units) with weights ``w`` ``(N,)``, each
-    point shared among its four lattice neighbours by bilinear interpolation. Linear
-    interpolation reproduces linear functions, so a kernel's mean is its points' mean."""
-    K, N, _ = x.shape
-    lo = np.floor(x)
-    t = x - lo
-    lo = lo.astype(np.int64)
-    half = int(max(-lo.min(), lo.max() + 1))
+    points ``x = frac[k] + axes[k] @ z`` (rows, cols; lattice units) with weights ``w``
+    ``(N,)``, each point shared among its four lattice neighbours by bilinear interpolation.
+    Linear interpolation reproduces linear functions, so a kernel's mean is its points'
+    mean. Layers go a few at a time, so that a wide blur's many points fit in memory."""
+    K, N = frac.shape[0], z.shape[0]
+    # The window: the farthest any point can land (|axes z| <= sum of |axes| columns * |z|max).
+    extent = np.abs(axes) @ np.abs(z).max(axis=0, initial=0.0)             # (K, 2)
+    half = int(math.floor(max(float((frac + extent).max(initial=0.0)), float((extent - frac).max(initial=0.0))))) + 1
     L = 2 * half + 1
-    flat = np.zeros(K * L * L)
-    layer = (np.arange(K) * L * L)[:, None]
-    for dr in (0, 1):
-        wr = t[..., 0] if dr else 1.0 - t[..., 0]
-        for dc in (0, 1):
-            wc = t[..., 1] if dc else 1.0 - t[..., 1]
-            idx = layer + (lo[..., 0] + dr + half) * L + (lo[..., 1] + dc + half)
-            flat += np.bincount(idx.ravel(), weights=(w * wr * wc).ravel(), minlength=flat.size)
-    return flat.reshape(K, L, L), half
+    out = np.zeros((K, L, L))
+    step = max(1, 1_000_000 // max(1, N))
+    for k0 in range(0, K, step):
+        ks = slice(k0, min(K, k0 + step))
+        n = ks.stop - ks.start
+        x = frac[ks, None, :] + z @ axes[ks].transpose(0, 2, 1)            # (n, N, 2)
+        lo = np.floor(x)
+        t = x - lo
+        lo = lo.astype(np.int64) + half
+        flat = np.zeros(n * L * L)
+        layer = (np.arange(n) * L * L)[:, None]
+        for dr in (0, 1):
+            wr = t[..., 0] if dr else 1.0 - t[..., 0]
+            for dc in (0, 1):
+                wc = t[..., 1] if dc else 1.0 - t[..., 1]
+                idx = layer + (lo[..., 0] + dr) * L + (lo[..., 1] + dc)
+                flat += np.bincount(idx.ravel(), weights=(w * wr * wc).ravel(), minlength=flat.size)
+        out[ks] = flat.reshape(n, L, L)
+    return out, half
 
 
-def translate_plan(shift_rc: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def translate_plan(shift_rc: np.ndarray, covs: np.ndarray,
+                   reach: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Integer shifts ``(K, 2)``, kernels ``(K, L, L)`` and half-width of
     :func:`translate_layers`. Kernel k is the expected bilinear interpolation of the point
     ``frac[k] + e``, ``e ~ N(0, covs[k])`` (``frac`` the fractional part of the shift):
     its mean is exactly ``frac[k]`` and its covariance ``covs[k]`` plus the interpolation's
     own spread (``f (1 - f)`` per axis without noise, at most 1/4), for a noise of any
-    size, below a lattice step too."""
+    size, below a lattice step too. ``reach`` (lattice units): noise that moves a point
+    farther is left out (see :func:`_axis_grid`)."""
     base = np.floor(shift_rc).astype(np.int64)
     frac = shift_rc - base
     vals, vecs = np.linalg.eigh(covs)
     sd = np.sqrt(np.maximum(vals, 0.0))                        # a rank-deficient blur is fine
-    z, w = _standard_grid(float(sd.max(initial=0.0)), 2)
-    # e = V diag(sd) z per layer: the grid mapped onto each layer's own ellipse
-    e = z @ (vecs * sd[:, None, :]).transpose(0, 2, 1)
-    kernels, half = _splat(frac[:, None, :] + e, w)
+    if reach is not None:
+        # Cut absurd noise at 4 reaches: a blur that wide is flat across the lattice to 3 %
+        # (the grid outgrew memory for trans_per_m = 1e3).
+        sd = np.minimum(sd, 4.0 * reach)
+    # One grid for all layers, per axis of the ellipses (eigh sorts them), as fine as the
+    # widest layer needs; each layer maps it onto its own ellipse: e = V diag(sd) z.
+    widest = float(sd.max(initial=0.0))
+    (z0, s0, cut0), (z1, s1, cut1) = (_axis_grid(float(sd[:, i].max(initial=0.0)), widest, reach)
+                                      for i in range(2))
+    z = np.stack(np.meshgrid(z0, z1, indexing="ij"), axis=-1).reshape(-1, 2)
+    w = np.exp(-0.5 * (z ** 2).sum(axis=1))
+    # Normalized over the whole grid, the points left out included: the grid is a product,
+    # so its sum is s0 * s1 (w.sum() where nothing is left out, to the bit as it always was).
+    w /= s0 * s1 if cut0 or cut1 else w.sum()
+    kernels, half = _splat(frac, vecs * sd[:, None, :], z, w)
     return base, kernels, half
 
 
@@ -147,7 +174,16 @@ def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, c
     """Move layer k of ``bel`` ``(K, H, W)`` by ``shift_rc[k]`` = (rows, cols) lattice units
     (fractions by linear interpolation) with a Gaussian blur of covariance ``covs[k]``
     (2x2, lattice units²); zero on ``~valid``. Not renormalized."""
-    base, kernels, half = translate_plan(shift_rc, covs)
+    # Noise that moves a point farther than this from where the shift takes it leaves the
+    # lattice from anywhere on it.
+    reach = math.hypot(*bel.shape[1:]) + float(np.hypot(shift_rc[:, 0], shift_rc[:, 1]).max(initial=0.0)) + 1.0
+    narrowest = math.sqrt(max(0.0, float(np.linalg.eigvalsh(covs)[:, 0].min(initial=0.0))))
+    if narrowest >= 4.0 * reach:
+        # A blur that wide is flat across the lattice to 3 %: each layer's mass spreads
+        # evenly over the valid points (the kernel of absurd noise outgrew memory).
+        per_layer = bel.reshape(bel.shape[0], -1).sum(axis=1) / max(1, int(valid.sum()))
+        return per_layer[:, None, None] * valid[None].astype(np.float64)
+    base, kernels, half = translate_plan(shift_rc, covs, reach=reach)
     return _translate(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(), kernels, half,
                       np.zeros_like(bel))
 
@@ -159,8 +195,10 @@ def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndar
     longer than the circle is folded onto the K layers: the Gaussian wrapped around it."""
     base = math.floor(shift)
     sd = math.sqrt(var)
-    z, w = _standard_grid(sd, 1)
-    x = shift - base + sd * z[:, 0]
+    z, _, _ = _axis_grid(sd, sd)
+    w = np.exp(-0.5 * z * z)
+    w /= w.sum()
+    x = shift - base + sd * z
     lo = np.floor(x)
     t = x - lo
     lo = lo.astype(np.int64)

@@ -61,6 +61,9 @@ from .model import normal_interval
 
 __all__ = ["PaperModel", "compass_ranges", "paper_sections", "DIRECTIONS"]
 
+#: Range-difference bins the likelihood table may have (each costs a normal-CDF evaluation).
+MAX_KEYS = 1_000_000
+
 DIRECTIONS: tuple[tuple[int, int], ...] = ((0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1))
 """(drow, dcol) of headings k = 0..7 (E, NE, N, NW, W, SW, S, SE); row increases with y."""
 
@@ -164,6 +167,10 @@ class PaperModel:
         self._div = 1.0 if self.original_binning else self.bin_width
         # log p as a function of the integer bin key; |z - rhat| <= max_range + 1.
         top = spec.max_range + 1.0 + 1.0
+        if top / self._div > MAX_KEYS:
+            raise ValueError(f"bins of {self._div:g} m cut the {top:g} m of possible range differences (max_range "
+                             f"+ 2 m) into more than {MAX_KEYS:,}; use a bin_width of at least {top / MAX_KEYS:.3g} m "
+                             f"(the paper's is the map diagonal / 21) or a shorter max_range")
         n_keys = int(math.floor(top / self._div)) + 2
         centre = np.arange(n_keys, dtype=np.float64) * self._div
         bw, sg = self.bin_width, self.sigma
