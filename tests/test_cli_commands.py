@@ -146,6 +146,7 @@ def test_evaluate_resume_reruns_a_localizer_whose_checkpoint_changed(tmp_path, c
     (("--chunk-size", "0"), "--chunk-size"), (("--workers", "0"), "workers (processes) must be an integer >= 1"),
     (("--workers", "-2"), "workers (processes) must be an integer >= 1"),
     (("--family", "rooms", "--map-cell-size", "4"), "--map-cell-size"),
+    (("--seed", "-1"), "--seed must be an integer >= 0, got -1"),     # was numpy's "expected non-negative integer"
 ])
 def test_collect_refuses_options_it_would_replace_or_ignore(tmp_path, capsys, extra, says):
     assert main(["collect", "-n", "10", "--out", str(tmp_path / "c.npz"), "--no-progress", *extra]) == 2
@@ -171,6 +172,47 @@ def test_train_rejects_zero_instead_of_using_the_default(tmp_path, tiny_dataset,
                  "--no-progress"]) == 2
     assert says in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("extra, says", [
+    # the polar network's sizes: were ZeroDivisionError / torch RuntimeError tracebacks, a numpy
+    # reshape message, or (--channels 0, --scan-convs -1) a useless checkpoint
+    (("--sectors", "0"), "sectors must be an integer >= 1, got 0"),
+    (("--sectors", "-8"), "sectors must be an integer >= 1, got -8"),
+    (("--sectors", "7"), "sectors must divide the 720 scan bins"),
+    (("--sub", "0"), "sub must be an integer >= 1, got 0"),
+    (("--sub", "-1"), "sub must be an integer >= 1, got -1"),
+    (("--channels", "0"), "channels must be an integer >= 1, got 0"),
+    (("--hidden", "0"), "hidden must be an integer >= 1, got 0"),
+    (("--scan-convs", "-1"), "scan_convs must be an integer >= 0, got -1"),
+    (("--maps-per-batch", "0"), "maps_per_batch must be an integer >= 1, got 0"),
+    # the schedule and the time limit: were accepted (a negative factor made the LR negative)
+    (("--lr-factor", "-1"), "lr_factor must be a finite number in (0.0, 1.0), got -1.0"),
+    (("--lr-factor", "0"), "lr_factor must be a finite number in (0.0, 1.0), got 0.0"),
+    (("--min-lr", "-1"), "min_lr must be a finite number >= 0.0, got -1.0"),
+    (("--min-lr", "nan"), "min_lr must be a finite number >= 0.0, got nan"),
+    (("--max-minutes", "-1"), "max_minutes must be a finite number of minutes > 0.0, got -1.0"),
+    (("--max-minutes", "0"), "max_minutes must be a finite number of minutes > 0.0, got 0.0"),
+    (("--max-minutes", "nan"), "max_minutes must be a finite number of minutes > 0.0, got nan"),
+    (("--seed", "-1"), "seed must be an integer in [0, "),            # was "expected non-negative integer"
+])
+def test_train_refuses_bad_values_in_one_line(tmp_path, tiny_dataset, capsys, extra, says):
+    out = tmp_path / "m.pt"
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(out), "--arch", "polar", "--epochs", "1",
+                 "--no-progress", *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("beliefloc train: error: ") and err.count("\n") == 1 and "Traceback" not in err
+    assert says in err
+    assert not out.exists()
+
+
+def test_train_out_under_a_file_says_the_parent_is_not_a_folder(tmp_path, tiny_dataset, capsys):
+    (tmp_path / "file").write_text("mine")
+    for out in (tmp_path / "file" / "t.pt", tmp_path / "file" / "sub" / "t.pt"):
+        assert main(["train", "--data", str(tiny_dataset), "--out", str(out), "--epochs", "1", "--no-progress"]) == 2
+        err = capsys.readouterr().err                # was "[Errno 17] File exists: 'file'"
+        assert f"{tmp_path / 'file'} is a file, not a folder" in err and "File exists" not in err
+    assert (tmp_path / "file").read_text() == "mine"
 
 
 def test_train_prints_the_resumable_state_it_writes(tmp_path, tiny_dataset, capsys):

@@ -55,6 +55,14 @@ def test_demo_bad_steps(tmp_path, capsys):
     assert "steps" in capsys.readouterr().err
 
 
+def test_demo_negative_seed_is_a_one_line_error(tmp_path, capsys):
+    # was gymnasium's error.Error traceback
+    assert main(["demo", "--out", str(tmp_path / "x"), "--steps", "1", "--seed", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert err == "beliefloc demo: error: --seed must be an integer >= 0, got -1\n"
+    assert not (tmp_path / "x").exists()
+
+
 def test_demo_bad_argument_exits_with_usage_error(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["demo", "--out", str(tmp_path), "--motion", "fly"])

@@ -523,6 +523,12 @@ def _set(*keys, value):
     ("paper-10x10", _set("config", "cell_size", value="ten"), r"'cell_size' is 'ten'; expected a number"),
     ("paper-10x10", _set("config", "cell_size", value=0.0), r"'cell_size' is 0.0; expected a number"),
     ("paper-10x10", _set("version", value="1"), r"version is '1'; expected an integer"),
+    # these failed only at reset, with numpy's "invalid literal for int()" and no file name
+    ("paper-10x10", _set("config", "map", "grid", value="x"), r"'map' 'grid' is str 'x'; expected"),
+    ("paper-10x10", _set("config", "map", "grid", value=[["x"] * 12] * 12), r"'map' 'grid' is list \[\['x'"),
+    ("paper-10x10", _set("config", "map", "grid", value=[[0, 2] * 6] * 12), r"12x12 grid with values other than 0"),
+    ("paper-10x10", _set("config", "map", "grid", value=[0] * 12), r"'map' 'grid' is list \[0, 0"),
+    ("paper-10x10", _set("config", "map", value="paper"), r"'map' is str 'paper'; expected a dict"),
     ("general", _set("config", "features", value=None), r"'features' is None; a polar network needs"),
     ("general", _set("config", "features", "sectors", value=12), r"'features'.*'sectors': 8 \(as its arch"),
 ])
@@ -567,6 +573,38 @@ def test_bad_device_is_a_value_error(device, match):
         pytest.skip("this machine has CUDA")
     with pytest.raises(ValueError, match=match):      # were RuntimeError / AssertionError
         localizers.make("neural", device=device)
+
+
+@pytest.mark.parametrize("device", ["mps", "meta", torch.device("meta"), "xla"])
+def test_devices_it_does_not_run_on_are_a_value_error(paper_ckpt, device):
+    # were a RuntimeError (mps) at construction, a NotImplementedError (meta) at the first update
+    with pytest.raises(ValueError, match=r"device must be 'cpu' or 'cuda' .*, got "):
+        NeuralLocalizer(paper_ckpt, device=device)
+
+
+def test_a_cuda_device_the_machine_lacks_is_a_value_error(paper_ckpt):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA here (test_bad_device_is_a_value_error covers it)")
+    n = torch.cuda.device_count()
+    with pytest.raises(ValueError, match=rf"'cuda:{n}': this machine has {n} CUDA device"):
+        NeuralLocalizer(paper_ckpt, device=f"cuda:{n}")
+
+
+@pytest.mark.parametrize("bad, error", [(2.7, TypeError), ("8", TypeError), (True, TypeError), (0, ValueError),
+                                        (-1, ValueError)])
+def test_batch_size_must_be_a_positive_int(paper_ckpt, bad, error):
+    # int() made 2.7 -> 2, "8" -> 8, True -> 1
+    with pytest.raises(error, match=r"batch_size must be an integer"):
+        NeuralLocalizer(paper_ckpt, batch_size=bad)
+    assert NeuralLocalizer(paper_ckpt, batch_size=np.int64(8)).batch_size == 8
+
+
+def test_checkpoint_that_is_not_a_name_or_a_file_says_so(tmp_path):
+    with pytest.raises(TypeError, match=r"checkpoint must be a shipped name .* or the path of a \.pt file, "
+                                        r"got NoneType None"):
+        NeuralLocalizer(None)                       # was Path()'s "expected str, bytes or os.PathLike"
+    with pytest.raises(ValueError, match=rf"checkpoint {re.escape(str(tmp_path))} is a directory"):
+        NeuralLocalizer(tmp_path)                   # was "does not exist"
 
 
 @pytest.mark.skipif(not {"paper-10x10", "general", "general-wide"} <= set(shipped_names()), reason="weights not shipped yet")
@@ -713,6 +751,65 @@ def test_training_restores_torch_threads_and_rng(tmp_path, p10_data):
 def test_train_options_are_checked(field, bad):
     with pytest.raises(ValueError, match=f"{field} must be an integer"):
         dataclasses.replace(TrainOptions(), **{field: bad}).check()
+
+
+@pytest.mark.parametrize("field, bad", [
+    ("lr_factor", -1.0), ("lr_factor", 0.0), ("lr_factor", 1.0), ("lr_factor", float("nan")),
+    ("min_lr", -1.0), ("min_lr", float("nan")), ("min_lr", float("inf")),
+    ("max_minutes", -1.0), ("max_minutes", 0.0), ("max_minutes", float("nan")), ("max_minutes", float("inf")),
+    ("weight_decay", -1.0), ("weight_decay", float("inf")),
+    ("seed", -1), ("seed", 2**64), ("seed", 1.5), ("lr_factor", "0.5"),
+])
+def test_train_schedule_time_limit_and_seed_are_checked(field, bad):
+    # a negative lr_factor made the LR negative at the first plateau; the rest ran or failed unnamed
+    with pytest.raises(ValueError, match=f"{field} must be"):
+        TrainOptions(**{field: bad})
+    opts = TrainOptions()
+    setattr(opts, field, bad)                         # changed after construction: check() still refuses
+    with pytest.raises(ValueError, match=f"{field} must be"):
+        opts.check()
+
+
+def test_train_options_accept_the_edges_of_their_ranges():
+    TrainOptions(min_lr=0.0, lr_factor=0.99, max_minutes=None, seed=0, weight_decay=0.0)
+    TrainOptions(max_minutes=1e-3, seed=2**64 - 1, lr_factor=1e-3)
+
+
+@pytest.mark.parametrize("arch, maps_per_batch, error, match", [
+    ({"sectors": 0}, 8, ValueError, r"sectors must be an integer >= 1, got 0"),       # was ZeroDivisionError
+    ({"sectors": -8}, 8, ValueError, r"sectors must be an integer >= 1, got -8"),     # was torch RuntimeError
+    ({"sectors": 7}, 8, ValueError, r"sectors must divide the 720 scan bins"),
+    ({"sectors": 8.0}, 8, TypeError, r"sectors must be an integer, got float"),
+    ({"sub": 0}, 8, ValueError, r"sub must be an integer >= 1, got 0"),               # was numpy's reshape
+    ({"sub": -1}, 8, ValueError, r"sub must be an integer >= 1, got -1"),
+    ({"channels": 0}, 8, ValueError, r"channels must be an integer >= 1, got 0"),     # was trained
+    ({"hidden": 0}, 8, ValueError, r"hidden must be an integer >= 1, got 0"),
+    ({"scan_convs": -1}, 8, ValueError, r"scan_convs must be an integer >= 0, got -1"),  # was trained
+    ({"hidden": True}, 8, TypeError, r"hidden must be an integer, got bool"),
+    ({"sector": 8}, 8, ValueError, r"unknown polar architecture option\(s\) \['sector'\]"),
+    ({}, 0, ValueError, r"maps_per_batch must be an integer >= 1, got 0"),           # was ZeroDivisionError
+    ({}, 2.5, TypeError, r"maps_per_batch must be an integer, got float"),
+])
+def test_polar_architecture_is_checked_before_training(tmp_path, arch, maps_per_batch, error, match):
+    out = tmp_path / "x.pt"
+    with pytest.raises(error, match=match):
+        train_polar(_family_data(n_maps=2, per=4), out, arch=arch, maps_per_batch=maps_per_batch,
+                    opts=TrainOptions(epochs=1, batch_size=4, progress=False))
+    assert not out.exists() and not last_path(out).exists()
+
+
+def test_smallest_polar_architecture_trains_and_localizes(tmp_path, p10):
+    # the lower ends of the checked ranges are real networks: one sector, no convolutions
+    out = tmp_path / "tiny.pt"
+    train_polar(_family_data(n_maps=2, per=8), out, maps_per_batch=1,
+                arch={"sectors": 1, "sub": 1, "channels": 1, "hidden": 1, "scan_convs": 0},
+                opts=TrainOptions(epochs=1, batch_size=4, val_fraction=0.0, progress=False))
+    loc = NeuralLocalizer(out)
+    grid = np.pad(np.zeros((6, 7), np.uint8), 1, constant_values=1)
+    loc.reset(OccupancyMap(grid, cell_size=2.0), SPEC)
+    b = loc.update_batch(np.full((3, 720), 4.0))
+    assert b.shape == (3, 8, 9) and np.allclose(b.sum(axis=(1, 2)), 1.0)
+    np.testing.assert_allclose(loc.update(np.full(720, 4.0)), b[0], rtol=1e-5, atol=1e-8)
 
 
 def test_polar_map_features_drop_returns_below_min_range():

@@ -62,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from ..checks import check_int
     from ..data.collect import CollectConfig, MapFamily, collect
     from ..data.format import load_dataset
     from ..lidar import LidarSpec
@@ -73,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give either --map or --family, not both")
     if args.family is not None and args.map_cell_size is not None:
         raise ValueError("--map-cell-size resamples --map; generated maps take --cell-size")
+    check_int("--seed", args.seed, 0)   # numpy's own error does not say which number
     if args.chunk_size is not None and args.chunk_size < 1:   # `or` below took 0 for the default
         raise ValueError(f"--chunk-size must be >= 1 (or left out for the default), got {args.chunk_size}")
     if args.family is not None:

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 
 from ..atomic import atomic_write
+from ..checks import check_int
 from ..progress import progress_bar
 
 __all__ = ["add_arguments", "run"]
@@ -35,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    check_int("--seed", args.seed, 0)   # gymnasium's own error for a negative seed is not a ValueError
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # The registered 100-step limit would cut a longer demo short without a word.

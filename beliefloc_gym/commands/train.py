@@ -80,6 +80,9 @@ def _check_out(args: argparse.Namespace) -> None:
         raise ValueError(f"--out {args.out} would overwrite the training data {args.data}; choose another path")
     if out.is_dir():
         raise ValueError(f"--out {args.out} is a folder; give the checkpoint's file name (e.g. {args.out}/model.pt)")
+    parent = next(p for p in out.parents if p.exists())   # the folder the run would be made in
+    if not parent.is_dir():
+        raise ValueError(f"--out {args.out}: {parent} is a file, not a folder to write the checkpoint in")
     if not (args.resume or args.overwrite) and (out.exists() or last_path(out).exists()):
         raise ValueError(f"{args.out} (or its resumable state {last_path(args.out)}) already exists; pass --resume "
                          "to continue that run or --overwrite to start a new one in its place")

@@ -10,7 +10,8 @@ Shipped checkpoints live in ``localizers/neural/weights/<name>.pt`` and are addr
 name (``"paper-10x10"``, ``"general"``, ...). Every problem — a missing, truncated or
 foreign file, a config that does not parse or holds a value of the wrong type, weights that
 are not tensors or do not fit the architecture — is a ``ValueError`` (``FileNotFoundError``
-for a path that does not exist) naming the file and saying what was expected.
+for a path that does not exist) naming the file and saying what was expected; a checkpoint
+that is neither a name nor a path is a ``TypeError``.
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
 import torch
 
 from beliefloc_gym.atomic import atomic_write
-from beliefloc_gym.checks import check_int, check_real
+from beliefloc_gym.checks import check_int, check_real, real_array
 from beliefloc_gym.lidar import LidarSpec
 
 from .features import check_scan_norm
@@ -68,6 +70,9 @@ def shipped_names() -> list[str]:
 
 def resolve_checkpoint(checkpoint: str | os.PathLike) -> Path:
     """A shipped name or a file path -> the file's path."""
+    if not isinstance(checkpoint, (str, os.PathLike)):
+        raise TypeError(f"checkpoint must be a shipped name ({', '.join(shipped_names())}) or the path of a .pt "
+                        f"file, got {type(checkpoint).__name__} {checkpoint!r}")
     p = Path(checkpoint)
     if isinstance(checkpoint, str) and p.suffix == "" and os.sep not in checkpoint and "/" not in checkpoint:
         ref = resources.files(_WEIGHTS).joinpath("weights", f"{checkpoint}.pt")
@@ -75,6 +80,8 @@ def resolve_checkpoint(checkpoint: str | os.PathLike) -> Path:
             raise ValueError(f"no shipped checkpoint named {checkpoint!r}; shipped: {', '.join(shipped_names())} "
                              "(or give the path of a .pt file)")
         return Path(str(ref))
+    if p.is_dir():
+        raise ValueError(f"checkpoint {p} is a directory; give the path of a .pt file in it")
     if not p.is_file():
         raise FileNotFoundError(f"checkpoint {p} does not exist")
     return p
@@ -148,6 +155,8 @@ def _check_config(path: Path, cfg: dict[str, Any]) -> None:
     except (TypeError, ValueError):
         raise ValueError(f"{path}: checkpoint config 'cell_size' is {cfg['cell_size']!r}; "
                          f"expected a number of metres > 0") from None
+    if "map" in cfg:
+        _check_map(path, cfg["map"])
     arch = cfg["architecture"]
     # a malformed architecture is build_model's to describe (load_model names the file)
     if isinstance(arch, Mapping) and arch.get("kind") == "polar":
@@ -159,6 +168,28 @@ def _check_config(path: Path, cfg: dict[str, Any]) -> None:
         if not ok or feats["sectors"] != arch.get("sectors"):
             raise ValueError(f"{path}: checkpoint config 'features' is {feats!r}; a polar network needs "
                              f"{{'sectors': {arch.get('sectors')!r} (as its architecture), 'sub': an integer >= 1}}")
+
+
+def _check_map(path: Path, m: Any) -> None:
+    """A paper network's training map, which the localizer compares with the map it gets: a
+    dict whose ``grid`` (if any) is a 2-D 0/1 grid (whether it fits the network is the
+    architecture's and the weights' to say)."""
+    expected = "a dict whose 'grid' is a 2-D list of 0 (free) and 1 (occupied)"
+    if not isinstance(m, dict):
+        raise ValueError(f"{path}: checkpoint config 'map' is {type(m).__name__} {repr(m)[:60]}; expected {expected}")
+    if m.get("grid") is None:       # none stored: nothing to compare
+        return
+    try:
+        grid = real_array(m["grid"], "grid")
+    except (TypeError, ValueError):
+        grid = None
+    if grid is None or grid.ndim != 2:
+        got = f"{type(m['grid']).__name__} {repr(m['grid'])[:60]}"
+    elif not np.isin(grid, (0, 1)).all():
+        got = f"a {grid.shape[0]}x{grid.shape[1]} grid with values other than 0 and 1"
+    else:
+        return
+    raise ValueError(f"{path}: checkpoint config 'map' 'grid' is {got}; expected {expected}")
 
 
 def load_model(checkpoint: str | os.PathLike | Mapping[str, Any]) -> tuple[torch.nn.Module, dict[str, Any]]:

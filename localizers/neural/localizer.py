@@ -43,6 +43,7 @@ import numba as nb
 import numpy as np
 import torch
 
+from beliefloc_gym.checks import check_int
 from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
@@ -130,7 +131,8 @@ class NeuralLocalizer(Localizer):
     Parameters
     ----------
     checkpoint: ``"paper-10x10"`` (default), ``"general"``, another shipped name or a path.
-    device: ``"cpu"``, ``"cuda"``, ... (default: CUDA when available, else CPU).
+    device: ``"cpu"`` or ``"cuda"`` (``"cuda:1"``, a ``torch.device``; default: CUDA when
+        available, else CPU); other devices are a ValueError.
     batch_size: scans per chunk in :meth:`update_batch` (default 256). A chunk runs on one
         core. For every shipped network 256 was as fast as the best of 128-1024 within the
         machine's noise, and 1.5-2x faster than 1024 for the paper networks (scratch runs of
@@ -159,12 +161,16 @@ class NeuralLocalizer(Localizer):
             self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
         except (RuntimeError, TypeError) as exc:
             raise ValueError(f"device must be a torch device such as 'cpu' or 'cuda', got {device!r} ({exc})") from None
+        if self.device.type not in ("cpu", "cuda"):
+            # mps has no float64 (the map spectrum), meta holds no data: refused before use
+            raise ValueError(f"device must be 'cpu' or 'cuda' (the devices this localizer runs on), got {device!r}")
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError(f"device {device!r}: this torch build or machine has no CUDA; use device='cpu'")
+        if self.device.type == "cuda" and (self.device.index or 0) >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s), "
+                             f"numbered from 0")
+        self.batch_size = 256 if batch_size is None else check_int("batch_size", batch_size, 1)
         self.model.to(self.device)
-        self.batch_size = int(batch_size if batch_size is not None else 256)
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.trained_spec = LidarSpec.from_dict(self.config["lidar"])
         self.cell_size = float(self.config["cell_size"])
         self.map_input: torch.Tensor | None = None   # what the network is fed for the map

@@ -22,13 +22,13 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 
-from beliefloc_gym.checks import check_int
+from beliefloc_gym.checks import check_int, check_real
 from beliefloc_gym.data.format import Dataset
 from beliefloc_gym.metrics import cell_error
 from beliefloc_gym.progress import progress_bar
@@ -57,12 +57,22 @@ class TrainOptions:
     threads: int | None = None
     progress: bool = True
 
+    def __post_init__(self) -> None:
+        self.check()
+
     def check(self) -> None:
         try:
             for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("lr_patience", 0)):
                 check_int(name, getattr(self, name), low)
             if self.threads is not None:
                 check_int("threads", self.threads, 1)   # None: torch's own setting
+            check_int("seed", self.seed, 0, 2**64 - 1)  # what numpy and torch both take
+            # ReduceLROnPlateau multiplies the LR by lr_factor: 0 or less would zero or negate it
+            check_real("lr_factor", self.lr_factor, 0.0, 1.0, low_open=True, high_open=True)
+            check_real("min_lr", self.min_lr, 0.0)
+            check_real("weight_decay", self.weight_decay, 0.0)
+            if self.max_minutes is not None:
+                check_real("max_minutes", self.max_minutes, 0.0, low_open=True, unit="minutes")
         except TypeError as exc:        # options come from the CLI too: one kind of error
             raise ValueError(str(exc)) from None
         if not 0.0 <= self.val_fraction < 1.0:
@@ -374,12 +384,25 @@ def _quantize(f: np.ndarray) -> np.ndarray:
     return np.round(f * 255.0).astype(np.uint8)
 
 
+def _polar_arch(arch: Mapping[str, Any], bins: int) -> dict[str, int]:
+    """``arch`` over :data:`POLAR_DEFAULTS`, checked: every size a network can be built and
+    trained with (``scan_convs`` 0 = no convolutions), ``sectors`` a divisor of the scan bins."""
+    if not isinstance(arch, Mapping):
+        raise TypeError(f"arch must be a dict of {sorted(POLAR_DEFAULTS)}, got {type(arch).__name__} {arch!r}")
+    unknown = sorted(set(arch) - set(POLAR_DEFAULTS))
+    if unknown:
+        raise ValueError(f"unknown polar architecture option(s) {unknown}; known: {sorted(POLAR_DEFAULTS)}")
+    a = {k: check_int(k, v, 0 if k == "scan_convs" else 1) for k, v in {**POLAR_DEFAULTS, **arch}.items()}
+    if bins % a["sectors"]:
+        raise ValueError(f"sectors must divide the {bins} scan bins (a sector is a whole number of bins), "
+                         f"got {a['sectors']}")
+    return a
+
+
 def polar_config(ds: Dataset, *, arch: dict[str, Any], opts: TrainOptions, maps_per_batch: int,
                  extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    a = {**POLAR_DEFAULTS, **arch}
-    sectors = int(a["sectors"])
-    if ds.spec.bins % sectors:
-        raise ValueError(f"{ds.spec.bins} scan bins cannot be split into {sectors} sectors")
+    a = _polar_arch(arch, ds.spec.bins)
+    sectors = a["sectors"]
     from .features import POLAR_OFFSETS
 
     return {
@@ -442,6 +465,7 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
     ``maps_per_batch`` such groups."""
     opts = opts or TrainOptions(epochs=40, batch_size=32, lr=2e-3, patience=6, lr_patience=2)
     opts.check()
+    maps_per_batch = check_int("maps_per_batch", maps_per_batch, 1)
     _threads(opts)
     cfg = polar_config(ds, arch=arch or {}, opts=opts, maps_per_batch=maps_per_batch, extra=extra_config)
     a = cfg["architecture"]
