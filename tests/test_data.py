@@ -112,6 +112,18 @@ def test_resume_after_interruption(tmp_path):
     np.testing.assert_array_equal(res.poses, full.poses)
 
 
+@pytest.mark.parametrize("field, bad", [("seed", -1), ("seed", 1.5), ("n", True), ("n", 0), ("chunk_size", "64"),
+                                        ("samples_per_map", 0), ("robot_radius", float("nan")),
+                                        ("robot_radius", "0.5")])
+def test_collect_config_names_the_bad_field(tmp_path, field, bad):
+    # seed=-1 was numpy's "expected non-negative integer", n=True one sample, chunk_size="64"
+    # a str/int comparison error
+    cfg = _map_cfg(builtin_map("paper-10x10"), n=10)
+    setattr(cfg, field, bad)
+    with pytest.raises(ValueError, match=field):
+        collect(tmp_path / "c.npz", cfg, progress=False)
+
+
 @pytest.mark.parametrize("workers", [0, -2, 1.5])
 def test_collect_refuses_a_worker_count_below_one(tmp_path, workers):
     # 0 silently meant one per core and -2 one process

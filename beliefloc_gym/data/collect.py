@@ -30,7 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..checks import check_int
+from ..checks import check_int, check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map
@@ -170,18 +170,19 @@ class CollectConfig:
     def validate(self) -> None:
         if (self.map is None) == (self.family is None):
             raise ValueError("give exactly one of a map or a map family")
-        if not isinstance(self.n, int) or self.n < 1:
-            raise ValueError(f"number of samples must be a positive integer, got {self.n!r}")
-        if self.chunk_size < 1:
-            raise ValueError(f"chunk size must be >= 1, got {self.chunk_size}")
+        try:
+            check_int("n (number of samples)", self.n, 1)
+            check_int("seed", self.seed, 0)     # numpy's own error did not say which number
+            check_int("chunk_size", self.chunk_size, 1)
+            check_int("samples_per_map", self.samples_per_map, 1)
+            if self.robot_radius is not None:
+                check_real("robot_radius", self.robot_radius, 0.0, low_open=True, unit="metres")
+        except TypeError as exc:                # read back from collect.json too: one kind of error
+            raise ValueError(str(exc)) from None
         if self.family is not None:
-            if self.samples_per_map < 1:
-                raise ValueError(f"samples per map must be >= 1, got {self.samples_per_map}")
             if self.chunk_size % self.samples_per_map:
                 raise ValueError(f"chunk size ({self.chunk_size}) must be a multiple of samples "
                                  f"per map ({self.samples_per_map}): each shard holds whole maps")
-        if self.robot_radius is not None and not (self.robot_radius > 0):
-            raise ValueError(f"robot radius must be > 0, got {self.robot_radius}")
         LidarSpec.from_dict(self.lidar)
 
     def to_json(self) -> str:
