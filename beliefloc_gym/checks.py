@@ -84,7 +84,8 @@ def yaml_number(value: object) -> float | None:
 def real_array(value: object, expected: str) -> np.ndarray:
     """``value`` as a float64 array, or a ``TypeError`` "``expected``, got ..." when it is not
     real numbers: complex values (numpy would drop the imaginary part with a warning),
-    text (``np.asarray(["1.0"], float)`` parses it), dates, ragged lists, None."""
+    text (``np.asarray(["1.0"], float)`` parses it), dates, ragged lists, None. A tensor
+    that records gradients (torch's ``requires_grad``) is taken detached: its values."""
     try:
         raw = np.asarray(value)
         if raw.dtype.kind in "biuf" or (raw.dtype.kind == "O" and    # e.g. ints beside numpy floats
@@ -92,6 +93,11 @@ def real_array(value: object, expected: str) -> np.ndarray:
             return raw.astype(np.float64, copy=False)
     except OverflowError:
         raise ValueError(f"{expected}, got numbers beyond the float64 range") from None
+    except RuntimeError:    # torch: "Can't call numpy() on Tensor that requires grad"
+        detach = getattr(value, "detach", None)     # duck-typed: no torch import here
+        if not (callable(detach) and getattr(value, "requires_grad", False)):
+            raise
+        return real_array(detach(), expected)
     except (TypeError, ValueError):
         pass
     else:

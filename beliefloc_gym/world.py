@@ -20,10 +20,10 @@ import numba as nb
 import numpy as np
 import pymunk
 
-from .checks import check_real
+from .checks import check_real, real_array
 from .maps.occupancy import OccupancyMap
 
-__all__ = ["World", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points"]
+__all__ = ["World", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
 
 Pose = tuple[float, float, float]
 
@@ -42,6 +42,21 @@ def wrap_angles(a: np.ndarray) -> np.ndarray:
     """:func:`wrap_angle` of every element of ``a`` (rad), bit for bit the same."""
     a = np.fmod(np.asarray(a, dtype=np.float64) + math.pi, 2.0 * math.pi)
     return np.where(a <= 0.0, a + 2.0 * math.pi, a) - math.pi
+
+
+def as_pose(pose: object) -> Pose:
+    """``pose`` as finite floats ``(x, y, theta)``: three real numbers (a sequence or an
+    array), not text ("220" is no (2, 2, 0)), a set or a dict; ``ValueError`` otherwise."""
+    try:
+        xyt = real_array(pose, "pose must be (x, y, theta)")
+    except (TypeError, ValueError):
+        xyt = None
+    if xyt is None or xyt.shape != (3,):
+        raise ValueError(f"pose must be (x, y, theta), three real numbers, got {pose!r}")
+    x, y, th = xyt.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+        raise ValueError(f"pose must be finite (x, y, theta), got {pose!r}")
+    return (x, y, th)
 
 
 def relative_motion(p0: Pose, p1: Pose) -> tuple[float, float, float]:
@@ -165,7 +180,16 @@ class World:
 
     def __init__(self, occupancy_map: OccupancyMap, robot_radius: float,
                  odometry_noise: OdometryNoise | None = None) -> None:
-        check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres")
+        radius = check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres")
+        # Walls all around: a robot wider than the map fits nowhere, and checking each cell
+        # for it would take ~(radius / cell size)^2 steps (hours for 1e9 m).
+        h, w = occupancy_map.shape
+        if 2.0 * radius > min(h, w) * occupancy_map.cell_size:
+            raise ValueError(
+                f"robot of radius {robot_radius} m fits in no free cell of {occupancy_map.name!r}: "
+                f"it is wider than the map ({w * occupancy_map.cell_size:g} x "
+                f"{h * occupancy_map.cell_size:g} m); use a smaller robot"
+            )
         self.map = occupancy_map
         self.robot_radius = float(robot_radius)
         self.odometry_noise = odometry_noise or OdometryNoise()
@@ -256,11 +280,12 @@ class World:
         return (float(p.x), float(p.y), wrap_angle(float(self.body.angle)))
 
     def set_pose(self, pose: Pose) -> None:
-        """Place the robot (teleport); raises ValueError if the pose is not
-        :meth:`placeable`."""
-        x, y, th = (float(v) for v in pose)
-        if not all(math.isfinite(v) for v in (x, y, th)):
-            raise ValueError(f"pose must be finite (x, y, theta), got {pose!r}")
+        """Place the robot (teleport); raises ValueError if the pose is not three finite
+        numbers (:func:`as_pose`) or not :meth:`placeable`."""
+        self._place(*as_pose(pose))
+
+    def _place(self, x: float, y: float, th: float) -> None:
+        """:meth:`set_pose` of a pose known to be three finite floats (a drawn one)."""
         if not self.placeable(x, y):
             raise ValueError(
                 f"pose ({x:.3f}, {y:.3f}) is not collision-free for a robot of radius "
@@ -295,7 +320,7 @@ class World:
     def kidnap(self, rng: np.random.Generator) -> Pose:
         """Teleport the robot to a random collision-free pose and return it."""
         pose = self.sample_pose(rng)
-        self.set_pose(pose)
+        self._place(*pose)
         return pose
 
     # ------------------------------------------------------------------ motion

@@ -215,6 +215,20 @@ class TestResetAndKidnap:
             env.reset(seed=0, options={"pose": pose})
         env.close()
 
+    @pytest.mark.parametrize("pose", ["220", ("22", "22", "0"), {22.0, 23.0, 0.0},
+                                      {15.0: 0.0, 16.0: 1.0, 0.5: 2.0}, [15.0, 15.0, "0"], b"220"])
+    def test_garbage_pose_is_refused_not_parsed(self, pose):
+        # "220" was the pose (2, 2, 0); a set or a dict's keys were taken as (x, y, theta)
+        env = gym.make(PASSIVE)
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"pose must be \(x, y, theta\), three real numbers"):
+            env.reset(options={"pose": pose})
+        with pytest.raises(ValueError, match=r"pose must be \(x, y, theta\), three real numbers"):
+            env.unwrapped.kidnap(pose)
+        _, info = env.reset(options={"pose": np.array([15.0, 16.0, 0.5], np.float32)})
+        assert info["pose"] == pytest.approx((15.0, 16.0, 0.5))
+        env.close()
+
     def test_unknown_reset_option(self):
         env = gym.make(PASSIVE)
         with pytest.raises(ValueError, match="unknown reset option"):
@@ -442,8 +456,29 @@ class TestBadInput:
     def test_bad_config_through_gym_make(self):
         with pytest.raises(TypeError, match="unknown"):
             gym.make(PASSIVE, speed=3)
+        # a huge robot took minutes (its collision check visits (radius / cell)^2 cells)
+        with pytest.raises(ValueError, match="fits in no free cell .* wider than the map"):
+            gym.make(PASSIVE, robot_radius=1e9)
+        # a huge cell size allocated the padded source grid first (MemoryError)
+        with pytest.raises(ValueError, match="leaves no free cell"):
+            gym.make(PASSIVE, map_cell_size=1e9)
         with pytest.raises(ValueError, match="motion"):
             gym.make(PASSIVE, motion="fly")
+
+
+    def test_a_belief_tensor_that_requires_grad_is_scored(self):
+        torch = pytest.importorskip("torch")
+        env = gym.make(PASSIVE)
+        env.reset(seed=0)
+        pose = (15.0, 16.0, 0.0)
+        rewards = []
+        for belief in (np.full((12, 12), 0.5), torch.full((12, 12), 0.5, requires_grad=True)):
+            env.unwrapped.kidnap(pose)
+            env.step(_uniform((12, 12)))
+            _, reward, *_ = env.step(belief)       # was torch's "Can't call numpy() on Tensor ..."
+            rewards.append(reward)
+        assert rewards[0] == rewards[1] == pytest.approx(math.log(1 / 144))
+        env.close()
 
 
 # ---------------------------------------------------------------------- rendering

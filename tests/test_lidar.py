@@ -400,6 +400,20 @@ class TestScanFromPoints:
         with pytest.raises(ValueError, match="NaN or inf"):
             scan_from_points(np.array([[1.0, 0.0], [bad, 1.0]]))
 
+    @pytest.mark.parametrize("bad", [np.array([[1 + 1j, 1.0]]), [["1", "1"]], [[1.0, 1.0], [1.0]],
+                                     {1: 2}, None, [[b"1", b"1"]]])
+    def test_non_numeric_points_are_type_errors(self, bad):
+        # complex lost its imaginary part, text was parsed, ragged/dict gave numpy's messages
+        with pytest.raises(TypeError, match=r"points_xy must be a numeric \(n, 2\) array"):
+            scan_from_points(bad)
+
+    def test_points_as_a_tensor_that_requires_grad(self):
+        torch = pytest.importorskip("torch")
+        pts = [[3.0, 0.0], [0.0, 2.0]]
+        want = scan_from_points(np.array(pts))
+        np.testing.assert_array_equal(scan_from_points(torch.tensor(pts, requires_grad=True)), want)
+        np.testing.assert_array_equal(scan_from_points(torch.tensor(pts)), want)
+
     @pytest.mark.parametrize("rays", [100, 2000, 721])
     @pytest.mark.parametrize("raycaster", ["grid", "pymunk"])
     def test_sensor_with_other_ray_count_equals_binned_points(self, rays, raycaster):
@@ -473,6 +487,26 @@ class TestLidarSpec:
     def test_non_numeric(self, field):
         with pytest.raises(TypeError, match=field):
             LidarSpec(**{field: "lots"})
+
+    @pytest.mark.parametrize("kwargs, field", [
+        (dict(max_range=True), "max_range"), (dict(max_range="10"), "max_range"),
+        (dict(max_range=" 5 "), "max_range"), (dict(angle_jitter=b"1"), "angle_jitter"),
+        (dict(noise_std=False), "noise_std"), (dict(dropout=True), "dropout"),
+        (dict(min_range="0"), "min_range"), (dict(max_range=None), "max_range"),
+        (dict(max_range=[10.0]), "max_range"), (dict(max_range=10 + 0j), "max_range"),
+    ])
+    def test_bools_and_text_are_not_numbers(self, kwargs, field):
+        # max_range=True was a 1 m LiDAR; "10", " 5 " and b"1" were parsed
+        with pytest.raises(TypeError, match=f"LidarSpec.{field} must be a number, got"):
+            LidarSpec(**kwargs)
+
+    def test_numpy_numbers_are_numbers(self):
+        spec = LidarSpec(max_range=np.float32(5.0), min_range=np.array(0.5), noise_std=np.float64(0.1),
+                         dropout=np.int64(0), angle_jitter=np.array(0))
+        assert (spec.max_range, spec.min_range, spec.noise_std, spec.dropout, spec.angle_jitter) == \
+            (5.0, 0.5, 0.1, 0.0, 0.0)
+        assert all(type(getattr(spec, f)) is float
+                   for f in ("max_range", "min_range", "noise_std", "dropout", "angle_jitter"))
 
     def test_dict_round_trip_and_coerce(self):
         spec = LidarSpec(bins=90, rays=200, max_range=4.0, noise_std=0.1)

@@ -44,6 +44,25 @@ def _free_edges(grid: np.ndarray) -> int:
     return int(np.sum(free[1:, :] & free[:-1, :]) + np.sum(free[:, 1:] & free[:, :-1]))
 
 
+def _padded_resample_grid(m: OccupancyMap, cell_size: float, threshold: float) -> np.ndarray:
+    """The resample rule computed the way it was first written: allocate the source grid
+    padded with walls to whole coarse cells, then average each block (the reference that
+    resample, which only counts the padding, must match bit for bit)."""
+    ratio = cell_size / m.cell_size
+    h, w = m.shape
+    nh, nw = math.ceil(h / ratio - 1e-9), math.ceil(w / ratio - 1e-9)
+    ph, pw = math.ceil(nh * ratio - 1e-9), math.ceil(nw * ratio - 1e-9)
+    src = np.ones((ph, pw), dtype=np.float64)
+    src[:h, :w] = m.grid
+    ri = np.minimum(((np.arange(ph) + 0.5) / ratio).astype(np.int64), nh - 1)
+    ci = np.minimum(((np.arange(pw) + 0.5) / ratio).astype(np.int64), nw - 1)
+    flat = (ri[:, None] * nw + ci[None, :]).ravel()
+    occ = np.bincount(flat, weights=src.ravel(), minlength=nh * nw)
+    cnt = np.bincount(flat, minlength=nh * nw)
+    frac = (occ / np.maximum(cnt, 1)).reshape(nh, nw)
+    return (frac > threshold).astype(np.uint8)
+
+
 # ---------------------------------------------------------------------- validation
 @dataclasses.dataclass(frozen=True, eq=False)
 class _TaggedMap(OccupancyMap):
@@ -88,6 +107,15 @@ class TestOccupancyMapValidation:
     def test_bad_origin(self, origin):
         with pytest.raises(ValueError, match="origin"):
             OccupancyMap(np.zeros((2, 2)), origin=origin)
+
+    @pytest.mark.parametrize("origin", ["12", b"12", ("1", "2"), {1.0, 2.0}, {1.0: 2.0, 3.0: 4.0},
+                                        [[1.0], [2.0]], (1.0, 2.0, 3.0), None, (1 + 2j, 0.0)])
+    def test_non_numeric_origin_is_refused_not_parsed(self, origin):
+        # "12" used to become (1.0, 2.0): a str's characters parsed as the two numbers
+        with pytest.raises(ValueError, match="origin must be"):
+            OccupancyMap(np.zeros((2, 2)), origin=origin)
+        assert OccupancyMap(np.zeros((2, 2)), origin=np.array([1, -2])).origin == (1.0, -2.0)
+        assert OccupancyMap(np.zeros((2, 2)), origin=[np.float32(0.5), 3]).origin == (0.5, 3.0)
 
     @pytest.mark.parametrize("dtype", [np.bool_, np.int64, np.float32, np.float64, np.uint8])
     def test_accepts_binary_arrays_of_any_numeric_dtype(self, dtype):
@@ -191,6 +219,45 @@ class TestGeometry:
         np.testing.assert_array_equal(parse_ascii(text), m.grid)
 
 
+    @pytest.mark.parametrize("x, y", [(math.inf, 0.0), (0.0, -math.inf), (math.nan, 0.0)])
+    def test_cell_of_a_non_finite_point_is_a_value_error(self, x, y):
+        m = builtin_map("paper-10x10")
+        with pytest.raises(ValueError, match="must be a finite number, got"):   # was OverflowError
+            m.cell_of(x, y)
+        with pytest.raises(TypeError, match="x must be a number, got str"):
+            m.cell_of("1", 0.0)
+
+    @pytest.mark.parametrize("xy", [[[math.nan, 0.0]], [[0.0, math.inf]],
+                                    np.array([[1.0, 2.0], [-math.inf, 0.0]])])
+    def test_cells_of_a_non_finite_point_is_a_value_error(self, xy):
+        m = builtin_map("paper-10x10")
+        with pytest.raises(ValueError, match="non-finite position"):     # was INT64_MIN
+            m.cells_of(xy)
+
+    def test_cells_of_checks_its_array(self):
+        m = builtin_map("paper-10x10")
+        with pytest.raises(ValueError, match="too far"):
+            m.cells_of([[1e300, 0.0]])                  # beyond int64: the cast wrapped
+        with pytest.raises(ValueError, match=r"shape \(\.\.\., 2\)"):
+            m.cells_of(np.zeros((4, 3)))
+        for bad in ([["1", "2"]], [[1 + 1j, 0.0]], {1: 2}):
+            with pytest.raises(TypeError, match="xy must be a numeric"):
+                m.cells_of(bad)
+        np.testing.assert_array_equal(m.cells_of(np.zeros((0, 2))), np.zeros((0, 2), np.int64))
+        np.testing.assert_array_equal(m.cells_of([[15.0, 25.0], [-1.0, 119.0]]), [[2, 1], [11, -1]])
+
+    @pytest.mark.parametrize("width, error, match", [
+        (-1, ValueError, "width must be an integer >= 0, got -1"),
+        (1.5, TypeError, "width must be an integer, got float 1.5"),
+        (True, TypeError, "width must be an integer"),
+        ("2", TypeError, "width must be an integer"),
+    ])
+    def test_with_border_checks_its_width(self, width, error, match):
+        with pytest.raises(error, match=match):
+            builtin_map("paper-10x10").with_border(width)
+        assert builtin_map("paper-10x10").with_border(np.int64(0)) == builtin_map("paper-10x10")
+
+
 # ---------------------------------------------------------------------- resample
 class TestResample:
     def test_factor_two_any_rule(self, rng):
@@ -258,6 +325,83 @@ class TestResample:
         with pytest.raises(ValueError, match="no free cell"):
             m.resample(2.0)
         assert m.resample(2.0, threshold=0.5).n_free == 4
+
+    @pytest.mark.parametrize("cell_size", [1e5, 1e9, 1e200])
+    def test_huge_cell_size_leaves_no_free_cell_without_allocating(self, cell_size):
+        # the padded source grid was allocated first: 1e5 took ~800 MB, 1e9 a MemoryError
+        import tracemalloc
+
+        tracemalloc.start()
+        try:
+            with pytest.raises(ValueError, match="leaves no free cell"):
+                builtin_map("paper-10x10").resample(cell_size)
+            with pytest.raises(ValueError, match="leaves no free cell"):
+                load_map("paper-10x10", cell_size=cell_size)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert peak < 20e6
+
+    def test_huge_ratios_are_walls(self):
+        tiny = OccupancyMap(np.zeros((3, 3)), cell_size=5e-324)    # ratio 1e10 / 5e-324 = inf
+        with pytest.raises(ValueError, match="leaves no free cell"):
+            tiny.resample(1e10, threshold=0.999)
+        m = OccupancyMap(np.zeros((3, 3)), cell_size=1.0)
+        with pytest.raises(ValueError, match="leaves no free cell"):
+            m.resample(1e12, threshold=0.5)            # ceil(3 / 1e12 - 1e-9) was 0 coarse rows
+        # one coarse cell over the whole map: 9 free of 16 source cells (7 of them padding)
+        np.testing.assert_array_equal(m.resample(4.0, threshold=0.5).grid, [[0]])
+        with pytest.raises(ValueError, match="leaves no free cell"):
+            m.resample(4.0, threshold=0.4)
+
+    @pytest.mark.parametrize("ratio", [1.0, 1.0 - 1e-10, 1.5, 2.0, 2.5, 3.0, 3.7, 7.0, 11.3, 56.0])
+    @pytest.mark.parametrize("threshold", [0.0, 0.5, 0.9])
+    def test_bit_identical_to_the_padded_grid_computation(self, ratio, threshold):
+        maps = [builtin_map("paper-10x10"), builtin_map("paper-50x50"), builtin_map("lse-arena"),
+                generate_map("rooms", seed=3), OccupancyMap(np.zeros((7, 5)), 0.3, origin=(1.0, 2.0))]
+        for m in maps:
+            want = _padded_resample_grid(m, m.cell_size * ratio, threshold)
+            if not np.any(want == 0):
+                with pytest.raises(ValueError, match="no free cell"):
+                    m.resample(m.cell_size * ratio, threshold)
+                continue
+            r = m.resample(m.cell_size * ratio, threshold)
+            np.testing.assert_array_equal(r.grid, want)
+            assert r.cell_size == m.cell_size * ratio and r.origin == m.origin
+
+    def test_bit_identical_to_the_padded_grid_computation_on_random_grids(self):
+        rng = np.random.default_rng(7)
+        compared = 0
+        for _ in range(300):
+            grid = (rng.random(rng.integers(1, 40, 2)) < rng.random()).astype(np.uint8)
+            grid.flat[0] = 0
+            m = OccupancyMap(grid, float(rng.choice([1.0, 0.05, 0.3])))
+            cell_size = m.cell_size * float(rng.choice([rng.uniform(1, 10), rng.integers(1, 12)]))
+            threshold = float(rng.choice([0.0, 0.25, 0.5, rng.random()]))
+            want = _padded_resample_grid(m, cell_size, threshold)
+            if np.any(want == 0):
+                np.testing.assert_array_equal(m.resample(cell_size, threshold).grid, want)
+                compared += 1
+        assert compared > 100
+
+    @pytest.mark.parametrize("kwargs, error, match", [
+        (dict(cell_size="x"), TypeError, "cell_size must be a number of metres, got str"),
+        (dict(cell_size=True), TypeError, "cell_size must be a number"),
+        (dict(cell_size=None), TypeError, "cell_size must be a number"),
+        (dict(cell_size=2.0, threshold="0.5"), TypeError, "threshold must be a number, got str"),
+        (dict(cell_size=2.0, threshold=False), TypeError, "threshold must be a number"),
+        (dict(cell_size=2.0, threshold=math.nan), ValueError, "threshold"),
+    ])
+    def test_argument_types(self, kwargs, error, match):
+        with pytest.raises(error, match=match):
+            OccupancyMap(np.zeros((4, 4))).resample(**kwargs)
+
+    @pytest.mark.parametrize("cell_size, error", [("x", TypeError), (True, TypeError), (-1.0, ValueError),
+                                                  (math.inf, ValueError)])
+    def test_load_map_checks_cell_size(self, cell_size, error):
+        with pytest.raises(error, match="cell_size must be a"):
+            load_map("paper-10x10", cell_size=cell_size)
+        assert load_map("paper-10x10", cell_size=np.float64(10.0)) == builtin_map("paper-10x10")
 
     def test_load_map_resamples(self, tmp_path):
         grid = np.zeros((6, 6), dtype=np.uint8)
@@ -351,6 +495,15 @@ class TestFileLoaders:
     def test_load_map_passes_maps_through(self):
         m = OccupancyMap(np.zeros((2, 2)))
         assert load_map(m) is m
+
+
+    def test_unreadable_ascii_files_are_value_errors_naming_the_file(self, tmp_path):
+        (tmp_path / "folder.txt").mkdir()
+        with pytest.raises(ValueError, match="cannot read ASCII map .*folder.txt"):   # was IsADirectoryError
+            load_map(tmp_path / "folder.txt")
+        (tmp_path / "latin1.txt").write_bytes("###\n#\xe9#\n###\n".encode("latin-1"))
+        with pytest.raises(ValueError, match="cannot read ASCII map .*latin1.txt.*utf-8"):   # was UnicodeDecodeError
+            load_map(tmp_path / "latin1.txt")
 
 
 # ---------------------------------------------------------------------- built-ins

@@ -171,6 +171,35 @@ def test_world_argument_errors():
     assert w.pose == before                          # a refused command moves nothing
 
 
+@pytest.mark.parametrize("radius", [60.01, 1e6, 1e9, 1e300])
+def test_a_robot_wider_than_the_map_is_refused_at_once(radius):
+    # _collides visits (2 radius / cell size)^2 cells: 1e9 m ran for minutes before
+    with pytest.raises(ValueError, match=r"fits in no free cell of 'paper-10x10': it is wider than "
+                                         r"the map \(120 x 120 m\)"):
+        World(builtin_map("paper-10x10"), robot_radius=radius)
+    corridor = OccupancyMap(np.zeros((3, 50), np.uint8), 1.0, name="corridor")     # 50 x 3 m
+    with pytest.raises(ValueError, match=r"wider than the map \(50 x 3 m\)"):
+        World(corridor, robot_radius=1.6)
+    assert World(corridor, robot_radius=1.4).feasible[1, 2:-2].all()
+    with pytest.raises(ValueError, match=r"fits in no free cell of 'corridor' \(cell size"):
+        World(corridor, robot_radius=1.5)           # as wide as the map: the per-cell check decides
+
+
+@pytest.mark.parametrize("pose", ["220", b"220", ("22", "22", "0"), {22.0, 23.0, 0.0},
+                                  {22.0: 1.0, 23.0: 2.0, 0.0: 3.0}, (22.0, 23.0), [[22.0, 23.0, 0.0]],
+                                  (22.0, 23.0, 0.0, 1.0), None, (22.0, 23.0, 1j)])
+def test_set_pose_refuses_anything_but_three_numbers(pose):
+    w = World(builtin_map("paper-10x10"), robot_radius=2.0)
+    w.set_pose((15.0, 15.0, 0.0))
+    with pytest.raises(ValueError, match=r"pose must be \(x, y, theta\), three real numbers"):
+        w.set_pose(pose)             # "220" was taken as the pose (2, 2, 0)
+    assert w.pose == (15.0, 15.0, 0.0)
+    w.set_pose(np.array([16.0, 17.0, 0.5], np.float32))
+    assert w.pose == pytest.approx((16.0, 17.0, 0.5))
+    w.set_pose([np.int64(15), 16, np.float64(-1.0)])
+    assert w.pose == pytest.approx((15.0, 16.0, -1.0))
+
+
 def test_wrap_angle():
     assert wrap_angle(math.pi) == pytest.approx(math.pi)
     assert wrap_angle(-math.pi) == pytest.approx(math.pi)

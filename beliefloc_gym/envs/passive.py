@@ -67,7 +67,7 @@ from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, score
-from ..world import OdometryNoise, World, default_robot_radius, wrap_angle
+from ..world import OdometryNoise, World, as_pose, default_robot_radius, wrap_angle
 
 __all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
            "ESCAPE_DIRECTIONS", "WALK_STEP_SPREAD", "ESCAPE_CLEARANCE"]
@@ -313,12 +313,7 @@ class GridLidarLocEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
     def _check_pose(self, pose: Any) -> tuple[float, float, float]:
-        try:
-            x, y, th = (float(v) for v in pose)
-        except (TypeError, ValueError):
-            raise ValueError(f"pose must be (x, y, theta), got {pose!r}") from None
-        if not all(math.isfinite(v) for v in (x, y, th)):
-            raise ValueError(f"pose must be finite, got {pose!r}")
+        x, y, th = as_pose(pose)
         if not self.world.placeable(x, y):
             raise ValueError(f"pose {pose!r} puts the robot into a wall of {self.occupancy_map.name!r} "
                              f"(robot radius {self.world.robot_radius} m)")

@@ -11,6 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..checks import real_array
 from .grid_cast import bin_ranges
 from .spec import LidarSpec
 
@@ -47,7 +48,7 @@ def scan_from_points(points_xy: np.ndarray, spec: LidarSpec | None = None) -> np
     within ``[min_range, max_range]``, -1 if none.
     """
     spec = LidarSpec.coerce(spec)
-    pts = np.asarray(points_xy, dtype=np.float64)
+    pts = real_array(points_xy, "points_xy must be a numeric (n, 2) array of (x, y) points")
     if pts.size == 0 and (pts.ndim == 1 or (pts.ndim == 2 and pts.shape[1] == 2)):
         return np.full(spec.bins, -1.0, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != 2:

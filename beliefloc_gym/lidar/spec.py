@@ -15,6 +15,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..checks import check_real
+
 __all__ = ["LidarSpec", "NO_RETURN"]
 
 NO_RETURN = -1.0
@@ -52,14 +54,9 @@ class LidarSpec:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"LidarSpec.{name} must be a positive integer, got {v!r}")
 
-        def _float(name: str, v: Any, lo: float = 0.0, hi: float = math.inf) -> float:
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                raise TypeError(f"LidarSpec.{name} must be a number, got {v!r}") from None
-            if not math.isfinite(f) or not lo <= f <= hi:
-                raise ValueError(f"LidarSpec.{name} must be finite and in [{lo}, {hi}], got {v!r}")
-            return f
+        def _float(name: str, v: Any, lo: float = 0.0, hi: float | None = None) -> float:
+            # a real number: not a bool (max_range=True is no 1 m LiDAR) nor text ("10")
+            return check_real(f"LidarSpec.{name}", v, lo, hi)
 
         _int("bins", self.bins)
         if self.rays is not None:

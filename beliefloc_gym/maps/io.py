@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..checks import yaml_number
+from ..checks import check_real, yaml_number
 from .occupancy import OccupancyMap
 
 __all__ = ["builtin_map", "builtin_names", "load_map", "load_ros_map", "ros_occupancy", "parse_ascii"]
@@ -68,6 +68,8 @@ def load_map(
     resolution use ``source_cell_size`` and ``origin``.
     ``cell_size`` coarsens the map with :meth:`OccupancyMap.resample` and ``threshold``.
     """
+    if cell_size is not None:
+        cell_size = check_real("cell_size", cell_size, 0.0, low_open=True, unit="metres")
     if isinstance(source, OccupancyMap):
         m = source
     elif isinstance(source, str) and source in _BUILTINS:
@@ -90,7 +92,11 @@ def load_map(
                 raise ValueError(f"cannot read {path} as a .npy array: {exc}") from exc
             m = OccupancyMap(grid, source_cell_size, origin, name=name)
         elif suffix == ".txt":
-            m = OccupancyMap(parse_ascii(path.read_text()), source_cell_size, origin, name=name)
+            try:
+                text = path.read_text()
+            except (OSError, UnicodeDecodeError) as exc:   # a folder, unreadable, not UTF-8
+                raise ValueError(f"cannot read ASCII map {path}: {exc}") from exc
+            m = OccupancyMap(parse_ascii(text), source_cell_size, origin, name=name)
         elif suffix in (".pgm", ".png", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff", ".gif"):
             grid = ros_occupancy(_read_image(path), unknown=unknown)
             m = OccupancyMap(grid, source_cell_size, origin, name=name)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import check_real
+from ..checks import check_int, check_real, real_array
 
 __all__ = ["OccupancyMap", "validate_grid"]
 
@@ -46,6 +46,20 @@ def validate_grid(grid: object, *, name: str = "grid") -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.uint8)
 
 
+def _coarse_axis(n: int, ratio: float) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """One axis of :meth:`OccupancyMap.resample`: the coarse length, the coarse index of each
+    of the ``n`` source cells (the one holding its centre), the source cells per coarse
+    cell and the same count including the wall padding beyond the grid. The padding fills
+    the last coarse cell up to ``ceil(coarse length * ratio)`` source cells, all of it in
+    that cell (the padded cells' centres lie beyond ``(coarse length - 1) * ratio``)."""
+    coarse = max(1, math.ceil(n / ratio - 1e-9))
+    idx = np.minimum(((np.arange(n) + 0.5) / ratio).astype(np.int64), coarse - 1)
+    real = np.bincount(idx, minlength=coarse)
+    total = real.astype(np.float64)
+    total[-1] += np.ceil(coarse * ratio - 1e-9) - n     # float: inf for an infinite ratio
+    return coarse, idx, real, total
+
+
 @dataclass(frozen=True, eq=False)
 class OccupancyMap:
     """A binary occupancy grid with a cell size (metres) and an origin (metres).
@@ -73,10 +87,13 @@ class OccupancyMap:
             grid = grid.copy()  # the map is immutable: never freeze or alias the caller's array
         grid.setflags(write=False)
         cs = check_real("cell_size", self.cell_size, 0.0, low_open=True, unit="metres")
-        try:
-            ox, oy = (float(v) for v in self.origin)
+        try:   # two real numbers: not a str ("12" is no (1.0, 2.0)), a set or a dict
+            xy = real_array(self.origin, "origin must be (x0, y0) in metres")
         except (TypeError, ValueError):
-            raise ValueError(f"origin must be (x0, y0) in metres, got {self.origin!r}") from None
+            xy = None
+        if xy is None or xy.shape != (2,):
+            raise ValueError(f"origin must be (x0, y0) in metres, got {self.origin!r}")
+        ox, oy = xy.tolist()
         if not (math.isfinite(ox) and math.isfinite(oy)):
             raise ValueError(f"origin must be finite, got {self.origin!r}")
         if not np.any(grid == 0):
@@ -120,18 +137,30 @@ class OccupancyMap:
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """``(row, col)`` of the cell containing world point ``(x, y)`` (may lie outside the grid)."""
         x0, y0 = self.origin
-        return (
-            int(math.floor((y - y0) / self.cell_size)),
-            int(math.floor((x - x0) / self.cell_size)),
-        )
+        try:
+            return (
+                int(math.floor((y - y0) / self.cell_size)),
+                int(math.floor((x - x0) / self.cell_size)),
+            )
+        except (TypeError, ValueError, OverflowError):   # checked only on failure: a hot path
+            check_real("x", x)
+            check_real("y", y)
+            raise ValueError(f"position ({x!r}, {y!r}) is too far from the map to index a cell") from None
 
     def cells_of(self, xy: np.ndarray) -> np.ndarray:
         """Vectorized `cell_of`: ``(..., 2)`` points (x, y) -> ``(..., 2)`` int (row, col)."""
-        xy = np.asarray(xy, dtype=np.float64)
+        xy = real_array(xy, "xy must be a numeric (..., 2) array of (x, y) positions")
+        if xy.ndim == 0 or xy.shape[-1] != 2:
+            raise ValueError(f"xy must have shape (..., 2) (x, y), got {xy.shape}")
+        if not np.isfinite(xy).all():
+            raise ValueError("xy contains a non-finite position (NaN or inf); expected finite (x, y) metres")
         x0, y0 = self.origin
         col = np.floor((xy[..., 0] - x0) / self.cell_size)
         row = np.floor((xy[..., 1] - y0) / self.cell_size)
-        return np.stack([row, col], axis=-1).astype(np.int64)
+        rc = np.stack([row, col], axis=-1)
+        if not (np.abs(rc) < 2.0**62).all():   # beyond int64: the cast would wrap
+            raise ValueError("xy holds a position too far from the map to index a cell")
+        return rc.astype(np.int64)
 
     def center_of(self, row: int, col: int) -> tuple[float, float]:
         """World ``(x, y)`` of the centre of cell ``(row, col)``."""
@@ -167,11 +196,8 @@ class OccupancyMap:
         are assigned to the coarse cell that contains their centre; area beyond the source
         grid counts as occupied (DESIGN §3), so a partial edge cell is padded with walls.
         """
-        cell_size = float(cell_size)
-        if not math.isfinite(cell_size) or cell_size <= 0:
-            raise ValueError(f"cell_size must be positive, got {cell_size}")
-        if not 0.0 <= threshold < 1.0:
-            raise ValueError(f"threshold must be in [0, 1), got {threshold}")
+        cell_size = check_real("cell_size", cell_size, 0.0, low_open=True, unit="metres")
+        threshold = check_real("threshold", threshold, 0.0, 1.0, high_open=True)
         ratio = cell_size / self.cell_size
         if ratio < 1.0 - 1e-9:
             raise ValueError(
@@ -179,17 +205,17 @@ class OccupancyMap:
                 f"the map's {self.cell_size} m"
             )
         h, w = self.shape
-        nh, nw = math.ceil(h / ratio - 1e-9), math.ceil(w / ratio - 1e-9)
-        # Index of the coarse cell that holds each source-cell centre, padded with walls.
-        ph, pw = math.ceil(nh * ratio - 1e-9), math.ceil(nw * ratio - 1e-9)
-        src = np.ones((ph, pw), dtype=np.float64)
-        src[:h, :w] = self.grid
-        ri = np.minimum(((np.arange(ph) + 0.5) / ratio).astype(np.int64), nh - 1)
-        ci = np.minimum(((np.arange(pw) + 0.5) / ratio).astype(np.int64), nw - 1)
+        nh, ri, real_r, cnt_r = _coarse_axis(h, ratio)
+        nw, ci, real_c, cnt_c = _coarse_axis(w, ratio)
+        # Occupied source cells per coarse cell, plus the walls padding the edge cells:
+        # counted, not allocated (a huge cell_size pads with ~ratio^2 cells).
         flat = (ri[:, None] * nw + ci[None, :]).ravel()
-        occ = np.bincount(flat, weights=src.ravel(), minlength=nh * nw)
-        cnt = np.bincount(flat, minlength=nh * nw)
-        frac = (occ / np.maximum(cnt, 1)).reshape(nh, nw)
+        occ = np.bincount(flat, weights=self.grid.ravel(), minlength=nh * nw).reshape(nh, nw)
+        with np.errstate(over="ignore", invalid="ignore"):
+            cnt = np.outer(cnt_r, cnt_c)
+            occ += cnt - np.outer(real_r, real_c)
+            frac = occ / np.maximum(cnt, 1)
+        frac[np.isnan(frac)] = 1.0   # inf / inf: a cell of astronomically many walls
         grid = (frac > threshold).astype(np.uint8)
         if not np.any(grid == 0):
             raise ValueError(
@@ -201,6 +227,7 @@ class OccupancyMap:
 
     def with_border(self, width: int = 1) -> "OccupancyMap":
         """Add ``width`` cells of wall around the map, keeping world coordinates fixed."""
+        width = check_int("width", width, low=0)
         grid = np.pad(self.grid, width, constant_values=1)
         x0, y0 = self.origin
         s = self.cell_size

@@ -1,0 +1,60 @@
+"""The shared argument checks of beliefloc_gym.checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from beliefloc_gym.checks import real_array
+
+
+class _GradTensor:
+    """Duck-types a torch tensor in autograd: numpy may not read it, ``detach()`` gives its values."""
+
+    requires_grad = True
+
+    def __init__(self, values):
+        self.values = np.asarray(values)
+
+    def __array__(self, dtype=None, copy=None):
+        raise RuntimeError("Can't call numpy() on Tensor that requires grad. Use tensor.detach().numpy() instead.")
+
+    def detach(self):
+        return self.values
+
+
+def test_a_tensor_that_requires_grad_is_read_detached():
+    out = real_array(_GradTensor([[1, 2], [3, 4]]), "belief must be a numeric array")
+    assert out.dtype == np.float64
+    np.testing.assert_array_equal(out, [[1.0, 2.0], [3.0, 4.0]])
+    with pytest.raises(TypeError, match="belief must be a numeric array, got ndarray of dtype <U1"):
+        real_array(_GradTensor(["1"]), "belief must be a numeric array")   # its values are checked too
+
+
+def test_torch_tensors_that_require_grad():
+    torch = pytest.importorskip("torch")
+    t = torch.tensor([[0.25, 0.75]], requires_grad=True)   # was torch's raw RuntimeError
+    np.testing.assert_array_equal(real_array(t, "x"), [[0.25, 0.75]])
+    np.testing.assert_array_equal(real_array(t * 2, "x"), [[0.5, 1.5]])     # a non-leaf tensor
+    np.testing.assert_array_equal(real_array(torch.ones(3, dtype=torch.float64, requires_grad=True), "x"),
+                                  np.ones(3))
+    with pytest.raises(TypeError, match="x, got"):
+        real_array(torch.tensor([1j], requires_grad=True), "x")            # complex stays refused
+
+
+def test_checks_does_not_import_torch():
+    import ast
+
+    import beliefloc_gym.checks as checks
+
+    with open(checks.__file__, encoding="utf-8") as f:
+        tree = ast.parse(f.read())
+    imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert "torch" not in imported
+
+
+def test_plain_arrays_are_returned_as_they_are():
+    a = np.arange(6.0).reshape(2, 3)
+    assert real_array(a, "x") is a                   # float64: no copy on the per-step path
+    assert real_array(a.astype(np.float32), "x").dtype == np.float64
