@@ -35,7 +35,7 @@ Design of the ``beam`` default (see :mod:`.beam`; chosen on validation seed 7):
 
 The defaults are sized for the one-shot cost budget. A filter used for tracking alone gains
 from a finer lattice: ``subcell=12`` (twice ``auto``) on paper-10x10 is localized within 10
-scans in 77.5 % of the tracking study's episodes against 71.5 %, at about 6x the time per
+scans in 77.0 % of the tracking study's episodes against 72.0 %, at about 4-6x the time per
 step (``benchmarks/results/markov/README.md``).
 """
 
