@@ -1,7 +1,7 @@
 """Accuracy of the Markov localizer (issue 3): one-shot tables, dense reference, tracking.
 
-    python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~10 min)
-    python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~15-30 min)
+    python benchmarks/eval_markov.py oneshot              # 3 maps, 2,000 poses each (~11 min)
+    python benchmarks/eval_markov.py dense                # paper-10x10 dense reference (~40 min)
     python benchmarks/eval_markov.py tracking             # 200 episodes per map (~2.5 h; resumes)
     python benchmarks/eval_markov.py all --out DIR        # everything
     python benchmarks/eval_markov.py bounds               # add the exact-twin bounds to tracking.json
