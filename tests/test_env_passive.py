@@ -612,3 +612,16 @@ class TestOptions:
 def test_package_exports():
     for name in ("OccupancyMap", "LidarSpec", "builtin_map", "load_map", "scan_from_points"):
         assert hasattr(beliefloc_gym, name)
+
+
+def test_step_before_reset_is_refused_on_the_bare_env():
+    # gym.make's order wrapper refuses it; the bare env scored the belief against the pose
+    # (0, 0, 0) it is built with, silently.
+    from gymnasium.error import ResetNeeded
+
+    env = GridLidarLocEnv()
+    belief = np.ones(env.occupancy_map.shape)
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.step(belief)
+    env.reset(seed=0)
+    assert env.step(belief)[0]["scan"].shape == (env.lidar.bins,)

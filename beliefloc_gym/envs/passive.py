@@ -62,6 +62,7 @@ from typing import Any, Literal, Mapping
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
@@ -229,6 +230,7 @@ class GridLidarLocEnv(gym.Env):
         self._belief: np.ndarray | None = None
         self._pending_kidnap: tuple[bool, Any] = (False, None)
         self._renderer = None
+        self._has_reset = False
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None,
@@ -247,6 +249,7 @@ class GridLidarLocEnv(gym.Env):
         self._belief = None
         self._pending_kidnap = (False, None)
         obs = self._observe(self._zero_odom)
+        self._has_reset = True
         if self.render_mode == "human":
             self.render()
         return obs, {"pose": self._pose, "cell": self._cell}
@@ -254,6 +257,10 @@ class GridLidarLocEnv(gym.Env):
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """Score ``action``, the ``(H, W)`` belief for the current observation, against the
         true cell, then move the robot (teleport or one random-walk step) and observe."""
+        if not self._has_reset:
+            # Gymnasium's order wrapper says so for gym.make; the bare env scored the
+            # belief against the pose (0, 0, 0) it starts with.
+            raise ResetNeeded("GridLidarLocEnv.step() before reset(): call reset() first")
         belief = as_belief(action, self.occupancy_map.shape, name="action (belief)")
         scored_pose, scored_cell = self._pose, self._cell
         info: dict[str, Any] = {**score(belief, scored_cell, checked=True), "scored_pose": scored_pose,
