@@ -28,8 +28,16 @@ class NotResetError(RuntimeError, ValueError):
     a ``ValueError`` like every other bad call of the API."""
 
 
+def _refuse_bools(value: Any, expected: str) -> None:
+    # numpy reads True as 1.0: a mask passed by mistake would be a scan of 1 m returns.
+    if isinstance(value, np.ndarray) and value.dtype == np.bool_ or (
+            isinstance(value, (list, tuple)) and value and all(isinstance(v, (bool, np.bool_)) for v in value)):
+        raise TypeError(f"{expected}, got booleans")
+
+
 def _check_scan_array(scan: Any, spec: LidarSpec, batch: bool) -> np.ndarray:
     noun, shape = ("scans", f"(N, {spec.bins})") if batch else ("scan", f"({spec.bins},)")
+    _refuse_bools(scan, f"{noun} must be ranges in metres (-1 = no return)")
     arr = real_array(scan, f"{noun} must be a numeric array of shape {shape}")
     if (arr.ndim != 2 or arr.shape[1] != spec.bins) if batch else arr.shape != (spec.bins,):
         raise ValueError(f"{noun} must have shape {shape} (LidarSpec.bins), got {arr.shape}")
@@ -60,6 +68,7 @@ def check_odometry(odometry: Any) -> np.ndarray | None:
     frame), or None."""
     if odometry is None:
         return None
+    _refuse_bools(odometry, "odometry must be (dx, dy, dtheta) in metres and radians")
     arr = real_array(odometry, "odometry must be (dx, dy, dtheta)")
     if arr.shape != (3,):
         raise ValueError(f"odometry must have shape (3,) = (dx, dy, dtheta), got {arr.shape}")

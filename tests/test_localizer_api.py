@@ -71,6 +71,8 @@ def test_base_normalizes_and_masks_the_subclass_output(m):
         ("not a scan", "numeric array"),
         (np.full(720, 1 + 1j), "numeric array.*complex"),     # numpy would drop the imaginary part
         (np.full(720, "1.0"), "numeric array"),               # and parse the text
+        (np.ones(720, bool), "booleans"),                     # read as 1 m in every bin
+        ([True] * 720, "booleans"),
     ],
 )
 def test_bad_scans_raise(m, scan, match):
@@ -80,7 +82,8 @@ def test_bad_scans_raise(m, scan, match):
         loc.update(scan)
 
 
-@pytest.mark.parametrize("odom", [np.zeros(2), np.zeros((3, 1)), [0.0, np.nan, 0.0], [0.1j, 0, 0], ["1", 0, 0]])
+@pytest.mark.parametrize("odom", [np.zeros(2), np.zeros((3, 1)), [0.0, np.nan, 0.0], [0.1j, 0, 0], ["1", 0, 0],
+                                  np.ones(3, bool), (True, False, False)])
 def test_bad_odometry_raises(m, odom):
     loc = localizers.make("uniform")
     loc.reset(m, LidarSpec())
