@@ -1,6 +1,7 @@
 """Argument checks shared by every config and constructor: one wording for bad input.
 
     check_int("headings", k, low=1)                       -> int, or TypeError / ValueError
+    check_bool("parallel", flag)                          -> bool (not a truthy "no")
     check_real("sigma", s, low=0, low_open=True, unit="m") -> float
     real_array(scan, "scan must be a numeric array of shape (720,)") -> float64 array
 
@@ -17,7 +18,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["check_int", "check_real", "real_array", "yaml_number"]
+__all__ = ["check_bool", "check_int", "check_real", "real_array", "yaml_number"]
 
 
 def _range(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -45,6 +46,15 @@ def check_int(name: str, value: object, low: int | None = None, high: int | None
     if (low is not None and value < low) or (high is not None and value > high):
         raise ValueError(f"{name} must be an integer {_range(low, high, False, False)}, got {value!r}")
     return int(value)
+
+
+def check_bool(name: str, value: object) -> bool:
+    """``value`` as a ``bool``: ``True``/``False`` (numpy's too), not a truthy string
+    (``"no"`` is true to Python, and to :func:`bool`)."""
+    value = _scalar(value)
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+    return bool(value)
 
 
 def check_real(name: str, value: object, low: float | None = None, high: float | None = None, *,

@@ -555,6 +555,17 @@ def test_settings_whose_tables_outgrow_memory_are_refused(kwargs, spec, match):
         loc.reset(builtin_map("paper-10x10"), spec)
 
 
+@pytest.mark.parametrize("mode, flag", [("beam", "parallel"), ("paper", "original_binning")])
+def test_flags_must_be_booleans(mode, flag):
+    # bool("no") and bool("False") are True: the string switched the option on
+    kw = {"headings": 8, "subcell": 1} if mode == "beam" else {}
+    for bad in ("no", "False", 1, None):
+        with pytest.raises(TypeError, match=f"{flag} must be True or False"):
+            localizers.make("markov", mode=mode, **kw, **{flag: bad}).reset(builtin_map("paper-10x10"), LidarSpec())
+    assert localizers.make("markov", mode=mode, **kw, **{flag: np.True_}).reset(
+        builtin_map("paper-10x10"), LidarSpec()).shape == (12, 12)
+
+
 def test_a_lattice_that_outgrows_memory_is_refused():
     # 1e6 m cells and a 5 m range: 'auto' asked for 1.2 million points per cell axis, and
     # the lattice died in np.meshgrid before the beam model's own size check.

@@ -45,7 +45,7 @@ import math
 import numba as nb
 import numpy as np
 
-from beliefloc_gym.checks import check_int, check_real
+from beliefloc_gym.checks import check_bool, check_int, check_real
 from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
@@ -235,7 +235,7 @@ class BeamModel:
         self.beam_weight = check_real("beam_weight", beam_weight, 0.0, low_open=True)
         self.res = float(range_resolution)
         self.band_levels = max(1, int(round(sigma_band / self.res)))
-        self._kernel = beam_loglik_kernel_parallel if parallel else beam_loglik_kernel
+        self._kernel = beam_loglik_kernel_parallel if check_bool("parallel", parallel) else beam_loglik_kernel
 
         # Heading samples theta_kj, k-major, at offsets (j - J//2) / J of the heading bin:
         # symmetric for odd J, and on whole bins whenever K*J divides the bin count (for

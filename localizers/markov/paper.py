@@ -53,7 +53,7 @@ import numba as nb
 import numpy as np
 
 from beliefloc_gym.lidar import LidarSpec
-from beliefloc_gym.checks import check_int, check_real
+from beliefloc_gym.checks import check_bool, check_int, check_real
 from beliefloc_gym.maps import OccupancyMap
 
 from ..base import check_scan
@@ -156,7 +156,7 @@ class PaperModel:
         self.spec = spec
         self.bin_width = check_real("bin_width", paper_bin_width(occupancy_map, n_bins) if bin_width is None
                                     else bin_width, 0.0, low_open=True, unit="metres")
-        self.original_binning = bool(original_binning)
+        self.original_binning = check_bool("original_binning", original_binning)
         self.rhat = compass_ranges(occupancy_map, spec.max_range)      # (8, H, W)
         self.sections = paper_sections(spec)
         self.free = occupancy_map.free_mask
