@@ -93,7 +93,8 @@ def test_parse_localizer_spec(spec, expected):
     assert parse_localizer_spec(spec) == expected
 
 
-@pytest.mark.parametrize("bad", ["", "markov[mode=beam", "markov]", "markov[beam]"])
+@pytest.mark.parametrize("bad", ["", "markov[mode=beam", "markov]", "markov[beam]",
+                                 "markov[headings=8,sigma=0.3,headings=16]"])   # the last one won
 def test_parse_localizer_spec_errors(bad):
     with pytest.raises(ValueError):
         parse_localizer_spec(bad)

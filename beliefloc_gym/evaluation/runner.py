@@ -162,6 +162,8 @@ def parse_localizer_spec(spec: str) -> tuple[str, dict[str, Any]]:
             key, eq, value = item.partition("=")
             if not eq or not key.strip():
                 raise ValueError(f"localizer spec {spec!r}: expected key=value, got {item!r}")
+            if key.strip() in kwargs:      # the last one silently won
+                raise ValueError(f"localizer spec {spec!r}: {key.strip()!r} given twice")
             kwargs[key.strip()] = _parse_value(value.strip())
     elif "[" in spec:
         raise ValueError(f"localizer spec {spec!r}: '[' without a closing ']'")
