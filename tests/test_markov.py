@@ -671,13 +671,18 @@ def test_translate_layers_handles_fractional_shifts():
     assert out.sum() == pytest.approx(1.0)
 
 
-def _noise_points(sds, dim):
+def _noise_points(axis_sds):
     """The quadrature of the motion noise from its definition: standard-normal points on a
-    grid of step 0.5 / max(1, widest sd) over [-4, 4]^dim, weights exp(-|z|^2 / 2), normalized."""
-    step = 0.5 / max(1.0, max(sds))
-    n = math.ceil(4.0 / step)
-    axis = [i * step for i in range(-n, n + 1)]
-    pts = [p for p in itertools.product(axis, repeat=dim)]
+    grid over [-4, 4] per axis of the noise ellipse (``axis_sds``: each axis' widest sd, in
+    lattice units), of step 0.5 / max(1, widest sd of all) while that is below 2, else
+    min(0.5, 1 / the axis' own sd); weights exp(-|z|^2 / 2), normalized."""
+    widest = max(axis_sds)
+    axes = []
+    for sd in axis_sds:
+        step = 0.5 / max(1.0, widest) if widest < 2.0 else min(0.5, 1.0 / sd) if sd > 0 else 0.5
+        n = math.ceil(4.0 / step)
+        axes.append([i * step for i in range(-n, n + 1)])
+    pts = [p for p in itertools.product(*axes)]
     w = [math.exp(-0.5 * sum(z * z for z in p)) for p in pts]
     return pts, [x / sum(w) for x in w]
 
@@ -694,8 +699,8 @@ def _translate_reference(bel, valid, shift_rc, covs):
     V, standard deviations sd), each shared among its four lattice neighbours bilinearly."""
     K, H, W = bel.shape
     out = np.zeros_like(bel)
-    sds = [math.sqrt(max(v, 0.0)) for k in range(K) for v in np.linalg.eigh(covs[k])[0]]
-    pts, wts = _noise_points(sds, 2)
+    per_layer = [[math.sqrt(max(v, 0.0)) for v in np.linalg.eigh(covs[k])[0]] for k in range(K)]
+    pts, wts = _noise_points([max(sd[i] for sd in per_layer) for i in range(2)])
     for k in range(K):
         vals, vecs = np.linalg.eigh(covs[k])
         sd = np.sqrt(np.maximum(vals, 0.0))
@@ -720,7 +725,7 @@ def _rotate_reference(bel, shift, var):
     layers linearly, circularly (taps <= 1e-12, after adding up those a whole turn apart
     when the window is longer than the circle, dropped)."""
     K = bel.shape[0]
-    pts, wts = _noise_points([math.sqrt(var)], 1)
+    pts, wts = _noise_points([math.sqrt(var)])
     taps = {}
     for (z,), wz in zip(pts, wts):
         for o, wo in _linear_taps(shift + math.sqrt(var) * z).items():
@@ -797,6 +802,31 @@ def test_absurd_motion_noise_is_cheap_and_spreads_the_belief(motion):
     loc.update(scan)
     after = loc.update(np.full(720, -1.0), (2.0, 0.5, 0.1))
     assert after.shape == m.shape and np.isfinite(after).all()
+
+
+def test_wide_blurs_go_through_the_fft_and_agree_with_the_direct_kernel():
+    # A blur of tens of lattice steps: the direct loop costs L^2 per point (a 50 m odometry
+    # with trans_per_m = 1 on paper-50x50 took 16 s an update).
+    from localizers.markov.motion import FFT_KERNEL, _translate, _translate_fft, translate_plan
+
+    rng = np.random.default_rng(9)
+    bel = rng.random((3, 9, 11))
+    valid = rng.random((9, 11)) < 0.8
+    shift = np.array([[2.3, -1.7], [-4.5, 0.2], [0.0, 6.9]])
+    covs = np.array([[[25.0, 5.0], [5.0, 16.0]], [[9.0, 0.0], [0.0, 36.0]], [[30.0, -8.0], [-8.0, 20.0]]])
+    base, kernels, half = translate_plan(shift, covs, reach=30.0)
+    assert 2 * half + 1 > FFT_KERNEL
+    direct = _translate(bel, valid, base[:, 0].copy(), base[:, 1].copy(), kernels, half, np.zeros_like(bel))
+    np.testing.assert_allclose(_translate_fft(bel, valid, base, kernels, half), direct, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(translate_layers(bel, valid, shift, covs), direct, rtol=1e-9, atol=1e-14)
+    # and a wide blur on an open lattice still moves the mean exactly
+    H = W = 121
+    one = np.zeros((1, H, W))
+    one[0, 60, 60] = 1.0
+    out = translate_layers(one, np.ones((H, W), bool), np.array([[3.4, -2.2]]), np.array([[[36.0, 0.0], [0.0, 36.0]]]))
+    mr, _ = _moments(out[0].sum(axis=1), np.arange(H) - 60.0)
+    mc, _ = _moments(out[0].sum(axis=0), np.arange(W) - 60.0)
+    assert mr == pytest.approx(3.4, abs=1e-9) and mc == pytest.approx(-2.2, abs=1e-9)
 
 
 def test_many_small_steps_add_up():

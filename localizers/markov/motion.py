@@ -88,7 +88,8 @@ def _roll_sum(bel, shifts, weights, out):
 #: The motion noise is integrated over a symmetric grid of standard-normal points within
 #: +-Z_REACH standard deviations (99.9 % of the variance), spaced at most Z_STEP standard
 #: deviations (a grid that fine has the variance of the Gaussian it samples, to rounding)
-#: and Z_STEP lattice units (so a blur wider than a lattice step stays smooth).
+#: and Z_STEP lattice units (so a blur wider than a lattice step stays smooth; one lattice
+#: step along an axis two steps wide or more, see :func:`_axis_grid`).
 Z_REACH, Z_STEP = 4.0, 0.5
 
 
@@ -99,7 +100,11 @@ def _axis_grid(sd: float, widest_sd: float, reach: float | None = None) -> tuple
     +-Z_REACH grid, and whether some were left out. ``reach``: points that move farther
     than this (lattice units, along an axis of ``sd``) are left out: they leave the lattice
     anyway."""
-    step = Z_STEP / max(1.0, widest_sd)
+    # Below two lattice steps one spacing serves both axes (as it always has: the kernels
+    # of the stored runs are these to the bit). A wider blur spaces each axis on its own,
+    # half a standard deviation and at most one lattice step apart: a narrow axis beside a
+    # wide one, or a blur of 50 steps, got millions of points per layer.
+    step = Z_STEP / max(1.0, widest_sd) if widest_sd < 2.0 else min(Z_STEP, 1.0 / sd) if sd > 0 else Z_STEP
     z = np.arange(-math.ceil(Z_REACH / step), math.ceil(Z_REACH / step) + 1) * step
     total = float(np.exp(-0.5 * z * z).sum())
     if reach is not None and sd * Z_REACH > reach:
@@ -184,8 +189,35 @@ def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, c
         per_layer = bel.reshape(bel.shape[0], -1).sum(axis=1) / max(1, int(valid.sum()))
         return per_layer[:, None, None] * valid[None].astype(np.float64)
     base, kernels, half = translate_plan(shift_rc, covs, reach=reach)
+    if 2 * half + 1 > FFT_KERNEL:
+        return _translate_fft(bel, valid, base, kernels, half)
     return _translate(np.ascontiguousarray(bel), valid, base[:, 0].copy(), base[:, 1].copy(), kernels, half,
                       np.zeros_like(bel))
+
+
+#: Kernel width (lattice points) from which the translation is an FFT convolution: the
+#: direct loop costs L^2 per point (a 50 m odometry with trans_per_m = 1 on paper-50x50,
+#: a blur of 50 lattice steps, took 16 s an update; 4.4 s now, most of it the kernel).
+FFT_KERNEL = 31
+
+
+def _translate_fft(bel: np.ndarray, valid: np.ndarray, base: np.ndarray, kernels: np.ndarray,
+                   half: int) -> np.ndarray:
+    """:func:`_translate` as a zero-padded FFT convolution per layer (equal to rounding)."""
+    K, H, W = bel.shape
+    L = kernels.shape[1]
+    shape = (H + L - 1, W + L - 1)
+    full = np.fft.irfft2(np.fft.rfft2(bel, shape) * np.fft.rfft2(kernels, shape), shape)
+    out = np.zeros_like(bel)
+    for k in range(K):
+        # full[k][i + a, j + b] sums bel[i, j] * kernel[a, b]; the target is i + a - half + base.
+        r0, c0 = half - int(base[k, 0]), half - int(base[k, 1])
+        rs, cs = slice(max(0, r0), min(shape[0], r0 + H)), slice(max(0, c0), min(shape[1], c0 + W))
+        if rs.start < rs.stop and cs.start < cs.stop:
+            out[k, rs.start - r0:rs.stop - r0, cs.start - c0:cs.stop - c0] = full[k, rs, cs]
+    np.maximum(out, 0.0, out=out)               # FFT rounding leaves -1e-18 where there is nothing
+    out[:, ~valid] = 0.0
+    return out
 
 
 def rotation_taps(shift: float, var: float, K: int) -> tuple[np.ndarray, np.ndarray]:
