@@ -830,3 +830,15 @@ def test_validation_of_a_diverged_network_scores_nan_instead_of_raising():
     bel[1] = np.nan
     errs = _cell_errors(bel, np.array([[1, 2], [0, 0], [3, 4]]))
     assert np.isnan(errs[1]) and np.isfinite(errs[[0, 2]]).all()
+
+
+@pytest.mark.skipif("general" not in set(shipped_names()), reason="weights not shipped yet")
+def test_a_map_whose_refined_features_outgrow_memory_is_refused():
+    # 3x3 cells of 2000 m refine to 3000x3000 cells of 2 m: the map features asked for 24 GiB
+    # (a MemoryError) before this check.
+    loc = localizers.make("neural", checkpoint="general")
+    cs = 1000 * loc.cell_size
+    huge = OccupancyMap(np.pad(np.zeros((1, 1), np.uint8), 1, constant_values=1), cs)
+    with pytest.raises(ValueError, match="GiB"):
+        loc.reset(huge, LidarSpec())
+    assert loc.reset(builtin_map("paper-50x50"), LidarSpec()).shape == (56, 56)

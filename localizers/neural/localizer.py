@@ -49,10 +49,14 @@ from beliefloc_gym.maps import OccupancyMap
 
 from ..base import Localizer
 from .checkpoint import load_checkpoint, load_model
-from .features import normalize_scans, polar_map_features, scan_sector_features
+from .features import POLAR_OFFSETS, normalize_scans, polar_map_features, scan_sector_features
 from .models import exp_from_max_, one_scan_path
 
 __all__ = ["NeuralLocalizer", "torch_threads"]
+
+#: Memory the generalizing network's map features may take (float32, per refined cell:
+#: sectors x 2 x offsets x sub values).
+MAX_MAP_FEATURE_BYTES = 4 * 2**30
 
 
 def _check_threads(value: Any, name: str) -> int | None:
@@ -224,8 +228,14 @@ class NeuralLocalizer(Localizer):
                 raise ValueError(f"the generalizing network works at {self.cell_size} m cells (or integer "
                                  f"multiples, which it refines); map {m.name!r} has {m.cell_size} m cells")
             self._refine = k
-            grid = np.kron(m.grid, np.ones((k, k), dtype=np.uint8)) if k > 1 else m.grid
             feats = self.config["features"]
+            need = m.grid.size * k * k * feats["sectors"] * 2 * len(POLAR_OFFSETS) * feats["sub"] * 4
+            if need > MAX_MAP_FEATURE_BYTES:     # 3x3 cells of 2000 m asked for 24 GiB
+                raise ValueError(f"map {m.name!r} refined to the network's {self.cell_size} m cells is "
+                                 f"{m.shape[0] * k}x{m.shape[1] * k} cells, whose map features would take "
+                                 f"{need / 2**30:.1f} GiB (at most {MAX_MAP_FEATURE_BYTES / 2**30:.0f}); "
+                                 f"use a smaller map or one with cells nearer {self.cell_size} m")
+            grid = np.kron(m.grid, np.ones((k, k), dtype=np.uint8)) if k > 1 else m.grid
             polar = polar_map_features(grid, self.cell_size, spec.max_range, feats["sectors"], feats["sub"],
                                        m.origin, min_range=spec.min_range)
             free = grid.ravel() == 0
