@@ -524,6 +524,10 @@ def test_a_sensor_with_bins_no_ray_reaches_is_refused(mode):
         loc.reset(builtin_map("paper-10x10"), LidarSpec(rays=360))
     for ok in (LidarSpec(rays=1440), LidarSpec(bins=360, rays=360)):
         assert loc.reset(builtin_map("paper-10x10"), ok).shape == (12, 12)
+    # the models themselves refuse it, for code that builds one without the localizer
+    model = BeamModel if mode == "beam" else PaperModel
+    with pytest.raises(ValueError, match="ray in every scan bin"):
+        model(builtin_map("paper-10x10"), LidarSpec(rays=360))
 
 
 @pytest.mark.parametrize("name", ["uniform", "markov"])

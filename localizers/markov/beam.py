@@ -50,7 +50,7 @@ from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
 from ..base import check_scan
-from .model import Lattice, log_normal_cdf
+from .model import Lattice, check_every_bin_has_a_ray, log_normal_cdf
 
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
@@ -198,6 +198,7 @@ class BeamModel:
                  p_rand: float = 0.05, beam_weight: float | None = None,
                  beams: int | str | None = "auto", range_resolution: float = 0.01,
                  parallel: bool = False) -> None:
+        check_every_bin_has_a_ray(spec)
         bins = spec.bins
         headings = check_int("headings", headings, 1)
         if heading_samples == "auto":

@@ -121,11 +121,6 @@ class MarkovLocalizer(Localizer):
         return self._marginal(self._bel)
 
     def _build(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> None:
-        if spec.rays is not None and spec.rays < spec.bins:
-            # Such a bin always reads -1, which both models take for "no wall within range".
-            raise ValueError(f"markov needs a ray in every scan bin: LidarSpec(rays={spec.rays}, bins={spec.bins}) "
-                             f"leaves {spec.bins - spec.rays} bins that no ray reaches; use bins={spec.rays} "
-                             f"(one bin per ray) or rays >= bins")
         if self.mode == "beam":
             model: BeamModel | PaperModel = BeamModel(occupancy_map, spec, **dict(
                 self.model_kwargs, headings=self.K, sigma=self.sigma))

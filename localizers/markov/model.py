@@ -18,10 +18,11 @@ import math
 import numpy as np
 
 from beliefloc_gym.checks import check_int, check_real
+from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 from beliefloc_gym.world import clear_points
 
-__all__ = ["Lattice", "log_normal_cdf", "normal_cdf", "normal_interval", "logsumexp"]
+__all__ = ["Lattice", "check_every_bin_has_a_ray", "log_normal_cdf", "normal_cdf", "normal_interval", "logsumexp"]
 
 
 def normal_cdf(x: np.ndarray | float) -> np.ndarray:
@@ -76,6 +77,16 @@ def logsumexp(a: np.ndarray, axis: int | tuple[int, ...]) -> np.ndarray:
     with np.errstate(divide="ignore"):
         out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
     return np.squeeze(out, axis=axis)
+
+
+def check_every_bin_has_a_ray(spec: LidarSpec) -> None:
+    """Both perception models read a bin's value as what a ray through it saw. With fewer
+    rays than bins some bins always read -1, which they would take for "no wall within
+    range": refused."""
+    if spec.rays is not None and spec.rays < spec.bins:
+        raise ValueError(f"markov needs a ray in every scan bin: LidarSpec(rays={spec.rays}, bins={spec.bins}) "
+                         f"leaves {spec.bins - spec.rays} bins that no ray reaches; use bins={spec.rays} "
+                         f"(one bin per ray) or rays >= bins")
 
 
 #: Points a lattice may have (valid or not): each costs about 40 bytes while it is built.

@@ -182,12 +182,6 @@ def translate_layers(bel: np.ndarray, valid: np.ndarray, shift_rc: np.ndarray, c
     # Noise that moves a point farther than this from where the shift takes it leaves the
     # lattice from anywhere on it.
     reach = math.hypot(*bel.shape[1:]) + float(np.hypot(shift_rc[:, 0], shift_rc[:, 1]).max(initial=0.0)) + 1.0
-    narrowest = math.sqrt(max(0.0, float(np.linalg.eigvalsh(covs)[:, 0].min(initial=0.0))))
-    if narrowest >= 4.0 * reach:
-        # A blur that wide is flat across the lattice to 3 %: each layer's mass spreads
-        # evenly over the valid points (the kernel of absurd noise outgrew memory).
-        per_layer = bel.reshape(bel.shape[0], -1).sum(axis=1) / max(1, int(valid.sum()))
-        return per_layer[:, None, None] * valid[None].astype(np.float64)
     base, kernels, half = translate_plan(shift_rc, covs, reach=reach)
     if 2 * half + 1 > FFT_KERNEL:
         return _translate_fft(bel, valid, base, kernels, half)

@@ -57,7 +57,7 @@ from beliefloc_gym.checks import check_bool, check_int, check_real
 from beliefloc_gym.maps import OccupancyMap
 
 from ..base import check_scan
-from .model import normal_interval
+from .model import check_every_bin_has_a_ray, normal_interval
 
 __all__ = ["PaperModel", "compass_ranges", "paper_sections", "DIRECTIONS"]
 
@@ -150,6 +150,7 @@ class PaperModel:
 
     def __init__(self, occupancy_map: OccupancyMap, spec: LidarSpec, *, sigma: float = 30.0,
                  n_bins: int = 21, bin_width: float | None = None, original_binning: bool = False) -> None:
+        check_every_bin_has_a_ray(spec)
         self.sigma = check_real("sigma", sigma, 0.0, low_open=True, unit="metres")
         n_bins = check_int("n_bins", n_bins, 1)
         self.map = occupancy_map

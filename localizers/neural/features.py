@@ -25,7 +25,7 @@ from beliefloc_gym.checks import check_real
 from beliefloc_gym.lidar.grid_cast import cast_ray
 
 __all__ = ["normalize_scans", "check_scan_norm", "SCAN_NORM", "scan_sector_features", "polar_map_features",
-           "POLAR_OFFSETS"]
+           "POLAR_OFFSETS", "polar_feature_size"]
 
 SCAN_NORM = "range_scale"
 
@@ -103,6 +103,12 @@ def _polar_kernel(grid, x0, y0, s, min_range, max_range, sectors, sub, offsets, 
     return out
 
 
+def polar_feature_size(sub: int) -> int:
+    """Values per cell and world sector of :func:`polar_map_features`: a return flag and
+    ``1 - range / max_range`` for each of ``sub`` rays from each of the POLAR_OFFSETS."""
+    return 2 * len(POLAR_OFFSETS) * sub
+
+
 def polar_map_features(grid: np.ndarray, cell_size: float, max_range: float, sectors: int,
                        sub: int = 2, origin: tuple[float, float] = (0.0, 0.0),
                        min_range: float = 0.0) -> np.ndarray:
@@ -116,7 +122,7 @@ def polar_map_features(grid: np.ndarray, cell_size: float, max_range: float, sec
     """
     g = np.ascontiguousarray(grid, dtype=np.uint8)
     h, w = g.shape
-    f = 2 * len(POLAR_OFFSETS) * sub
+    f = polar_feature_size(sub)
     out = np.zeros((h, w, sectors, f), dtype=np.float32)
     offs = np.asarray(POLAR_OFFSETS, dtype=np.float64)
     return _polar_kernel(g, float(origin[0]), float(origin[1]), float(cell_size), float(min_range),

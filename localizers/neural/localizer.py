@@ -49,13 +49,13 @@ from beliefloc_gym.maps import OccupancyMap
 
 from ..base import Localizer
 from .checkpoint import load_checkpoint, load_model
-from .features import POLAR_OFFSETS, normalize_scans, polar_map_features, scan_sector_features
+from .features import normalize_scans, polar_map_features, scan_sector_features
 from .models import exp_from_max_, one_scan_path
 
 __all__ = ["NeuralLocalizer", "torch_threads"]
 
-#: Memory the generalizing network's map features may take (float32, per refined cell:
-#: sectors x 2 x offsets x sub values).
+#: Memory the generalizing network's map features may take (float32: sectors x the
+#: architecture's ``map_features`` values per refined cell).
 MAX_MAP_FEATURE_BYTES = 4 * 2**30
 
 
@@ -229,7 +229,7 @@ class NeuralLocalizer(Localizer):
                                  f"multiples, which it refines); map {m.name!r} has {m.cell_size} m cells")
             self._refine = k
             feats = self.config["features"]
-            need = m.grid.size * k * k * feats["sectors"] * 2 * len(POLAR_OFFSETS) * feats["sub"] * 4
+            need = m.grid.size * k * k * feats["sectors"] * self.config["architecture"]["map_features"] * 4
             if need > MAX_MAP_FEATURE_BYTES:     # 3x3 cells of 2000 m asked for 24 GiB
                 raise ValueError(f"map {m.name!r} refined to the network's {self.cell_size} m cells is "
                                  f"{m.shape[0] * k}x{m.shape[1] * k} cells, whose map features would take "

@@ -403,11 +403,11 @@ def polar_config(ds: Dataset, *, arch: dict[str, Any], opts: TrainOptions, maps_
                  extra: dict[str, Any] | None = None) -> dict[str, Any]:
     a = _polar_arch(arch, ds.spec.bins)
     sectors = a["sectors"]
-    from .features import POLAR_OFFSETS
+    from .features import POLAR_OFFSETS, polar_feature_size
 
     return {
         "architecture": {"kind": "polar", "sectors": sectors, "scan_features": 2 * ds.spec.bins // sectors,
-                         "map_features": 2 * len(POLAR_OFFSETS) * int(a["sub"]), "channels": int(a["channels"]),
+                         "map_features": polar_feature_size(a["sub"]), "channels": int(a["channels"]),
                          "hidden": int(a["hidden"]), "scan_convs": int(a["scan_convs"])},
         "features": {"sectors": sectors, "sub": int(a["sub"]), "offsets": [list(o) for o in POLAR_OFFSETS]},
         "family": ds.meta.get("config", {}).get("family") or ds.meta.get("family"),
