@@ -18,7 +18,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["check_bool", "check_int", "check_real", "real_array", "yaml_number"]
+__all__ = ["check_bool", "check_int", "check_real", "real_array", "real_vector", "yaml_number"]
 
 
 def _range(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -55,6 +55,22 @@ def check_bool(name: str, value: object) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
     return bool(value)
+
+
+def real_vector(value: object, size: int, expected: str) -> tuple[float, ...]:
+    """``value`` as ``size`` finite floats (a sequence or an array of real numbers: not
+    text, whose characters numpy would read as digits, a set or a dict), or a ``ValueError``
+    "``expected``, got ..." (poses, origins and odometry come from configs and the CLI as
+    often as from code: one kind of error)."""
+    try:
+        arr = real_array(value, expected)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (size,):
+        raise ValueError(f"{expected}, got {value!r}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{expected}, finite ones, got {value!r}")
+    return tuple(arr.tolist())
 
 
 def check_real(name: str, value: object, low: float | None = None, high: float | None = None, *,

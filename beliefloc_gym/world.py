@@ -20,7 +20,7 @@ import numba as nb
 import numpy as np
 import pymunk
 
-from .checks import check_real, real_array
+from .checks import check_real, real_vector
 from .maps.occupancy import OccupancyMap
 
 __all__ = ["World", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
@@ -45,18 +45,9 @@ def wrap_angles(a: np.ndarray) -> np.ndarray:
 
 
 def as_pose(pose: object) -> Pose:
-    """``pose`` as finite floats ``(x, y, theta)``: three real numbers (a sequence or an
-    array), not text ("220" is no (2, 2, 0)), a set or a dict; ``ValueError`` otherwise."""
-    try:
-        xyt = real_array(pose, "pose must be (x, y, theta)")
-    except (TypeError, ValueError):
-        xyt = None
-    if xyt is None or xyt.shape != (3,):
-        raise ValueError(f"pose must be (x, y, theta), three real numbers, got {pose!r}")
-    x, y, th = xyt.tolist()
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
-        raise ValueError(f"pose must be finite (x, y, theta), got {pose!r}")
-    return (x, y, th)
+    """``pose`` as finite floats ``(x, y, theta)`` (:func:`~beliefloc_gym.checks.real_vector`:
+    "220" is no (2, 2, 0)); ``ValueError`` otherwise."""
+    return real_vector(pose, 3, "pose must be (x, y, theta), three real numbers")  # type: ignore[return-value]
 
 
 def relative_motion(p0: Pose, p1: Pose) -> tuple[float, float, float]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import check_int, check_real, real_array
+from ..checks import check_int, check_real, real_array, real_vector
 
 __all__ = ["OccupancyMap", "validate_grid"]
 
@@ -87,15 +87,7 @@ class OccupancyMap:
             grid = grid.copy()  # the map is immutable: never freeze or alias the caller's array
         grid.setflags(write=False)
         cs = check_real("cell_size", self.cell_size, 0.0, low_open=True, unit="metres")
-        try:   # two real numbers: not a str ("12" is no (1.0, 2.0)), a set or a dict
-            xy = real_array(self.origin, "origin must be (x0, y0) in metres")
-        except (TypeError, ValueError):
-            xy = None
-        if xy is None or xy.shape != (2,):
-            raise ValueError(f"origin must be (x0, y0) in metres, got {self.origin!r}")
-        ox, oy = xy.tolist()
-        if not (math.isfinite(ox) and math.isfinite(oy)):
-            raise ValueError(f"origin must be finite, got {self.origin!r}")
+        ox, oy = real_vector(self.origin, 2, "origin must be (x0, y0) in metres, two real numbers")   # "12" is no (1, 2)
         if not np.any(grid == 0):
             raise ValueError(
                 f"map {self.name!r} has no free cell (all {grid.size} cells occupied); "
