@@ -134,6 +134,39 @@ def test_runner_refuses_beliefs_it_cannot_score(answer, match):
         run_localizer(_DuckTyped(answer), ep, label="duck", progress=False)
 
 
+class _Varied:
+    """A duck-typed localizer whose beliefs differ from step to step (random, seeded by the
+    scan), returned as ``as_type`` of them: float64 arrays take the runner's fast path,
+    float32 arrays and nested lists its checked one."""
+
+    def __init__(self, as_type=lambda b: b):
+        self.as_type = as_type
+
+    def reset(self, m, spec):
+        self.shape = m.shape
+
+    def update(self, scan, odometry=None):
+        rng = np.random.default_rng(abs(hash(np.asarray(scan).tobytes())) % 2**32)
+        b = rng.random(self.shape) ** 8
+        b[rng.random(self.shape) < 0.3] = 0.0
+        return self.as_type(b.astype(np.float32).astype(np.float64))
+
+
+def test_runner_scores_alike_whatever_the_chunk_and_the_belief_type():
+    # The chunk size is a cache decision (CHUNK_BYTES); it must never change a score.
+    ep = oneshot_episode("paper-10x10", n=37, seed=4)
+    runs = [run_localizer(_Varied(), ep, progress=False, chunk=c) for c in (1, 5, 16, 36, 37, 500, None)]
+    runs.append(run_localizer(_Varied(lambda b: b.astype(np.float32)), ep, progress=False))
+    runs.append(run_localizer(_Varied(lambda b: b.tolist()), ep, progress=False))
+    for run in runs[1:]:
+        for key in ("cell_error", "top1", "top5", "log_likelihood", "entropy"):
+            np.testing.assert_array_equal(getattr(run, key), getattr(runs[0], key), err_msg=key)
+    assert len(set(runs[0].cell_error.tolist())) > 3       # the beliefs did differ
+    for bad in (0, -2, 2.5, True):
+        with pytest.raises((ValueError, TypeError), match="chunk"):
+            run_localizer(_Varied(), ep, progress=False, chunk=bad)
+
+
 @pytest.mark.parametrize("keep", [[-1], [5], [2.9], ["x"]])
 def test_runner_refuses_keep_indices_outside_the_episode(keep):
     # they were dropped (or 2.9 cut to 2) without a word, and the figure then lacked them

@@ -300,6 +300,61 @@ def test_a_pipe_in_a_label_stays_in_its_cell():
     assert row == "| `a\\|b` | 1.000 |"
 
 
+def test_belief_check_kernel_matches_a_loop(rng):
+    """The compiled one-pass check against the rule read straight off: a belief is refused
+    when an entry is NaN, inf or negative, or when every entry is 0."""
+    beliefs = rng.random((400, 3, 4))
+    beliefs[rng.random(beliefs.shape) < 0.4] = 0.0
+    for value in (np.nan, np.inf, -np.inf, -1e-300, -0.0, 0.0, 1e308):
+        where = rng.random(beliefs.shape) < 0.01
+        beliefs[where] = value
+    beliefs[:20] = 0.0
+    beliefs[20:25] = -0.0                          # -0.0 is not negative: no mass, refused as such
+    beliefs[25, 0, 0] = 5e-324                     # the smallest subnormal is mass
+
+    def bad(b):
+        entries = [float(v) for v in b.flat]
+        return any(math.isnan(v) or math.isinf(v) or v < 0 for v in entries) or all(v == 0 for v in entries)
+
+    want = np.array([bad(b) for b in beliefs])
+    np.testing.assert_array_equal(metrics._bad_beliefs(metrics._rows(beliefs)), want)
+    assert 50 < want.sum() < 350 and not want[25]
+    for i in range(len(beliefs)):
+        if want[i]:
+            with pytest.raises(ValueError, match="NaN/inf, negative entries or no mass"):
+                metrics.score(beliefs[i], (0, 0))
+        else:
+            metrics.score(beliefs[i], (0, 0))
+
+
+def test_scores_of_any_layout_and_batch_shape_equal_one_by_one(rng):
+    # The kernels read C-contiguous (n, H * W) rows: a transposed, sliced or float32 batch,
+    # or one of shape (a, b, H, W), must be copied into that layout, not misread.
+    beliefs = rng.random((2, 3, 56, 56)) ** 6
+    beliefs[..., 10:20, :] = 0.0
+    cells = rng.integers(0, 56, (2, 3, 2))
+    cells[0, 0] = (15, 3)                          # a zero-mass true cell
+    one_by_one = [[metrics.score(beliefs[i, j], cells[i, j], top=(1, 5), with_entropy=True)
+                   for j in range(3)] for i in range(2)]
+    layouts = {"as is": beliefs, "float32": beliefs.astype(np.float32).astype(np.float64),
+               "transposed twice": np.ascontiguousarray(beliefs.transpose(0, 1, 3, 2)).transpose(0, 1, 3, 2),
+               "strided": np.repeat(beliefs, 2, axis=-1)[..., ::2]}
+    for name, batch in layouts.items():
+        got = metrics.score(batch, cells, top=(1, 5), with_entropy=True)
+        for key, values in got.items():
+            assert values.shape == (2, 3), (name, key)
+            for i in range(2):
+                for j in range(3):
+                    want = metrics.score(batch[i, j], cells[i, j], top=(1, 5), with_entropy=True)[key]
+                    assert values[i, j] == want, (name, key, i, j)
+                    if name == "float32":
+                        continue
+                    # numpy's einsum sums a strided view in another order: the entropy of
+                    # another layout agrees to rounding, every other score exactly
+                    ref = one_by_one[i][j][key]
+                    assert want == (pytest.approx(ref, rel=1e-14) if key == "entropy" else ref), (name, key)
+
+
 def test_empty_batch_gives_empty_scores():
     from beliefloc_gym.metrics import score
 

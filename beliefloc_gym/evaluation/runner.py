@@ -9,6 +9,7 @@ the harness' overhead can be measured separately (``overhead_fraction``).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping
@@ -21,6 +22,12 @@ from ..progress import progress_bar
 from .episodes import Episode
 
 __all__ = ["LocalizerRun", "run_localizer", "parse_localizer_spec", "build_localizer", "LL_FLOOR"]
+
+CHUNK_BYTES = 1 << 20
+"""Bytes of beliefs scored at once by default: a chunk and the scoring's temporaries stay in
+a core's cache. On paper-50x50 (56x56 cells) 256 beliefs (6.4 MB) took 31.7 us per step of
+harness time and 32 to 64 took 20-21; on paper-10x10 (12x12) fewer than 128 cost more in
+per-call overhead (``benchmarks/bench_evaluation.py`` measures the result)."""
 
 LL_FLOOR = 1e-12
 """Probability floor for the mean log-likelihood, so one zero-mass answer cannot make the
@@ -78,6 +85,17 @@ class LocalizerRun:
             raise ValueError(f"not a saved LocalizerRun (missing {exc})") from None
 
 
+def _as_map_belief(belief: Any, shape: tuple[int, ...], label: str, step: int) -> np.ndarray:
+    """``belief`` as a float64 array of the map's ``shape``, or a clear error: assigning it into
+    the chunk would drop a complex belief's imaginary part, parse text, or broadcast a scalar
+    or a row."""
+    belief = real_array(belief, f"{label}: update must return a numeric belief (at step {step})")
+    if belief.shape != shape:
+        raise ValueError(f"{label}: update returned a belief of shape {belief.shape} at step {step}; "
+                         f"expected the map's {shape}")
+    return belief
+
+
 def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], sl: slice) -> None:
     """Vectorized scores of a chunk of beliefs ``(n, H, W)`` against true ``cells`` ``(n, 2)``,
     checked and normalized once: the harness' cost per step is mostly this."""
@@ -86,11 +104,12 @@ def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], s
 
 
 def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None, tracking: bool = False,
-                  keep: Iterable[int] = (), progress: bool = True, chunk: int = 256,
+                  keep: Iterable[int] = (), progress: bool = True, chunk: int | None = None,
                   warmup: bool = True) -> LocalizerRun:
     """Feed ``episode`` to ``localizer`` and score each belief against the true cell.
     ``keep`` lists step indices whose beliefs are kept (for figures). Beliefs are scored in
-    vectorized chunks of ``chunk`` so the harness stays out of the localizer's way.
+    vectorized chunks of ``chunk`` (default: :data:`CHUNK_BYTES` worth, 16 to 512 beliefs) so
+    the harness stays out of the localizer's way.
     ``warmup`` runs one untimed update first (JIT compilation, lazy initialisation), then
     resets the localizer, so the timings are steady-state costs."""
     label = label or getattr(localizer, "name", type(localizer).__name__)
@@ -99,7 +118,11 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
     keep = {check_int(f"keep index (a step of the {n}-step episode)", k, 0, n - 1) for k in keep}
     out = {k: np.empty(n) for k in LocalizerRun.PER_STEP}
     beliefs: dict[int, np.ndarray] = {}
-    buf = np.empty((min(chunk, n),) + episode.map.shape)
+    shape = tuple(episode.map.shape)
+    if chunk is None:
+        chunk = max(16, min(512, CHUNK_BYTES // (8 * max(1, math.prod(shape)))))
+    chunk = check_int("chunk (beliefs scored at once)", chunk, 1)
+    buf = np.empty((max(1, min(chunk, n)),) + shape)
     if warmup and n:
         localizer.reset(episode.map, episode.spec)
         localizer.update(episode.scans[0])
@@ -113,11 +136,8 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
         t0 = clock()
         belief = update(scans[i], odom)
         seconds[i] = clock() - t0
-        # Assigning into buf would drop a complex belief's imaginary part and parse text.
-        belief = real_array(belief, f"{label}: update must return a numeric belief (at step {i})")
-        if np.shape(belief) != buf.shape[1:]:   # assigning into buf would broadcast a scalar or a row
-            raise ValueError(f"{label}: update returned a belief of shape {np.shape(belief)} at step {i}; "
-                             f"expected the map's {buf.shape[1:]}")
+        if type(belief) is not np.ndarray or belief.dtype != np.float64 or belief.shape != shape:
+            belief = _as_map_belief(belief, shape, label, i)    # the common case skips this call
         buf[i - start] = belief
         if i in keep:
             beliefs[i] = np.array(belief, dtype=np.float64)
