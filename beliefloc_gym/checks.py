@@ -111,7 +111,12 @@ def real_array(value: object, expected: str) -> np.ndarray:
     """``value`` as a float64 array, or a ``TypeError`` "``expected``, got ..." when it is not
     real numbers: complex values (numpy would drop the imaginary part with a warning),
     text (``np.asarray(["1.0"], float)`` parses it), dates, ragged lists, None. A tensor
-    that records gradients (torch's ``requires_grad``) is taken detached: its values."""
+    that records gradients (torch's ``requires_grad``) is taken detached: its values. A
+    masked array with masked entries is refused (asarray would read the values under the
+    mask as data); one with nothing masked is its values."""
+    if isinstance(value, np.ma.MaskedArray) and np.ma.is_masked(value):
+        raise TypeError(f"{expected}, got a masked array with {int(np.ma.count_masked(value))} masked "
+                        f"entries: fill them first (e.g. .filled(-1.0) for a scan's bins without a return)")
     try:
         raw = np.asarray(value)
         if raw.dtype.kind in "biuf" or (raw.dtype.kind == "O" and    # e.g. ints beside numpy floats

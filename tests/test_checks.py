@@ -58,3 +58,28 @@ def test_plain_arrays_are_returned_as_they_are():
     a = np.arange(6.0).reshape(2, 3)
     assert real_array(a, "x") is a                   # float64: no copy on the per-step path
     assert real_array(a.astype(np.float32), "x").dtype == np.float64
+
+
+def test_masked_arrays_with_masked_entries_are_refused():
+    # np.asarray reads the values under the mask as data: a masked bin became a return.
+    scan = np.ma.masked_array([1.0, 99.0, 2.0], mask=[False, True, False])
+    with pytest.raises(TypeError, match=r"scan, got a masked array with 1 masked entries: fill them"):
+        real_array(scan, "scan")
+    np.testing.assert_array_equal(real_array(scan.filled(-1.0), "scan"), [1.0, -1.0, 2.0])
+    np.testing.assert_array_equal(real_array(np.ma.masked_array([1.0, 2.0]), "scan"), [1.0, 2.0])  # none masked
+
+
+def test_masked_scans_and_beliefs_are_refused_by_the_public_api():
+    import localizers
+    from beliefloc_gym import LidarSpec, builtin_map, metrics
+
+    m, spec = builtin_map("paper-10x10"), LidarSpec(rays=16, bins=8, max_range=10.0)
+    loc = localizers.make("uniform")
+    loc.reset(m, spec)
+    scan = np.ma.masked_array(np.full(8, 3.0), mask=np.arange(8) == 2)
+    with pytest.raises(TypeError, match="masked array with 1 masked"):
+        loc.update(scan)
+    belief = np.ma.masked_array(np.ones(m.shape), mask=np.zeros(m.shape, bool))
+    belief.mask[0, 0] = True
+    with pytest.raises(TypeError, match="masked array with 1 masked"):
+        metrics.score(belief, (1, 1))
