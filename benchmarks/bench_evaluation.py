@@ -1,11 +1,12 @@
 """Evaluation-harness overhead (issue 5): time spent outside the localizers' ``update``.
 
-    python benchmarks/bench_evaluation.py [--n 500]
+    python benchmarks/bench_evaluation.py [--n 500] [--repeats 3]
 
 For each localizer, ``overhead = (wall time of run_localizer - sum of update times) /
-sum of update times``, both measured in the same run. Target: <= 10 % for the real
-localizers (``uniform`` does no work, so its ratio only shows the harness' fixed cost per
-step in absolute terms).
+sum of update times``, both measured in the same run; the table shows the median of
+``--repeats`` runs (these machines are noisy). Target: <= 10 % for the real localizers
+(``uniform`` does no work, so its ratio only shows the harness' fixed cost per step in
+absolute terms).
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ SPECS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=500, help="poses per map")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per localizer; the median is shown")
     args = ap.parse_args()
+    if args.n < 1 or args.repeats < 1:
+        ap.error("--n and --repeats must be >= 1")
     print(f"{'map':12s} {'localizer':34s} {'ms/update':>10s} {'harness us/step':>16s} {'overhead':>9s}")
     for map_name, specs in SPECS.items():
         ep = oneshot_episode(map_name, n=args.n, seed=7)
@@ -34,12 +38,14 @@ def main() -> None:
                 print(f"{map_name:12s} {spec:34s} unavailable: {exc}")
                 continue
             run_localizer(loc, ep, progress=False)  # warm-up: compile, caches
-            run = run_localizer(loc, ep, label=label, progress=False)
-            s = run.summary()
-            upd = run.update_seconds.sum()
-            per_step_us = 1e6 * (run.wall_seconds - upd) / len(ep)
-            print(f"{map_name:12s} {label:34s} {s['ms_per_update']:10.3f} {per_step_us:16.1f} "
-                  f"{100 * s['overhead_fraction']:8.1f}%")
+            rows = []
+            for _ in range(args.repeats):
+                run = run_localizer(loc, ep, label=label, progress=False)
+                upd = run.update_seconds.sum()
+                rows.append((run.summary()["overhead_fraction"], 1e3 * upd / len(ep),
+                             1e6 * (run.wall_seconds - upd) / len(ep)))
+            overhead, ms, per_step_us = sorted(rows)[len(rows) // 2]     # the run with the median overhead
+            print(f"{map_name:12s} {label:34s} {ms:10.3f} {per_step_us:16.1f} {100 * overhead:8.1f}%")
 
 
 if __name__ == "__main__":
