@@ -35,3 +35,34 @@ def test_reproduce_resume_keeps_finished_stages(tmp_path, capsys):
     out_text = capsys.readouterr().out
     assert "p10_oneshot: uniform reused" in out_text and "p50_tracking: tracking reused" in out_text
     assert _per_step(tmp_path / "r", "p10_oneshot") == first
+
+
+def test_reproduce_resume_reruns_what_changed_under_the_same_settings(tmp_path, capsys):
+    # Meta used to be seed, n and protocol only: a stage whose scans had changed (another
+    # simulator, map or LiDAR under the same seed) or whose checkpoint file had been replaced
+    # was reused, with the old scores reported as new.
+    out = tmp_path / "r"
+    args = ["reproduce", "--quick", "--scale", "0.01", "--quiet", "--out", str(out)]
+    assert main(args) == 0
+    for stage, key, value in (("p10_oneshot", "episode_sha256", "0" * 64),
+                              ("p50_oneshot", "lidar", {"rays": 8}),
+                              ("p10_trajectory", "sources", {"neural": "0" * 64})):
+        path = out / f"{stage}.json"
+        saved = json.loads(path.read_text())
+        if key == "sources":
+            assert saved["meta"]["sources"]["neural"] is not None     # the shipped checkpoint's digest
+            saved["meta"]["sources"].update(value)
+        else:
+            saved["meta"][key] = value
+        path.write_text(json.dumps(saved))
+    capsys.readouterr()
+    assert main(args + ["--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "p10_oneshot: " not in text and "p50_oneshot: " not in text         # whole stages rerun
+    assert "p10_trajectory: uniform reused" in text and "p10_trajectory: neural reused" not in text
+    assert "p10_headings: uniform reused" in text
+    for stage in ("p10_oneshot", "p50_oneshot", "p10_trajectory"):
+        meta = json.loads((out / f"{stage}.json").read_text())["meta"]
+        assert len(meta["episode_sha256"]) == 64 and meta["episode_sha256"] != "0" * 64
+        assert meta["lidar"] != {"rays": 8} and meta["lidar"]["bins"] == 720
+        assert "0" * 64 not in meta["sources"].values()

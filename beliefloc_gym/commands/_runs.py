@@ -9,6 +9,7 @@ localizer, not only the ones it ran itself.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import zipfile
 from pathlib import Path
@@ -16,7 +17,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-__all__ = ["save_runs", "load_runs", "meta_changes", "covers"]
+__all__ = ["save_runs", "load_runs", "meta_changes", "covers", "episode_fingerprint", "source_sha256"]
 
 
 def _beliefs_path(out: Path, name: str) -> Path:
@@ -74,3 +75,26 @@ def meta_changes(stored: Mapping[str, Any], meta: Mapping[str, Any], ignore: Ite
 def covers(run: Any, keep: Iterable[int]) -> bool:
     """A stored run can be kept: it has the beliefs of every step the figures draw."""
     return all(int(i) in run.beliefs for i in keep)
+
+
+def episode_fingerprint(episode: Any) -> dict[str, Any]:
+    """Everything an episode's scores depend on besides the localizers, for ``--resume`` to
+    compare: the map (name, shape, cell size, origin and a digest of its grid), the LiDAR the
+    scans were made with, and a digest of the scans, poses and odometry themselves (a
+    simulator, map file or dataset changed under the same name must not keep old scores)."""
+    m = episode.map
+    digest = hashlib.sha256()
+    for a in (episode.scans, episode.poses, episode.odometry):
+        digest.update(np.ascontiguousarray(a).tobytes())
+    return {"map": m.name, "map_shape": list(m.shape), "cell_size": m.cell_size, "origin": list(m.origin),
+            "map_sha256": hashlib.sha256(m.grid.tobytes()).hexdigest(), "lidar": episode.spec.to_dict(),
+            "episode_sha256": digest.hexdigest()}
+
+
+def source_sha256(loc: object) -> str | None:
+    """Digest of the file a localizer was built from (a neural checkpoint), or None: --resume
+    must not keep the scores of a checkpoint replaced under the same path since."""
+    path = getattr(loc, "checkpoint_path", None)
+    if path is None or not Path(path).is_file():
+        return None
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -15,7 +15,6 @@ figure (another ``--figures``) is run again.
 from __future__ import annotations
 
 import argparse
-import hashlib
 from pathlib import Path
 
 __all__ = ["add_arguments", "run"]
@@ -53,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation.figures import belief_panels, error_over_time
     from ..lidar import LidarSpec
     from ..maps import load_map
-    from ._runs import covers, load_runs, meta_changes, save_runs
+    from ._runs import covers, episode_fingerprint, load_runs, meta_changes, save_runs, source_sha256
 
     _check(args)
     out = Path(args.out)
@@ -78,15 +77,8 @@ def run(args: argparse.Namespace) -> int:
     if episode.spec != spec:
         print(f"using the dataset's LiDAR {episode.spec.to_dict()} (--bins and --max-range apply to "
               "point-cloud files)")
-    # Everything the scores depend on; --resume keeps results only if all of it matches: the
-    # sensor the scans were made with, and the scans and poses themselves (a dataset file
-    # regenerated under the same name must not keep the old scores).
-    digest = hashlib.sha256()
-    for a in (episode.scans, episode.poses, episode.odometry):
-        digest.update(np.ascontiguousarray(a).tobytes())
-    meta = {"map": m.name, "map_shape": list(m.shape), "cell_size": m.cell_size, "origin": list(m.origin),
-            "map_sha256": hashlib.sha256(m.grid.tobytes()).hexdigest(), "lidar": episode.spec.to_dict(),
-            "episode_sha256": digest.hexdigest(),
+    # --resume keeps results only if everything they depend on matches (episode_fingerprint).
+    meta = {**episode_fingerprint(episode),
             "protocol": args.protocol, "n": len(episode), "seed": seed, "tracking": tracking,
             "episode": episode.meta, "localizers": []}
     runs: dict[str, LocalizerRun] = {}
@@ -97,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             stored = load_runs(out, "results")
         except ValueError as exc:
             raise ValueError(f"{exc}; remove it or drop --resume") from None
-    sources = {label: _source_sha256(loc) for label, loc in locs}
+    sources = {label: source_sha256(loc) for label, loc in locs}
     stored_sources: dict[str, str | None] = {}
     if stored is not None:
         stored_sources = dict(stored[0].get("sources", {}))
@@ -144,15 +136,6 @@ def run(args: argparse.Namespace) -> int:
     print(markdown_table(summaries(runs)))
     print(f"results: {files['json'].resolve()}  (also results.md and figures in {out.resolve()})")
     return 0
-
-
-def _source_sha256(loc: object) -> str | None:
-    """Digest of the file a localizer was built from (a neural checkpoint), or None: --resume
-    must not keep the scores of a checkpoint replaced under the same path since."""
-    path = getattr(loc, "checkpoint_path", None)
-    if path is None or not Path(path).is_file():
-        return None
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _check(args: argparse.Namespace) -> None:

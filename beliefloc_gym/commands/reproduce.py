@@ -6,8 +6,10 @@
 Neither retrains the networks: the commands that made the shipped checkpoints are in
 ``localizers/neural/weights/README.md``.
 
-Stages (each saved to ``<out>/<stage>.json`` as soon as it is done; ``--resume`` keeps
-finished stages):
+Stages (each saved to ``<out>/<stage>.json`` as soon as it is done; ``--resume`` keeps a
+finished localizer of a stage when the stage's scans, poses, odometry, map, LiDAR, settings
+and package version and the localizer's checkpoint file are those of the saved run; it
+cannot see a change to a localizer's code, so start a new ``--out`` after editing one):
 
 1. ``p10_trajectory`` — paper-10x10 in the paper's configuration (10 m cells, 10 m range,
    720 bins), one seeded random-walk trajectory, every localizer one-shot per step: the
@@ -16,7 +18,8 @@ finished stages):
    the belief panels of Figures 7 and 8.
 3. ``p10_headings`` — ``markov`` beam mode against the number of headings K.
 4. ``p50_oneshot`` — paper-50x50 (2 m cells), where heading and sub-cell resolution matter.
-5. ``p50_tracking`` — paper-50x50 trajectory, one-shot vs tracking with odometry.
+5. ``p50_traj_oneshot`` and 6. ``p50_tracking`` — one paper-50x50 trajectory, the same
+   filter one-shot and tracking with odometry.
 
 ``report.md`` in the run folder reads as a short results section; figures are PNGs beside it.
 """
@@ -68,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="reduced sizes (<= 10 min)")
     p.add_argument("--out", default="runs/reproduce", help="run folder (default runs/reproduce)")
     p.add_argument("--seed", type=int, default=2024, help="seed of poses and trajectories (default 2024)")
-    p.add_argument("--resume", action="store_true", help="keep stages already finished in the run folder")
+    p.add_argument("--resume", action="store_true", help="keep what the run folder already holds for the same scans, settings and checkpoints")
     p.add_argument("--scale", type=float, default=1.0, help=argparse.SUPPRESS)  # tests: shrink every size
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -95,32 +98,47 @@ class _Stages:
         from ._runs import load_runs, meta_changes
 
         if not self.resume:
-            return {}
+            return {}, {}
         try:
             stored = load_runs(self.out, name)
         except ValueError:
-            return {}  # a damaged stage is simply recomputed
-        if stored is None or meta_changes(stored[0], meta):
-            return {}
-        return stored[1]
+            return {}, {}  # a damaged stage is simply recomputed
+        if stored is None or meta_changes(stored[0], meta, ignore=("sources",)):
+            return {}, {}
+        return stored[1], dict(stored[0].get("sources", {}))
 
     def run(self, name: str, episode, specs, *, tracking: bool = False, keep=(), labels=None):
         from ..evaluation import build_localizer, run_localizer
-        from ._runs import covers, save_runs
+        from ._runs import covers, episode_fingerprint, save_runs, source_sha256
 
-        meta = {"stage": name, "map": episode.map.name, "n": len(episode), "protocol": episode.protocol,
-                "episode": episode.meta, "tracking": tracking, "keep": [int(k) for k in keep]}
-        runs = self._load(name, meta)
+        # Everything the stage's scores depend on: the scans, poses and odometry themselves (a
+        # changed simulator or map gives other scans under the same seed), and per localizer
+        # the digest of its checkpoint file. --resume cannot see a change to a localizer's code.
+        meta = {"stage": name, **episode_fingerprint(episode), "n": len(episode), "protocol": episode.protocol,
+                "episode": episode.meta, "tracking": tracking, "keep": [int(k) for k in keep],
+                "version": _version()}
+        runs, sources = self._load(name, meta)
         for i, spec in enumerate(specs):
             label = labels[i] if labels else spec
-            if label in runs and covers(runs[label], keep):
+            _, loc = build_localizer(spec)
+            source = source_sha256(loc)
+            if label in runs and covers(runs[label], keep) and sources.get(label) == source:
                 print(f"{name}: {label} reused from the previous run")
                 continue
-            _, loc = build_localizer(spec)
             runs[label] = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep,
                                         progress=self.progress)
-            save_runs(self.out, name, runs, meta)   # after each: an interrupted stage resumes
+            sources[label] = source
+            save_runs(self.out, name, runs, {**meta, "sources": {k: sources.get(k) for k in runs}})
         return {label: runs[label] for label in (labels or specs)}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("beliefloc-gym")
+    except PackageNotFoundError:    # run from a source tree that is not installed
+        return "unknown"
 
 
 def _pick_figure_poses(episode) -> list[int]:
