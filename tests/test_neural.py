@@ -842,3 +842,20 @@ def test_a_map_whose_refined_features_outgrow_memory_is_refused():
     with pytest.raises(ValueError, match="GiB"):
         loc.reset(huge, LidarSpec())
     assert loc.reset(builtin_map("paper-50x50"), LidarSpec()).shape == (56, 56)
+
+
+def test_paper_cli_uses_its_seed_and_localizers_and_refuses_the_other_modes_options(tmp_path, capsys):
+    # --paper ignored --seed and -l, and took --maps, --exclude ... without a word.
+    from localizers.neural.evaluate import main
+
+    assert main(["--paper", "-l", "uniform", "--n", "4", "--seed", "5", "--out", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "paper.json").read_text())
+    assert set(res) == {"paper-10x10", "paper-50x50"}
+    for table in res.values():
+        assert table["meta"] == {"n": 4, "seed": 5} and list(table["summary"]) == ["uniform"]
+    for args, flag in ((["--paper", "--maps", "3"], "--maps"), (["--paper", "--exclude", "x"], "--exclude"),
+                       (["-l", "uniform", "--n", "5"], "--n")):
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        assert exc.value.code == 2
+        assert f"{flag} applies only" in capsys.readouterr().err

@@ -112,21 +112,30 @@ def main(argv: list[str] | None = None) -> int:
     from beliefloc_gym.commands.collect import _size
 
     p = argparse.ArgumentParser(prog="python -m localizers.neural.evaluate", description=__doc__.split("\n\n")[0])
-    p.add_argument("-l", "--localizer", action="append", default=None)
+    p.add_argument("-l", "--localizer", action="append", default=None,
+                   help="a localizer spec (repeatable); with --paper it replaces the default ones on both maps")
     p.add_argument("--paper", action="store_true",
                    help="instead: the paper maps' 2,000 held-out poses (seed 2024) with the default localizers")
-    p.add_argument("--n", type=_positive_int, default=2000, help="--paper: poses per map")
-    p.add_argument("--maps", type=_positive_int, default=120)
-    p.add_argument("--poses", type=_positive_int, default=20)
-    p.add_argument("--seed", type=int, default=777)
-    p.add_argument("--family-size", type=_size, default=(16, 44), metavar="LO:HI")
-    p.add_argument("--cell-size", type=float, default=2.0)
+    p.add_argument("--n", type=_positive_int, default=None, help="--paper: poses per map (default 2000)")
+    p.add_argument("--maps", type=_positive_int, default=None, help="held-out maps (default 120)")
+    p.add_argument("--poses", type=_positive_int, default=None, help="poses per held-out map (default 20)")
+    p.add_argument("--seed", type=int, default=None, help="default 777 (held-out maps) / 2024 (--paper)")
+    p.add_argument("--family-size", type=_size, default=None, metavar="LO:HI", help="map sizes (default 16:44)")
+    p.add_argument("--cell-size", type=float, default=None, help="held-out maps' cell size, m (default 2)")
     p.add_argument("--exclude", default=None, help="training dataset whose maps must not be evaluated on")
     p.add_argument("--out", default=None, help="folder for results.json / results.md")
     p.add_argument("--threads", type=_positive_int, default=None)
     a = p.parse_args(argv)
     if not a.paper and not a.localizer:
         p.error("give -l/--localizer (repeatable) or --paper")
+    # Options of the other mode were accepted and silently dropped.
+    other = (("--n", a.n),) if not a.paper else (
+        ("--maps", a.maps), ("--poses", a.poses), ("--family-size", a.family_size),
+        ("--cell-size", a.cell_size), ("--exclude", a.exclude))
+    given = [flag for flag, value in other if value is not None]
+    if given:
+        p.error(f"{', '.join(given)} {'apply' if len(given) > 1 else 'applies'} only "
+                f"{'without' if a.paper else 'with'} --paper")
     try:
         return _run(a)
     except (ValueError, TypeError, ImportError, FileNotFoundError) as exc:
@@ -141,7 +150,8 @@ def _run(a: argparse.Namespace) -> int:
 
         torch.set_num_threads(a.threads)
     if a.paper:
-        res = paper_tables(n=a.n)
+        specs = None if a.localizer is None else {name: list(a.localizer) for name in PAPER_SPECS}
+        res = paper_tables(specs, n=2000 if a.n is None else a.n, seed=2024 if a.seed is None else a.seed)
         text = "\n\n".join(f"### {k} (one-shot, {v['meta']['n']} poses, seed {v['meta']['seed']})\n\n" + markdown(v)
                            for k, v in res.items())
         print(text)
@@ -149,8 +159,10 @@ def _run(a: argparse.Namespace) -> int:
             atomic_write_json(Path(a.out) / "paper.json", res, indent=1)
             atomic_write_text(Path(a.out) / "paper.md", text + "\n")
         return 0
-    fam = {"kinds": ["rooms", "clutter", "maze"], "size": list(a.family_size), "cell_size": a.cell_size}
-    res = evaluate_heldout(a.localizer, n_maps=a.maps, poses=a.poses, seed=a.seed, family=fam, exclude=a.exclude)
+    fam = {"kinds": ["rooms", "clutter", "maze"], "size": list(a.family_size or (16, 44)),
+           "cell_size": 2.0 if a.cell_size is None else a.cell_size}
+    res = evaluate_heldout(a.localizer, n_maps=a.maps or 120, poses=a.poses or 20,
+                           seed=777 if a.seed is None else a.seed, family=fam, exclude=a.exclude)
     print(json.dumps(res["meta"]))
     print(markdown(res))
     if a.out:
