@@ -44,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         parser = argparse.ArgumentParser(prog=f"beliefloc {name}", description=COMMANDS[name][1])
         module.add_arguments(parser)
         args = parser.parse_args(argv[1:])
+        args._argv = list(argv[1:])     # the command as given, for a checkpoint to record (train)
         try:
             return int(module.run(args) or 0)
         except (ValueError, TypeError, ImportError, OSError) as exc:

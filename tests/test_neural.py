@@ -665,6 +665,9 @@ def test_cli_train(tmp_path, p10):
     assert rc == 0
     cfg = load_checkpoint(out)["config"]
     assert cfg["training"]["loss"] == "kl" and cfg["weights_dtype"] == "float16"
+    # the command main() was given, not the caller's sys.argv (pytest's, here): it recorded "beliefloc train "
+    assert cfg["training"]["command"] == (f"beliefloc train --data {tmp_path / 'd.npz'} --out {out} --epochs 2 "
+                                          "--no-progress --loss kl --half")
     assert main(["train", "--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
 
 

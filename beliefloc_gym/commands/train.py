@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import sys
 from pathlib import Path
 
 __all__ = ["add_arguments", "run"]
@@ -105,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay, val_fraction=args.val_fraction,
         lr_factor=args.lr_factor, min_lr=args.min_lr, seed=args.seed, max_minutes=args.max_minutes,
         threads=args.threads, progress=not args.no_progress)
-    command = "beliefloc train " + " ".join(shlex.quote(a) for a in (sys.argv[2:] if sys.argv[1:2] == ["train"] else []))
+    # From the arguments main() parsed, not sys.argv: cli.main(["train", ...]) called from Python
+    # recorded the caller's own command line.
+    command = " ".join(["beliefloc train", *(shlex.quote(a) for a in getattr(args, "_argv", []))])
     extra = {"data": str(args.data), "args": {k: v for k, v in vars(args).items() if not k.startswith("_")}}
     print(f"training the {arch} network on {len(ds)} samples ({ds.n_maps} map(s)) from {args.data} -> {args.out}")
     if arch == "paper":
