@@ -330,6 +330,23 @@ def test_cli_collect(tmp_path, capsys):
     assert meta["n"] == 64
 
 
+def test_cli_collect_rate_counts_only_this_runs_samples(tmp_path, capsys):
+    # A resumed collection divided every sample by this run's time: 184,826 samples/s.
+    from beliefloc_gym.cli import main
+
+    args = ["collect", "--map", "paper-10x10", "-n", "200", "--chunk-size", "64", "--out", str(tmp_path / "r"),
+            "--no-progress", "--workers", "1"]
+    assert main(args) == 0
+    assert "collected 200 samples in" in capsys.readouterr().out
+    (tmp_path / "r" / "shard_000000.npz").unlink()
+    assert main(args + ["--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "(136 samples) already done" in text and "collected 64 samples in" in text
+    assert f"{tmp_path / 'r'}: 200 samples" in text
+    assert main(args + ["--resume"]) == 0
+    assert "collected 0 samples in" in capsys.readouterr().out
+
+
 def test_overwrite_deletes_only_a_collection(tmp_path, capsys):
     from beliefloc_gym.cli import main
 

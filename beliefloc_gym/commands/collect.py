@@ -96,12 +96,9 @@ def run(args: argparse.Namespace) -> int:
                             robot_radius=args.robot_radius)
         what = f"map {m.name!r} {m.shape}, {m.cell_size} m cells"
     print(f"collecting {args.samples} samples on {what} -> {args.out}")
-    t0 = time.perf_counter()
     path = collect(args.out, cfg, workers=args.workers, resume=args.resume, overwrite=args.overwrite,
                    compress=args.compress, progress=not args.no_progress, log=print)
-    dt = time.perf_counter() - t0
     ds = load_dataset(path)
     empty = float((ds.scans < 0).all(axis=1).mean())
-    print(f"wrote {len(ds)} samples ({ds.n_maps} map(s), {empty:.1%} scans without any return) "
-          f"to {path} in {dt:.1f} s ({args.samples / max(dt, 1e-9):.0f} samples/s)")
+    print(f"{path}: {len(ds)} samples ({ds.n_maps} map(s), {empty:.1%} scans without any return)")
     return 0

@@ -23,6 +23,7 @@ import multiprocessing as mp
 import os
 import re
 import signal
+import time
 import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -468,6 +469,7 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     bar = None
     if progress:
         bar = progress_bar(total=cfg.n, initial=done_n, unit="sample", desc="collect", smoothing=0.1)
+    t_start = time.perf_counter()
     try:
         if workers == 1:
             for k in todo:
@@ -481,6 +483,9 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     finally:
         if bar is not None:
             bar.close()
+    dt = time.perf_counter() - t_start
+    # The rate of this run's samples only: counting the resumed ones gave 184,826 samples/s.
+    say(f"collected {cfg.n - done_n} samples in {dt:.1f} s ({(cfg.n - done_n) / max(dt, 1e-9):.0f} samples/s)")
 
     meta = {"seed": cfg.seed, "config": json.loads(cfg_json)}
     if single:
