@@ -219,6 +219,10 @@ def test_point_cloud_round_trip_and_binning(tmp_path):
     loaded = load_episode(path, m, spec)
     np.testing.assert_allclose(loaded.scans, ep.scans, atol=1e-4)
     np.testing.assert_array_equal(loaded.cells, ep.cells)
+    # a file saved under another name is the same point clouds (it was refused as "not a shard")
+    other = save_point_clouds(tmp_path / "clouds.pc", clouds, ep.poses)
+    assert other == tmp_path / "clouds.pc"
+    np.testing.assert_array_equal(load_episode(other, m, spec).scans, loaded.scans)
 
 
 def test_airsim_conversion_flips_y_and_converts_ned(tmp_path):

@@ -156,7 +156,9 @@ def load_episode(path: "str | Path", occupancy_map: OccupancyMap, spec: LidarSpe
     path = Path(path)
     if not path.exists():
         raise ValueError(f"dataset {path} does not exist")
-    if path.suffix == ".npz" and _is_point_cloud_file(path):
+    # By content, not by name: save_point_clouds writes under any name (a "clouds.pc" was
+    # read as a dataset shard and refused).
+    if path.is_file() and _is_point_cloud_file(path):
         clouds, poses, odom = load_point_clouds(path)
         scans = (np.stack([scan_from_points(c, spec) for c in clouds]) if clouds
                  else np.zeros((0, spec.bins), np.float32))
