@@ -99,7 +99,8 @@ def test_tiny_training_run_overfits_64_samples(tmp_path, p10):
     ds = big.subset(np.flatnonzero((big.scans >= 0).any(axis=1))[:64])   # empty scans are all alike
     assert len(ds) == 64
     opts = TrainOptions(epochs=120, batch_size=64, lr=3e-3, val_fraction=0.0, patience=1000, progress=False)
-    res = train_paper(ds, tmp_path / "o.pt", loss="ce", dropout=0.0, label_smoothing=0.0, opts=opts)
+    with pytest.warns(UserWarning, match="without a held-out set"):
+        res = train_paper(ds, tmp_path / "o.pt", loss="ce", dropout=0.0, label_smoothing=0.0, opts=opts)
     first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
     assert last < first / 10, (first, last)
 
@@ -111,8 +112,9 @@ def test_polar_network_learns(tmp_path):
     stay ambiguous (the shipped network's accuracy is tested on real maps below)."""
     ds = _family_data(n_maps=2, per=32, size=(12, 14), seed=5)
     opts = TrainOptions(epochs=60, batch_size=32, lr=5e-3, val_fraction=0.0, patience=1000, progress=False)
-    res = train_polar(ds, tmp_path / "g.pt", arch={"sectors": 36, "sub": 2, "channels": 8, "hidden": 32},
-                      opts=opts, maps_per_batch=2)
+    with pytest.warns(UserWarning, match="without a held-out set"):
+        res = train_polar(ds, tmp_path / "g.pt", arch={"sectors": 36, "sub": 2, "channels": 8, "hidden": 32},
+                          opts=opts, maps_per_batch=2)
     first, last = res.history[0]["train_loss"], res.history[-1]["train_loss"]
     assert last < first / 4, (first, last)
 
@@ -804,9 +806,10 @@ def test_polar_architecture_is_checked_before_training(tmp_path, arch, maps_per_
 def test_smallest_polar_architecture_trains_and_localizes(tmp_path, p10):
     # the lower ends of the checked ranges are real networks: one sector, no convolutions
     out = tmp_path / "tiny.pt"
-    train_polar(_family_data(n_maps=2, per=8), out, maps_per_batch=1,
-                arch={"sectors": 1, "sub": 1, "channels": 1, "hidden": 1, "scan_convs": 0},
-                opts=TrainOptions(epochs=1, batch_size=4, val_fraction=0.0, progress=False))
+    with pytest.warns(UserWarning, match="without a held-out set"):
+        train_polar(_family_data(n_maps=2, per=8), out, maps_per_batch=1,
+                    arch={"sectors": 1, "sub": 1, "channels": 1, "hidden": 1, "scan_convs": 0},
+                    opts=TrainOptions(epochs=1, batch_size=4, val_fraction=0.0, progress=False))
     loc = NeuralLocalizer(out)
     grid = np.pad(np.zeros((6, 7), np.uint8), 1, constant_values=1)
     loc.reset(OccupancyMap(grid, cell_size=2.0), SPEC)
@@ -862,3 +865,30 @@ def test_paper_cli_uses_its_seed_and_localizers_and_refuses_the_other_modes_opti
             main(args)
         assert exc.value.code == 2
         assert f"{flag} applies only" in capsys.readouterr().err
+
+
+def test_validation_is_held_out_or_says_it_is_not(tmp_path, p10):
+    # A one-map dataset made train_polar validate on its training map without a word (the
+    # val_* metrics, early stopping and the kept checkpoint were training-set choices).
+    import warnings
+
+    def note(out):
+        return load_checkpoint(out)["config"]["training"]["validation"]
+
+    opts = TrainOptions(epochs=1, batch_size=8, val_fraction=0.25, progress=False)
+    arch = {"channels": 2, "hidden": 4}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")           # a held-out set of either kind: no warning
+        train_polar(_family_data(n_maps=4, per=8), tmp_path / "maps.pt", arch=arch, opts=opts)
+        train_polar(_family_data(n_maps=1, per=16), tmp_path / "one.pt", arch=arch, opts=opts)
+        train_paper(collect_samples(p10, 40, seed=1), tmp_path / "paper.pt", opts=opts)
+    assert note(tmp_path / "maps.pt") == "held-out maps"
+    assert load_checkpoint(tmp_path / "maps.pt")["config"]["training"]["val_maps"] == 1
+    assert note(tmp_path / "one.pt") == "held-out samples of the one map"
+    assert note(tmp_path / "paper.pt") == "held-out samples"
+    no_val = TrainOptions(epochs=1, batch_size=8, val_fraction=0.0, progress=False)
+    with pytest.warns(UserWarning, match="val_\\* metrics.*computed on the training data"):
+        train_polar(_family_data(n_maps=1, per=16), tmp_path / "none.pt", arch=arch, opts=no_val)
+    assert note(tmp_path / "none.pt") == "the training data (no held-out set)"
+    with pytest.raises(ValueError, match="no training samples left"):
+        train_polar(_family_data(n_maps=1, per=1), tmp_path / "x.pt", arch=arch, opts=opts)

@@ -5,7 +5,8 @@
   same smoothed label, i.e. cross-entropy on log-probabilities) and ``"ce"`` (cross-entropy
   with the hard label).
 * :func:`train_polar` — the generalizing network on a map-family dataset: negative
-  log-likelihood of the true cell; validation on held-out *maps*.
+  log-likelihood of the true cell; validation on held-out *maps* (on held-out samples when
+  the dataset has one map).
 
 Both split off a validation set, keep the checkpoint with the best validation loss at
 ``out`` and the full training state (model, optimizer, scheduler, RNG states, history)
@@ -20,6 +21,7 @@ import functools
 import hashlib
 import math
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -39,6 +41,17 @@ from .models import PaperNet, PolarNet
 
 __all__ = ["TrainOptions", "train_paper", "train_polar", "paper_map_tensor", "smoothed_labels",
            "TrainResult", "last_path"]
+
+
+def _validation_note(held_out: str | None) -> str:
+    """What the ``val_*`` metrics of a run were computed on, for its config; without a
+    held-out set (``val_fraction=0``) a warning, as they are then training metrics."""
+    if held_out is not None:
+        return held_out
+    warnings.warn("training without a held-out set (val_fraction=0): the val_* metrics, early stopping, the "
+                  "learning-rate schedule and the kept best checkpoint are computed on the training data",
+                  stacklevel=3)
+    return "the training data (no held-out set)"
 
 
 @dataclass
@@ -344,6 +357,7 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
     if len(tr_idx) == 0:
         raise ValueError(f"no training samples left after a {opts.val_fraction} validation split of {len(ds)}")
     eval_idx = val_idx if n_val else tr_idx
+    cfg["training"]["validation"] = _validation_note("held-out samples" if n_val else None)
 
     def train_epoch() -> float:
         order = tr_idx[torch.randperm(len(tr_idx), generator=loop.gen)]
@@ -459,7 +473,8 @@ class _PolarData:
 def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = None,
                 opts: TrainOptions | None = None, maps_per_batch: int = 8, resume: bool = False,
                 extra_config: dict[str, Any] | None = None) -> TrainResult:
-    """Train the generalizing network on a (map-family) dataset; validation on held-out maps.
+    """Train the generalizing network on a (map-family) dataset; validation on held-out maps
+    (a dataset of one map: on a ``val_fraction`` share of its samples).
 
     ``opts.batch_size`` is the number of scans per map in a step; a step holds
     ``maps_per_batch`` such groups."""
@@ -478,9 +493,23 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
     val_maps, tr_maps = maps[:n_val], maps[n_val:]
     if len(tr_maps) == 0:
         raise ValueError("no training maps left after the validation split")
-    eval_maps = val_maps if n_val else tr_maps
     cfg["training"]["val_maps"] = int(n_val)
     data = _PolarData(ds, a["sectors"], cfg["features"]["sub"], opts.progress)
+    # Rows of each map that train and that validate: whole held-out maps, or with one map, a
+    # share of its samples (the training maps themselves validated, and early stopping, the
+    # learning-rate schedule and the kept checkpoint were chosen on training data).
+    train_rows = {int(k): data.by_map[k] for k in tr_maps}
+    val_rows = {int(k): data.by_map[k] for k in val_maps}
+    if not n_val and opts.val_fraction > 0:
+        rows = data.by_map[0][rng.permutation(len(data.by_map[0]))]
+        n_held = max(1, int(round(opts.val_fraction * len(rows))))
+        if n_held >= len(rows):
+            raise ValueError(f"no training samples left after a {opts.val_fraction} validation split of {len(rows)}")
+        val_rows, train_rows = {0: np.sort(rows[:n_held])}, {0: np.sort(rows[n_held:])}
+    cfg["training"]["validation"] = _validation_note(
+        "held-out maps" if n_val else "held-out samples of the one map" if val_rows else None)
+    if not val_rows:
+        val_rows = train_rows
     loop = _Loop(model, cfg, opts, Path(out), resume, opts.lr)
 
     def group_loss(k: int, idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -490,9 +519,9 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
 
     def train_epoch() -> float:
         blocks = []
-        for k in tr_maps:
-            idx = data.by_map[k][loop.np_rng.permutation(len(data.by_map[k]))]
-            blocks += [(int(k), idx[i:i + opts.batch_size]) for i in range(0, len(idx), opts.batch_size)]
+        for k, rows in train_rows.items():
+            idx = rows[loop.np_rng.permutation(len(rows))]
+            blocks += [(k, idx[i:i + opts.batch_size]) for i in range(0, len(idx), opts.batch_size)]
         order = loop.np_rng.permutation(len(blocks))
         total, count = 0.0, 0
         for s in range(0, len(order), maps_per_batch):
@@ -511,9 +540,8 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
 
     def validate() -> dict[str, float]:
         tot, cnt, top1, cerr = 0.0, 0, 0.0, 0.0
-        for k in eval_maps:
-            idx = data.by_map[k]
-            lo, scores = group_loss(int(k), idx)
+        for k, idx in val_rows.items():
+            lo, scores = group_loss(k, idx)
             tot += float(lo)
             cnt += len(idx)
             top1 += float((scores.argmax(1).numpy() == data.label[idx]).sum())
@@ -523,5 +551,5 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
             cerr += float(_cell_errors(bel.reshape(len(idx), *g.shape), ds.cells[idx]).sum())
         return {"val_loss": tot / cnt, "val_top1": top1 / cnt, "val_cell_error": cerr / cnt}
 
-    steps = -(-sum(-(-len(data.by_map[k]) // opts.batch_size) for k in tr_maps) // maps_per_batch)
+    steps = -(-sum(-(-len(rows) // opts.batch_size) for rows in train_rows.values()) // maps_per_batch)
     return loop.run(train_epoch, validate, steps)
