@@ -892,3 +892,21 @@ def test_validation_is_held_out_or_says_it_is_not(tmp_path, p10):
     assert note(tmp_path / "none.pt") == "the training data (no held-out set)"
     with pytest.raises(ValueError, match="no training samples left"):
         train_polar(_family_data(n_maps=1, per=1), tmp_path / "x.pt", arch=arch, opts=opts)
+
+
+def test_inference_feeds_the_map_features_training_fed(polar_ckpt, monkeypatch):
+    # Training rounds the polar map features to uint8 steps; inference fed the unrounded ones
+    # (a train/serve skew that moved single beliefs by up to 0.006).
+    from localizers.neural.training import _PolarData
+
+    ds = _family_data(n_maps=1, per=8, seed=11)
+    loc = NeuralLocalizer(polar_ckpt)
+    feats = loc.config["features"]
+    seen = []
+    encode = loc.model.encode_map
+    monkeypatch.setattr(loc.model, "encode_map", lambda pf: seen.append(pf.clone()) or encode(pf))
+    loc.reset(OccupancyMap(ds.grids[0], cell_size=ds.cell_size, origin=tuple(ds.origins[0])), ds.spec)
+    trained_on = _PolarData(ds, feats["sectors"], feats["sub"], progress=False).map_feats(0)
+    assert len(seen) == 1 and seen[0].dtype == torch.float32
+    assert torch.equal(seen[0], trained_on)
+    assert len(torch.unique(trained_on)) <= 256

@@ -25,7 +25,7 @@ from beliefloc_gym.checks import check_real
 from beliefloc_gym.lidar.grid_cast import cast_ray
 
 __all__ = ["normalize_scans", "check_scan_norm", "SCAN_NORM", "scan_sector_features", "polar_map_features",
-           "POLAR_OFFSETS", "polar_feature_size"]
+           "POLAR_OFFSETS", "polar_feature_size", "quantize_map_features", "dequantize_map_features"]
 
 SCAN_NORM = "range_scale"
 
@@ -107,6 +107,19 @@ def polar_feature_size(sub: int) -> int:
     """Values per cell and world sector of :func:`polar_map_features`: a return flag and
     ``1 - range / max_range`` for each of ``sub`` rays from each of the POLAR_OFFSETS."""
     return 2 * len(POLAR_OFFSETS) * sub
+
+
+def quantize_map_features(features: np.ndarray) -> np.ndarray:
+    """Polar map features (in [0, 1]) as uint8 steps of 1/255. Training keeps them so (a
+    quarter of the memory), so inference reads them the same way: the network sees the
+    values it was trained on (unrounded ones moved single beliefs by up to 0.006)."""
+    return np.round(features * 255.0).astype(np.uint8)
+
+
+def dequantize_map_features(quantized: Any) -> Any:
+    """A torch uint8 tensor of :func:`quantize_map_features` as the float32 values the
+    network takes (duck-typed: this module does not import torch)."""
+    return quantized.float() / 255.0
 
 
 def polar_map_features(grid: np.ndarray, cell_size: float, max_range: float, sectors: int,

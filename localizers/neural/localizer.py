@@ -49,7 +49,8 @@ from beliefloc_gym.maps import OccupancyMap
 
 from ..base import Localizer
 from .checkpoint import load_checkpoint, load_model
-from .features import normalize_scans, polar_map_features, scan_sector_features
+from .features import (dequantize_map_features, normalize_scans, polar_map_features, quantize_map_features,
+                       scan_sector_features)
 from .models import exp_from_max_, one_scan_path
 
 __all__ = ["NeuralLocalizer", "torch_threads"]
@@ -241,7 +242,9 @@ class NeuralLocalizer(Localizer):
             free = grid.ravel() == 0
             self._fine_shape = grid.shape
             self.map_input = torch.from_numpy(np.array(grid, dtype=np.float32)).to(self.device)
-            pf = torch.as_tensor(polar.reshape(-1, *polar.shape[2:])[free], device=self.device)
+            # quantized as in training (features.quantize_map_features)
+            pf = dequantize_map_features(torch.from_numpy(quantize_map_features(
+                polar.reshape(-1, *polar.shape[2:])[free]))).to(self.device)
             with torch.inference_mode():
                 self._map_spec = self.model.map_spectrum(self.model.encode_map(pf))
         # the cells the network scores (the refined grid for a polar network on coarser cells)

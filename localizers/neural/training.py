@@ -36,7 +36,8 @@ from beliefloc_gym.metrics import cell_error
 from beliefloc_gym.progress import progress_bar
 
 from .checkpoint import git_version, load_checkpoint, save_checkpoint
-from .features import normalize_scans, polar_map_features, scan_norm_config, scan_sector_features
+from .features import (dequantize_map_features, normalize_scans, polar_map_features, quantize_map_features,
+                       scan_norm_config, scan_sector_features)
 from .models import PaperNet, PolarNet
 
 __all__ = ["TrainOptions", "train_paper", "train_polar", "paper_map_tensor", "smoothed_labels",
@@ -341,6 +342,11 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
                        label_smoothing=label_smoothing, opts=opts,
                        extra={"augment_rotations": bool(augment_rotations), **(extra_config or {})})
     model = PaperNet(ds.spec.bins, h, w, activation, dropout, mask_occupied)
+    perm = np.random.default_rng(opts.seed).permutation(len(ds))
+    n_val = int(round(opts.val_fraction * len(ds)))
+    if opts.val_fraction > 0 and n_val == 0:
+        n_val = 1
+    cfg["training"]["validation"] = _validation_note("held-out samples" if n_val else None)
     loop = _Loop(model, cfg, opts, Path(out), resume, opts.lr)
 
     x = torch.as_tensor(normalize_scans(ds.scans, cfg["scan_norm"]))
@@ -349,15 +355,10 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
     occupied = ~free
     target_all = smoothed_labels(y, free, label_smoothing)
     map_t = paper_map_tensor(m.grid)                          # the TRUE map (original bug: scrambled)
-    perm = np.random.default_rng(opts.seed).permutation(len(ds))
-    n_val = int(round(opts.val_fraction * len(ds)))
-    if opts.val_fraction > 0 and n_val == 0:
-        n_val = 1
     val_idx, tr_idx = torch.as_tensor(perm[:n_val]), torch.as_tensor(perm[n_val:])
     if len(tr_idx) == 0:
         raise ValueError(f"no training samples left after a {opts.val_fraction} validation split of {len(ds)}")
     eval_idx = val_idx if n_val else tr_idx
-    cfg["training"]["validation"] = _validation_note("held-out samples" if n_val else None)
 
     def train_epoch() -> float:
         order = tr_idx[torch.randperm(len(tr_idx), generator=loop.gen)]
@@ -392,10 +393,6 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
 # The shipped `general` network (see the cost note in models.py for why 8 sectors; `general-wide`
 # is sectors 12, sub 6, channels 12, hidden 96).
 POLAR_DEFAULTS = {"sectors": 8, "sub": 9, "channels": 8, "hidden": 64, "scan_convs": 2}
-
-
-def _quantize(f: np.ndarray) -> np.ndarray:
-    return np.round(f * 255.0).astype(np.uint8)
 
 
 def _polar_arch(arch: Mapping[str, Any], bins: int) -> dict[str, int]:
@@ -449,7 +446,7 @@ class _PolarData:
             pf = polar_map_features(g, ds.cell_size, ds.spec.max_range, sectors, sub, tuple(ds.origins[k]),
                                     min_range=ds.spec.min_range)
             free = np.flatnonzero(g.ravel() == 0)
-            self.feats.append(torch.from_numpy(_quantize(pf.reshape(-1, *pf.shape[2:])[free])))
+            self.feats.append(torch.from_numpy(quantize_map_features(pf.reshape(-1, *pf.shape[2:])[free])))
             idx = np.full(g.size, -1, dtype=np.int64)
             idx[free] = np.arange(free.size)
             lookup.append(idx)
@@ -463,7 +460,7 @@ class _PolarData:
         self.by_map = [np.flatnonzero(ds.map_index == k) for k in range(ds.n_maps)]
 
     def map_feats(self, k: int) -> torch.Tensor:
-        return self.feats[k].float() / 255.0
+        return dequantize_map_features(self.feats[k])
 
     def scans(self, idx: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(scan_sector_features(self.ds.scans[idx], self.ds.spec.max_range, self.sectors))
