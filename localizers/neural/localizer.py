@@ -26,8 +26,11 @@ dozen small tensor operations over the threads: a chunk per core keeps its worki
 that core's cache and needs no fork and join per operation (``benchmarks/bench_neural.py``
 measures both schemes in the same run). A batch of one chunk, and any batch on CUDA,
 runs in the calling thread on ``batch_threads`` torch threads, as ``reset`` does. The worker
-threads are shared by all localizers and set to one torch thread each, which is a per-thread
-setting: the caller's is not touched.
+threads are shared by all localizers and set to one torch thread each for the length of a
+chunk. That setting is not strictly per thread (with torch 2.13 another thread's
+``torch.get_num_threads()`` reads 1 while a worker holds it), but the caller waits for its
+batch and finds its own setting unchanged afterwards (tested); other threads running torch
+during an ``update_batch`` may see one thread.
 """
 
 from __future__ import annotations
