@@ -51,7 +51,8 @@ class LocalizerRun:
 
     def summary(self) -> dict[str, float]:
         """Aggregates: mean/median cell error, top-1/top-5, mean log-likelihood, entropy,
-        updates per second and the harness overhead fraction."""
+        updates per second and the harness overhead, ``overhead_fraction`` = (wall time -
+        update time) / update time: the harness' time as a share of the localizer's own."""
         upd = float(self.update_seconds.sum())
         return {
             "n": int(self.cell_error.size),
