@@ -336,6 +336,10 @@ def test_training_resumes_exactly(tmp_path, p10_data):
                                                                        rel=1e-5)
     with pytest.raises(ValueError, match="different settings"):
         train_paper(p10_data, tmp_path / "b.pt", loss="kl", opts=opts, resume=True)
+    # other scans at the same poses: the fingerprint hashed the poses and maps only
+    other = dataclasses.replace(p10_data, scans=p10_data.scans[::-1].copy())
+    with pytest.raises(ValueError, match="different settings.*training"):
+        train_paper(other, tmp_path / "b.pt", loss="mse", opts=opts, resume=True)
     assert last_path(tmp_path / "b.pt").is_file()
 
 
@@ -533,6 +537,9 @@ def _set(*keys, value):
     ("paper-10x10", _set("config", "map", value="paper"), r"'map' is str 'paper'; expected a dict"),
     ("general", _set("config", "features", value=None), r"'features' is None; a polar network needs"),
     ("general", _set("config", "features", "sectors", value=12), r"'features'.*'sectors': 8 \(as its arch"),
+    # trained at other sample points: the features were silently computed at this version's
+    ("general", _set("config", "features", "offsets", value=[[0.0, 0.0]]), r"trained on map features sampled at"),
+    ("general", _set("config", "features", "offsets", value="x"), r"trained on map features sampled at 'x'"),
 ])
 def test_malformed_checkpoint_configs_are_value_errors_naming_the_file(tmp_path, name, change, match):
     from localizers.neural.checkpoint import resolve_checkpoint

@@ -30,7 +30,7 @@ from beliefloc_gym.atomic import atomic_write
 from beliefloc_gym.checks import check_int, check_real, real_array
 from beliefloc_gym.lidar import LidarSpec
 
-from .features import check_scan_norm
+from .features import POLAR_OFFSETS, check_scan_norm
 from .models import build_model
 
 __all__ = ["FORMAT", "VERSION", "save_checkpoint", "load_checkpoint", "load_model", "shipped_names",
@@ -168,6 +168,20 @@ def _check_config(path: Path, cfg: dict[str, Any]) -> None:
         if not ok or feats["sectors"] != arch.get("sectors"):
             raise ValueError(f"{path}: checkpoint config 'features' is {feats!r}; a polar network needs "
                              f"{{'sectors': {arch.get('sectors')!r} (as its architecture), 'sub': an integer >= 1}}")
+        # The map features are computed at the sample points of features.POLAR_OFFSETS; a
+        # network trained at other points would get features it never saw, without an error.
+        stored = feats.get("offsets")
+        if stored is not None and not _same_offsets(stored):
+            raise ValueError(f"{path}: the network was trained on map features sampled at {stored!r}, this "
+                             f"version samples them at {[list(o) for o in POLAR_OFFSETS]!r} "
+                             "(features.POLAR_OFFSETS); use the version that made it or retrain")
+
+
+def _same_offsets(stored: Any) -> bool:
+    try:
+        return np.array_equal(np.asarray(stored, dtype=np.float64), np.asarray(POLAR_OFFSETS, dtype=np.float64))
+    except (TypeError, ValueError):
+        return False
 
 
 def _check_map(path: Path, m: Any) -> None:

@@ -111,11 +111,13 @@ def last_path(out: str | Path) -> Path:
 
 
 def _fingerprint(ds: Dataset) -> dict[str, Any]:
-    h = hashlib.sha1()
-    h.update(np.ascontiguousarray(ds.poses).tobytes())
-    for g in ds.grids[:64]:
-        h.update(g.tobytes())
-    return {"n": len(ds), "n_maps": ds.n_maps, "sha1": h.hexdigest()[:16]}
+    """What a run trains on, for ``resume`` to compare: every array of the dataset (it hashed
+    the poses and the first 64 maps only, so a dataset with other scans resumed)."""
+    h = hashlib.sha256()
+    for a in (ds.scans, ds.poses, ds.cells, ds.map_index, ds.origins, *ds.grids):
+        h.update(np.ascontiguousarray(a).tobytes())
+    h.update(repr((float(ds.cell_size), ds.spec.to_dict())).encode())
+    return {"n": len(ds), "n_maps": ds.n_maps, "sha256": h.hexdigest()[:16]}
 
 
 def paper_map_tensor(grid: np.ndarray) -> torch.Tensor:
