@@ -60,8 +60,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-
     from ..checks import check_int
     from ..data.collect import CollectConfig, MapFamily, collect
     from ..data.format import load_dataset
