@@ -565,3 +565,24 @@ class TestNoise:
         assert 0.015 < np.std(rel - nominal) < 0.025
         x, y, th = POSES[0]
         np.testing.assert_allclose(ranges, analytic(x, y, th + rel), atol=TOL)  # exact at jittered angle
+
+
+def test_ray_bins_are_exact_and_edge_rays_go_to_the_upper_bin():
+    from fractions import Fraction
+
+    for rays, bins in ((None, 720), (360, 720), (1000, 1000), (7, 3), (720, 100), (3, 8), (100, 1000)):
+        spec = LidarSpec(rays=rays, bins=bins)
+        n = spec.n_rays
+        want = [int(Fraction(2 * k + 1, 2 * n) * bins) for k in range(n)]    # floor of the exact position
+        np.testing.assert_array_equal(spec.ray_bins(), want)
+    spec = LidarSpec()
+    np.testing.assert_array_equal(spec.ray_bins(), spec.bin_of(spec.ray_angles()))   # no ray on an edge
+
+
+def test_half_as_many_rays_as_bins_fill_every_other_bin():
+    # The float binning put 36 of 360 edge rays in the lower bin: gaps of 1, 2 or 3 bins.
+    m = builtin_map("paper-10x10")
+    sensor = LidarSensor(LidarSpec(rays=360, bins=720, max_range=200.0), GridRaycaster(m))
+    scan = sensor.scan((55.0, 45.0, 0.3))
+    filled = np.flatnonzero(scan >= 0)
+    np.testing.assert_array_equal(filled, np.arange(1, 720, 2))

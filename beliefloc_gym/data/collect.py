@@ -124,7 +124,7 @@ def simulate_scans(caster: GridRaycaster, poses: np.ndarray, spec: LidarSpec,
     out = np.empty((n, spec.bins), dtype=np.float32)
     if spec.noise_std == 0.0 and spec.dropout == 0.0 and spec.angle_jitter == 0.0:
         rel = spec.ray_angles()
-        idx = np.ascontiguousarray(spec.bin_of(rel))
+        idx = np.ascontiguousarray(spec.ray_bins())
         ranges = caster.cast_poses(poses, rel, spec.max_range)
         for i in range(n):
             bin_ranges(ranges[i], idx, spec.bins, spec.min_range, spec.max_range, out[i])

@@ -66,11 +66,12 @@ class LidarSensor:
         self.raycaster = raycaster
         self._rel = spec.ray_angles()
         self._cos, self._sin = np.cos(self._rel), np.sin(self._rel)
-        self._bin_idx = np.ascontiguousarray(spec.bin_of(self._rel))
+        self._bin_idx = np.ascontiguousarray(spec.ray_bins())
 
     def ranges(self, pose: tuple[float, float, float], rng: np.random.Generator | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
-        """Per-ray measured ranges (m, ``inf`` = none) and their robot-relative angles."""
+        """Per-ray measured ranges (m, ``inf`` = none) and the robot-relative angles they were
+        cast at (the nominal ones plus the spec's jitter)."""
         spec = self.spec
         x, y, theta = pose
         rel, cos, sin = self._rel, self._cos, self._sin
@@ -87,6 +88,8 @@ class LidarSensor:
     def scan(self, pose: tuple[float, float, float], rng: np.random.Generator | None = None) -> np.ndarray:
         """``(bins,)`` float32 scan at world pose (x, y, theta); -1 where no return."""
         r, rel = self.ranges(pose, rng)
+        # a jittered ray is binned by the angle it was cast at, as a point cloud's points are
+        # (scan_from_points); unjittered rays by their exact nominal bins (LidarSpec.ray_bins)
         idx = self._bin_idx if rel is self._rel else np.ascontiguousarray(self.spec.bin_of(rel))
         spec = self.spec
         return bin_ranges(np.ascontiguousarray(r), idx, spec.bins, spec.min_range, spec.max_range,

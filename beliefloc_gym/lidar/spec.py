@@ -34,11 +34,15 @@ class LidarSpec:
     ----------
     bins: number of scan bins (720 = 0.5° as in the paper).
     rays: rays cast per scan; ``None`` = one ray through each bin centre (paper default).
-        With more or fewer rays than bins each return is binned by its angle.
+        With more or fewer rays than bins each return is binned by its nominal angle
+        (:meth:`ray_bins`; a ray on the edge between two bins goes to the upper one).
     max_range, min_range: returns outside ``[min_range, max_range]`` (metres) are dropped.
     noise_std: standard deviation (metres) of additive Gaussian range noise per ray.
     dropout: probability that a ray returns nothing.
-    angle_jitter: standard deviation (radians) of a per-ray random angle perturbation.
+    angle_jitter: standard deviation (radians) of a per-ray random perturbation of the
+        direction a ray is cast in. The return is binned by that angle, as the points of a
+        point cloud are (:func:`~beliefloc_gym.lidar.scan_from_points`, the paper's
+        pipeline), so with one ray per bin some bins get two returns and others none (-1).
     """
 
     bins: int = 720
@@ -102,6 +106,14 @@ class LidarSpec:
         """Nominal robot-relative ray angles (radians), ``(n_rays,)``, evenly spaced."""
         n = self.n_rays
         return -math.pi + (np.arange(n) + 0.5) * (2.0 * math.pi / n)
+
+    def ray_bins(self) -> np.ndarray:
+        """Bin index of each nominal ray, ``(n_rays,)`` int64, in exact integer arithmetic: ray
+        ``k`` at ``(k + 1/2) / n_rays`` of the circle lies in bin ``floor((2k + 1) bins / (2 n_rays))``.
+        :meth:`bin_of` of the float ray angles put rays that lie exactly on a bin edge (e.g.
+        360 rays over 720 bins) in either neighbour, as rounding fell."""
+        k = np.arange(self.n_rays, dtype=np.int64)
+        return (2 * k + 1) * self.bins // (2 * self.n_rays)
 
     def bin_of(self, angles: np.ndarray) -> np.ndarray:
         """Bin index of robot-relative angles (any real value, wrapped)."""
