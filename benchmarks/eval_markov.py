@@ -148,7 +148,7 @@ def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | No
     after every localizer's run. Runs already stored in ``out`` are kept and not run again,
     so an interrupted run resumes (``fresh``: start over); a stored run over another number
     of episodes is refused rather than overwritten. ``only``: localizer labels to run
-    (default: all). The bounds for any localizer come from the first run's episodes (the
+    (default: all). The twin bounds come from the first run's episodes (the
     default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
     path = out / "tracking.json"
     data: dict[str, Any] = {} if fresh or not path.exists() else json.loads(path.read_text())
@@ -299,13 +299,16 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
         plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
     md += ["", *_lag_table(by_map)]
     episodes = " / ".join(str(n) for n in sorted({rs[0].far.shape[0] for rs in by_map.values()}))  # the bounds' runs
-    md += ["", "The bounds hold for *any* localizer on these episodes (`beliefloc_gym.evaluation.twins`; "
-           f"means over the {episodes} episodes, standard error at most 0.03): \"exact twins\" — poses that a "
-           "quarter turn plus a whole-cell shift of the map maps onto each other and that get bit-identical "
-           "scans and the same odometry, so at most the share of them that one 3 x 3 block of cells holds "
-           "can be localized; \"walk's steering known too\" — twins that also make the same escape choice "
-           "wherever the walk could be blocked (valid even for a localizer that models the env's steering "
-           "rule, which looks beyond the sensor's range). Not strict, for reading the curves: \"a localizer "
+    md += ["", "The bounds (`beliefloc_gym.evaluation.twins`; "
+           f"means over the {episodes} episodes, standard error at most 0.03; they bound the expected share of "
+           "episodes, not the share in one sample): \"for local models\" — poses that a quarter turn plus a "
+           "whole-cell shift of the map maps onto each other and that get bit-identical scans, and the same "
+           "odometry under every rule of the walk that looks no farther than one step, so a localizer whose "
+           "models look no farther (every filter here) cannot tell them apart and at most the share of them "
+           "that one 3 x 3 block of cells holds can be localized; \"for any localizer\" — twins that also make "
+           "the same escape choice wherever the walk could be blocked (the walk's steering rule looks beyond "
+           "the sensor's range, so a localizer that models it can tell the other twins apart by their "
+           "odometry). Not strict, for reading the curves: \"a localizer "
            "keeping exact ties\" (start phase) — the share of episodes the tie-keeper of the table above is localized in "
            "within n scans; a filter's cell mass also integrates "
            "nearby poses, which can break a tie; \"a return seen\" — the share with a "

@@ -29,3 +29,17 @@ def test_every_design_reference_names_a_section():
     assert cited, "no DESIGN references found: the pattern is stale"
     missing = {n: files for n, files in cited.items() if n not in sections}
     assert not missing, f"DESIGN sections cited but absent from docs/DESIGN.md: {missing}"
+
+
+def test_every_relative_link_in_the_markdown_exists():
+    # The README showed a figure by a path relative to another folder: a broken image.
+    docs = [ROOT / "README.md", *ROOT.glob("docs/**/*.md"), *ROOT.glob("benchmarks/**/*.md"),
+            *ROOT.glob("localizers/**/*.md"), *ROOT.glob("examples/**/*.md")]
+    broken = []
+    for doc in docs:
+        for target in re.findall(r"\]\(([^)\s]+)\)", doc.read_text(encoding="utf-8")):
+            if re.match(r"[a-z]+://|#|mailto:", target):
+                continue
+            if not (doc.parent / target.split("#")[0]).exists():
+                broken.append(f"{doc.relative_to(ROOT)} -> {target}")
+    assert not broken, f"links to files that do not exist: {broken}"

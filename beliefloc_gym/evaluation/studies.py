@@ -8,10 +8,12 @@ and neural results in ``benchmarks/results`` are made with them).
 * :func:`tracking_study` — seeded ``random_walk`` episodes with a silent kidnapping in the
   middle; for each phase (before / after the kidnapping) the number of scans until the
   filter is *localized*.
-  It also records, per phase, upper bounds for *any* localizer on the same episodes from
-  the exact twins of the trajectory (:mod:`beliefloc_gym.evaluation.twins`: poses that the
-  map's grid symmetry makes indistinguishable, ``twins``), without and with the random
-  walk's steering rule, and the first scan with a return (``first_return``). The latter
+  It also records, per phase, upper bounds on the same episodes from the exact twins of
+  the trajectory (:mod:`beliefloc_gym.evaluation.twins`: poses that the map's grid symmetry
+  makes indistinguishable): ``twins`` for local localizers (models that look no farther
+  than the sensor and one step of the walk, as every filter here), ``twins_walk``, which
+  also requires the random walk's steering rule to agree, for any localizer; and the first
+  scan with a return (``first_return``). The latter
   is *not* a strict bound: a run of empty scans also says where the robot is not (the
   default filter was localized before its first return in 1 of 200 episodes per phase on
   paper-10x10).
@@ -47,10 +49,12 @@ __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking",
 #: Seed of a tracking study's first episode (episode i uses ``TRACKING_SEED0 + i``).
 TRACKING_SEED0 = 10_000
 
-#: The bounds for any localizer that a :class:`TrackingResult` can hold: name -> legend.
+#: The bounds a :class:`TrackingResult` can hold: name -> legend. ``twins`` holds for local
+#: localizers (models that look no farther than the sensor and one step of the walk, as
+#: every filter here), ``twins_walk`` for any localizer (:mod:`beliefloc_gym.evaluation.twins`).
 BOUNDS = {
-    "twins": "bound: exact twins (scans, odometry)",
-    "twins_walk": "bound: exact twins, walk's steering known too",
+    "twins": "bound for local models: exact twins (scans, odometry)",
+    "twins_walk": "bound for any localizer: exact twins, walk's steering too",
 }
 #: Reference lines that are *not* strict bounds (:meth:`TrackingResult.references`).
 TIE_KEEPER = "a localizer keeping exact ties (not strict)"
@@ -166,8 +170,9 @@ class TrackingResult:
         return self._share_within(phase, self.steps[phase][kind])
 
     def bound(self, phase: str, kind: str = "twins") -> np.ndarray | None:
-        """Upper bound on :meth:`curve` for any localizer (``kind`` in :data:`BOUNDS`), or
-        None when not recorded: localized within n scans implies within one cell at every
+        """Upper bound on the expected :meth:`curve` (``kind`` in :data:`BOUNDS`: for local
+        localizers, or for any), or None when not recorded: localized within n scans implies
+        within one cell at every
         later scan m of the phase, so the bound is the least mean twin ratio over m >= n."""
         if kind not in BOUNDS:
             raise ValueError(f"kind must be one of {sorted(BOUNDS)}, got {kind!r}")
@@ -345,7 +350,7 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
 def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
     """Fraction of episodes localized vs scans, per phase (solid: localized, i.e.
     converged, within that many scans; dashed: argmax exactly the true cell at that scan),
-    one colour per result, and the bounds for any localizer (black) from the first
+    one colour per result, and the twin bounds (black) from the first
     result (all results are meant to share their episodes); saved as a PNG at ``path``
     (atomically)."""
     from .figures import pyplot, save_figure

@@ -20,9 +20,11 @@ maps cells onto cells. Call ``g`` a *twin* of a random-walk trajectory ``p_1 .. 
   (a uniformly drawn feasible cell, then a uniform collision-free point in it) only look
   there.
 
-Then the scans and the odometry (motion in the robot frame) have the same distribution
-from ``g(p_1 .. p_n)`` as from ``p_1 .. p_n``, and both trajectories are equally likely,
-so no localizer can tell them apart: it returns the same belief for all twins. Its most
+Then the scans have the same distribution from ``g(p_1 .. p_n)`` as from ``p_1 .. p_n``,
+and so does the odometry (motion in the robot frame) under every rule of the walk that looks
+no farther than that neighbourhood. A localizer whose sensor and motion models look no
+farther (every filter in this package: a *local* localizer) cannot tell the twins apart: it
+returns the same belief for all of them. Its most
 probable cell is within one cell (the tolerance of
 :func:`beliefloc_gym.evaluation.studies.localization_steps`) of at most ``m`` of the twins' cells,
 where ``m`` is the largest number of twins in any 3 x 3 block, and the probability of
@@ -37,10 +39,16 @@ instead of the scans (a stricter test, so still a bound).
 
 One rule of the env looks beyond the sensor: a blocked random walk turns to the longest
 of 16 rays cast *without* a range limit (:func:`beliefloc_gym.envs.passive.walk_escape`),
-so the odometry could tell a twin apart where the far walls differ. With
-``steering=True`` a twin must also make the same escape choice at every pose of the
-trajectory, for every drawn heading on a 0.5° grid that could be blocked
-(:func:`steering_signature`); then the bound holds for localizers that know that rule too.
+so the odometry does tell twins apart where the far walls differ, to a localizer that
+models that rule (in one episode of paper-50x50, 58 twins at scan 10 were 1 with the
+steering check: one escape turn made the recorded odometry e^-42 to e^-52 as likely from
+the others as from the true path; review of stop 19). So without ``steering`` the bound
+holds for local localizers only. With ``steering=True`` a twin must also make the same
+escape choice at every pose of the trajectory, for every drawn heading on a 0.5° grid that
+could be blocked (:func:`steering_signature`); that bound holds for any localizer.
+
+Both bound the *expected* share of episodes localized (the mean over episodes estimates
+it, standard error at most 0.03 at 200 episodes), not the share in one sample of episodes.
 """
 
 from __future__ import annotations
