@@ -1,10 +1,12 @@
 """Dataset collection: random poses in a map (or a family of generated maps) and their scans.
 
-Poses are drawn as the paper's data generation did (DESIGN §6) and exactly as
-``GridLidarLoc-v0`` kidnaps its robot: a uniformly drawn free cell, a uniform
-collision-free point in it for a robot of ``robot_radius`` (default 0.2 cell, the env's
-default; 2 m on ``paper-10x10`` keeps the paper's 2 m from obstacle faces), heading
-uniform in (-π, π]. Scans come from the exact grid ray-marcher, batched per chunk.
+Poses are drawn exactly as ``GridLidarLoc-v0`` kidnaps its robot: a uniformly drawn
+feasible free cell, a uniform collision-free point in it for a robot of ``robot_radius``
+(default 0.2 cell, the env's default; 2 m on ``paper-10x10`` keeps the paper's 2 m from
+obstacle faces), heading uniform in (-π, π]. That is uniform per cell, so a uniform prior
+over the free cells is the exact prior; the paper's data (DESIGN §6) was uniform over the
+clear *area*, which weights a cell by its clear area (on paper-10x10 with a 2 m radius the
+two differ by a total variation of 0.078; measured by the review of stop 19). Scans come from the exact grid ray-marcher, batched per chunk.
 
 Work is cut into *chunks* (one shard file each, written atomically). Chunk ``k`` draws
 from its own random stream ``SeedSequence(seed, spawn_key=(k,))``, so the result depends
