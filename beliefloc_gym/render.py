@@ -47,8 +47,11 @@ class Renderer:
         return np.stack([(xy[..., 0] - x0) * k, h * self.ppc - (xy[..., 1] - y0) * k], -1)
 
     def frame(self, pose: tuple[float, float, float], robot_radius: float,
-              returns_xy: np.ndarray | None = None, belief: np.ndarray | None = None) -> np.ndarray:
-        """``(H_px, W_px, 3)`` uint8 frame."""
+              returns_xy: np.ndarray | None = None, belief: np.ndarray | None = None,
+              belief_pose: tuple[float, float, float] | None = None) -> np.ndarray:
+        """``(H_px, W_px, 3)`` uint8 frame: the map (the belief as a heat map on it), the scan's
+        returns and the robot at ``pose``; ``belief_pose``, the pose the belief is about when
+        that is another (the env's last scored pose), as a ring."""
         from PIL import Image, ImageDraw
 
         grid = self.map.grid
@@ -74,6 +77,9 @@ class Renderer:
             for pu, pv in pts:
                 draw.ellipse([pu - 1.5, pv - 1.5, pu + 1.5, pv + 1.5], fill=(30, 90, 200))
         rp = max(3.0, robot_radius * self.ppc / self.map.cell_size)
+        if belief is not None and belief_pose is not None:
+            (bu, bv), = self.to_px(np.array([belief_pose[:2]]))
+            draw.ellipse([bu - rp, bv - rp, bu + rp, bv + rp], outline=(0, 0, 0), width=2)
         draw.ellipse([u - rp, v - rp, u + rp, v + rp], fill=(40, 160, 70), outline=(0, 60, 20), width=2)
         draw.line([(u, v), (u + 1.6 * rp * math.cos(pose[2]), v - 1.6 * rp * math.sin(pose[2]))],
                   fill=(0, 40, 10), width=3)

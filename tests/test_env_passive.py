@@ -522,6 +522,24 @@ class TestRender:
         assert not np.array_equal(f1, f2)
         env.close()
 
+    def test_frame_after_a_step_marks_the_pose_the_belief_was_about(self):
+        # The step moves the robot, so the frame drew the belief beside the next pose: a
+        # perfect belief's peak was always one step away from the robot drawn.
+        env = gym.make(PASSIVE, render_mode="rgb_array", motion="teleport")
+        base = env.unwrapped
+        _, info = env.reset(seed=3)
+        scored = info["pose"]
+        env.step(_one_hot((12, 12), tuple(info["cell"])))
+        frame = env.render()
+        ppc = frame.shape[0] // 12
+        (u, v), = base._renderer.to_px(np.array([scored[:2]]))
+        rp = max(3.0, base.world.robot_radius * ppc / base.occupancy_map.cell_size)
+        ring = frame[int(round(v - rp)), int(round(u)) - 1:int(round(u)) + 2]   # top of the ring
+        assert np.any(ring.max(axis=-1) < 40), "no dark ring at the scored pose"
+        without = base._renderer.frame(base._pose, base.world.robot_radius, base._returns(), base._belief)
+        assert not np.array_equal(frame, without)
+        env.close()
+
     def test_render_without_mode_returns_none(self):
         env = GridLidarLocEnv()
         env.reset(seed=0)

@@ -228,6 +228,7 @@ class GridLidarLocEnv(gym.Env):
         self._cell: tuple[int, int] = (0, 0)
         self._scan = np.full(self.lidar.bins, -1.0, np.float32)
         self._belief: np.ndarray | None = None
+        self._belief_pose: tuple[float, float, float] | None = None   # the pose it was scored against
         self._pending_kidnap: tuple[bool, Any] = (False, None)
         self._renderer = None
         self._has_reset = False
@@ -246,7 +247,7 @@ class GridLidarLocEnv(gym.Env):
             self.world.set_pose(self._check_pose(options["pose"]))
         else:
             self.world.kidnap(self.np_random)
-        self._belief = None
+        self._belief = self._belief_pose = None
         self._pending_kidnap = (False, None)
         obs = self._observe(self._zero_odom)
         self._has_reset = True
@@ -267,7 +268,7 @@ class GridLidarLocEnv(gym.Env):
                                 "scored_cell": scored_cell}
         ll = info["log_likelihood"]
         reward = max(ll, self._log_floor)
-        self._belief = belief
+        self._belief, self._belief_pose = belief, scored_pose
 
         kidnap, pose = self._pending_kidnap
         self._pending_kidnap = (False, None)
@@ -287,8 +288,9 @@ class GridLidarLocEnv(gym.Env):
         return obs, float(reward), False, False, info
 
     def render(self) -> np.ndarray | None:
-        """``rgb_array``: the frame (H, W, 3) uint8 of map, robot, scan returns and belief;
-        ``human``: shows it and returns None."""
+        """``rgb_array``: the frame (H, W, 3) uint8 of map, robot and scan returns, and after a
+        step the belief it scored with a ring at the pose that belief was about (the step has
+        moved the robot since); ``human``: shows it and returns None."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
@@ -296,7 +298,8 @@ class GridLidarLocEnv(gym.Env):
 
         if self._renderer is None:
             self._renderer = Renderer(self.occupancy_map)
-        frame = self._renderer.frame(self._pose, self.world.robot_radius, self._returns(), self._belief)
+        frame = self._renderer.frame(self._pose, self.world.robot_radius, self._returns(), self._belief,
+                                     belief_pose=self._belief_pose)
         if self.render_mode == "human":
             self._renderer.show(frame, 1.0 / self.metadata["render_fps"])
             return None
