@@ -344,7 +344,7 @@ class World:
         cmd = [v, omega]
 
         def _velocity(b: pymunk.Body, gravity, damping, step_dt) -> None:
-            a = b.angle
+            a = b.angle + 0.5 * cmd[1] * step_dt   # mid-step heading: the arc, not its first-order chord
             b.velocity = (cmd[0] * math.cos(a), cmd[0] * math.sin(a))
             b.angular_velocity = cmd[1]
 

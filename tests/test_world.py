@@ -387,3 +387,19 @@ def test_long_random_drives_on_many_maps_stay_out_of_walls():
                 x, y, _ = w.pose
                 assert m.is_free_point(x, y)
                 assert clearance(m, x, y) >= r * (1 - TOL_PEN)
+
+
+@pytest.mark.parametrize("v, omega, duration", [(1.0, 0.5, 2.0), (1.0, 1.5, 2.0), (2.0, -1.0, 3.0), (0.5, 3.0, 1.0)])
+def test_drive_follows_the_unicycle_arc(v, omega, duration):
+    # The heading at the start of each substep drove the chord's first-order error: 1-3 % off
+    # the arc (v=1, omega=1.5, 2 s: x 0.124 against 0.094 m).
+    from beliefloc_gym.world import OdometryNoise, relative_motion
+
+    w = World(OccupancyMap(np.zeros((40, 40), np.uint8), 1.0), 0.3, OdometryNoise(0, 0, 0))
+    w.set_pose((20.0, 20.0, 0.3))
+    start = w.pose
+    end, odo = w.drive(v, omega, duration, np.random.default_rng(0))
+    th = omega * duration
+    exact = (v / omega * math.sin(th), v / omega * (1 - math.cos(th)), th)
+    np.testing.assert_allclose(relative_motion(start, end), exact, atol=2e-3 * v * duration)
+    np.testing.assert_allclose(odo, relative_motion(start, end), atol=1e-9)
