@@ -127,9 +127,9 @@ class TestTrinary:
 
 class TestModes:
     def test_scale(self, tmp_path):
-        # In-between pixels get occupancy 99 (p - free) / (occ - free) and count as occupied
-        # from 50: v 146 -> p .4275 -> 50.5 (O); v 148 -> p .4196 -> 48.7 (F);
-        # 205 -> ~0 (F); 100 -> 89.8 (O). Clear pixels keep their trinary class.
+        # In-between pixels get occupancy 1 + 98 r, r = (p - free) / (occ - free), and count
+        # as occupied from 50 (r >= 1/2): v 146 -> p .4275 -> r .510 (O); v 148 -> p .4196 ->
+        # r .492 (F); 205 -> ~0 (F); 100 -> .907 (O). Clear pixels keep their trinary class.
         px = np.array([[146, 148, 205, 100],
                        [0, 255, 254, 80]], dtype=np.uint8)
         m = load_ros_map(_write_map(tmp_path, px, mode="scale"))
@@ -137,6 +137,14 @@ class TestModes:
         # the same image in trinary mode: the middle values are unknown
         m = load_ros_map(_write_map(tmp_path, px, mode="trinary"), unknown="free")
         np.testing.assert_array_equal(m.grid, [[1, 0, 0, 1], [0, 0, 0, 0]])
+
+    def test_scale_half_way_pixel_is_occupied_as_in_ros(self):
+        # ROS 1 stores 1 + 98 * 0.5 = 50 for it, occupied; 99 * 0.5 = 49.5 made it free
+        from beliefloc_gym.maps import ros_occupancy
+
+        grey = np.array([[153.0, 154.0, 152.0]])   # p = 0.4 (r = 1/2), just below, just above
+        grid = ros_occupancy((grey, None), occupied_thresh=0.6, free_thresh=0.2, mode="scale")
+        np.testing.assert_array_equal(grid, [[1, 0, 1]])
 
     def test_scale_transparent_in_between_pixels_are_unknown(self, tmp_path):
         la = np.zeros((1, 3, 2), dtype=np.uint8)

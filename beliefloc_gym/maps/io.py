@@ -197,8 +197,10 @@ def ros_occupancy(
 
     ``p = (255 - v) / 255`` (``v`` the grey level, inverted first when ``negate``);
     ``p > occupied_thresh`` is occupied, ``p < free_thresh`` free, the rest unknown.
-    Mode ``scale``: in-between pixels are kept as occupancy ``99 (p - free)/(occ - free)``
-    and count as occupied from 50 up; only (semi-)transparent ones are unknown.
+    Mode ``scale``: in-between pixels are kept as occupancy ``1 + 98 r`` (ROS 1),
+    ``r = (p - free)/(occ - free)``, and count as occupied from 50 up, i.e. from ``r >= 1/2``
+    (nav2's ``round(100 r)`` reaches 50 from ``r = 0.495``); only (semi-)transparent ones
+    are unknown.
     Mode ``raw``: the grey level *is* the occupancy in percent (0..100, other values
     unknown; ``negate`` is ignored, as in nav2), compared to the same thresholds. Unknown
     becomes ``unknown``.
@@ -226,9 +228,11 @@ def ros_occupancy(
         if mode == "scale":
             mid = ~occupied & ~free
             opaque = np.ones_like(mid) if alpha is None else alpha >= 255
-            scaled = 99.0 * (p - free_thresh) / max(occupied_thresh - free_thresh, 1e-12)
-            occupied = occupied | (mid & opaque & (scaled >= 50))
-            free = free | (mid & opaque & (scaled < 50))
+            # ROS 1's occupancy 1 + 98 r is >= 50 from r = 1/2 (99 r >= 50 made the half-way
+            # pixel free)
+            ratio = (p - free_thresh) / max(occupied_thresh - free_thresh, 1e-12)
+            occupied = occupied | (mid & opaque & (ratio >= 0.5))
+            free = free | (mid & opaque & (ratio < 0.5))
     grid = np.where(occupied, 1, np.where(free, 0, 1 if unknown == "occupied" else 0))
     return grid.astype(np.uint8)[::-1].copy()
 
