@@ -23,7 +23,7 @@ import pymunk
 from .checks import check_real, real_vector
 from .maps.occupancy import OccupancyMap
 
-__all__ = ["World", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
+__all__ = ["World", "POSE_DENSITIES", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
 
 Pose = tuple[float, float, float]
 
@@ -159,6 +159,10 @@ def default_robot_radius(cell_size: float) -> float:
     return 0.2 * float(cell_size)
 
 
+#: The position distributions :meth:`World.sample_pose` can draw from.
+POSE_DENSITIES = ("cell", "area")
+
+
 class World:
     """A pymunk space holding the map's walls and one circular robot.
 
@@ -167,10 +171,18 @@ class World:
     occupancy_map: the static world.
     robot_radius: robot radius in metres (must leave room in at least one free cell).
     odometry_noise: noise of the odometry reported by :meth:`drive`.
+    pose_density: how :meth:`sample_pose` draws a position: ``"cell"`` (default) a
+        uniformly drawn feasible cell, then a uniform collision-free point in it, so every
+        feasible cell is equally likely and a uniform prior over cells is exact; ``"area"``
+        uniform over the clear area (a cell near walls, with less room, is less likely), as
+        the paper's data generation drew its poses (DESIGN §6).
     """
 
     def __init__(self, occupancy_map: OccupancyMap, robot_radius: float,
-                 odometry_noise: OdometryNoise | None = None) -> None:
+                 odometry_noise: OdometryNoise | None = None, pose_density: str = "cell") -> None:
+        if pose_density not in POSE_DENSITIES:
+            raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {pose_density!r}")
+        self.pose_density = pose_density
         radius = check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres")
         # Walls all around: a robot wider than the map fits nowhere, and checking each cell
         # for it would take ~(radius / cell size)^2 steps (hours for 1e9 m).
@@ -290,13 +302,18 @@ class World:
         self._teleported = True       # a fresh body before the next physics step
 
     def sample_pose(self, rng: np.random.Generator) -> Pose:
-        """A collision-free pose in a uniformly drawn feasible free cell (not applied)."""
+        """A collision-free pose drawn by :attr:`pose_density` (not applied): in a uniformly
+        drawn feasible free cell, or uniform over the clear area."""
         s, x0, y0 = self._s, self._x0, self._y0
         w = self._grid.shape[1]
-        for _ in range(_MAX_POSE_ROUNDS):
+        # "area": a point uniform over the feasible cells, drawn again, cell and all, until
+        # it is clear, is uniform over the clear area; keeping the cell ("cell") makes each
+        # cell equally likely instead.
+        tries = 1 if self.pose_density == "area" else 64
+        for _ in range(_MAX_POSE_ROUNDS * (64 if tries == 1 else 1)):
             flat = int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])])
             r, c = divmod(flat, w)
-            for _ in range(64):
+            for _ in range(tries):
                 x = x0 + (c + rng.random()) * s
                 y = y0 + (r + rng.random()) * s
                 if not self.collides(x, y):

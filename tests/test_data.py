@@ -435,3 +435,42 @@ def test_resume_of_a_saved_single_file_is_done(tmp_path):
     np.testing.assert_array_equal(load_dataset(out).poses, before.poses)
     with pytest.raises(ValueError, match="complete dataset made with different settings"):
         collect(out, _map_cfg(m, n=20, chunk=10, seed=9), workers=1, resume=True, progress=False)
+
+
+def test_pose_density_is_a_collection_setting_and_old_configs_resume(tmp_path):
+    import json
+
+    from beliefloc_gym.data.collect import CONFIG_FILE
+
+    m = builtin_map("paper-10x10")
+    area = CollectConfig(**{**_map_cfg(m, n=40, chunk=20).__dict__, "pose_density": "area"})
+    with pytest.raises(ValueError, match="pose_density must be one of"):
+        CollectConfig(**{**area.__dict__, "pose_density": "disc"}).validate()
+    a = load_dataset(collect(tmp_path / "a", area, workers=1, progress=False))
+    c = load_dataset(collect(tmp_path / "c", _map_cfg(m, n=40, chunk=20), workers=1, progress=False))
+    assert not np.array_equal(a.poses, c.poses)
+    # a collection written before the setting existed resumes as "cell", its default
+    part = tmp_path / "old"
+    collect(part, _map_cfg(m, n=40, chunk=20), workers=1, progress=False)
+    cfg_path = part / CONFIG_FILE
+    stored = json.loads(cfg_path.read_text())
+    del stored["pose_density"]
+    cfg_path.write_text(json.dumps(stored))
+    (part / "shard_000001.npz").unlink()
+    again = load_dataset(collect(part, _map_cfg(m, n=40, chunk=20), workers=1, resume=True, progress=False))
+    np.testing.assert_array_equal(again.poses, c.poses)
+    with pytest.raises(ValueError, match="pose_density"):
+        collect(part, area, workers=1, resume=True, progress=False)
+
+
+def test_cli_collect_pose_density(tmp_path, capsys):
+    from beliefloc_gym.cli import main
+
+    out = tmp_path / "a.npz"
+    assert main(["collect", "--map", "paper-10x10", "-n", "20", "--out", str(out), "--no-progress",
+                 "--workers", "1", "--pose-density", "area"]) == 0
+    assert load_dataset(out).meta["config"]["pose_density"] == "area"
+    with pytest.raises(SystemExit):
+        main(["collect", "--map", "paper-10x10", "-n", "20", "--out", str(tmp_path / "b.npz"),
+              "--pose-density", "volume"])
+    assert "invalid choice: 'volume'" in capsys.readouterr().err

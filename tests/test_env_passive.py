@@ -418,6 +418,7 @@ class TestBadInput:
         (dict(speed=3), TypeError, "unknown GridLidarLoc argument"),
         (dict(motion="fly"), ValueError, "motion"),
         (dict(raycaster="laser"), ValueError, "raycaster"),
+        (dict(pose_density="volume"), ValueError, "pose_density must be one of"),
         (dict(render_mode="ascii"), ValueError, "render_mode"),
         (dict(lidar=720), TypeError, "lidar"),
         (dict(lidar={"beams": 3}), ValueError, "unknown LidarSpec field"),
@@ -643,3 +644,16 @@ def test_step_before_reset_is_refused_on_the_bare_env():
         env.step(belief)
     env.reset(seed=0)
     assert env.step(belief)[0]["scan"].shape == (env.lidar.bins,)
+
+
+def test_pose_density_area_env_passes_check_env_and_draws_other_poses():
+    env = gym.make(PASSIVE, pose_density="area")
+    gym_check_env(env.unwrapped)
+    poses = {}
+    for density in ("cell", "area"):
+        e = gym.make(PASSIVE, pose_density=density)
+        _, info = e.reset(seed=4)
+        poses[density] = [info["pose"]] + [e.step(np.full((12, 12), 1.0))[4]["pose"] for _ in range(20)]
+        _, again = e.reset(seed=4)
+        assert again["pose"] == poses[density][0]           # seeded as ever
+    assert poses["cell"] != poses["area"]

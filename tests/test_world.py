@@ -403,3 +403,32 @@ def test_drive_follows_the_unicycle_arc(v, omega, duration):
     exact = (v / omega * math.sin(th), v / omega * (1 - math.cos(th)), th)
     np.testing.assert_allclose(relative_motion(start, end), exact, atol=2e-3 * v * duration)
     np.testing.assert_allclose(odo, relative_motion(start, end), atol=1e-9)
+
+
+def test_pose_density_area_is_uniform_over_the_clear_area_and_cell_over_the_cells():
+    # The paper's data were uniform over the clear area (DESIGN §6); the env's default draws
+    # each feasible cell equally often. They differ (TV 0.078 on paper-10x10, radius 2 m).
+    m = builtin_map("paper-10x10")
+    probe = World(m, 2.0)
+    # each feasible cell's clear area, from a 40 x 40 lattice of points in it
+    t = (np.arange(40) + 0.5) / 40
+    area = np.zeros(m.shape)
+    for r, c in zip(*np.nonzero(probe.feasible)):
+        clear = [not probe.collides(m.origin[0] + (c + u) * m.cell_size, m.origin[1] + (r + v) * m.cell_size)
+                 for u in t for v in t]
+        area[r, c] = np.mean(clear)
+    want = {"area": area / area.sum(), "cell": probe.feasible / probe.feasible.sum()}
+    assert 0.06 < 0.5 * np.abs(want["area"] - want["cell"]).sum() < 0.1
+    for density in ("area", "cell"):
+        w = World(m, 2.0, pose_density=density)
+        rng = np.random.default_rng(11)
+        poses = np.array([w.sample_pose(rng) for _ in range(120_000)])   # sampling TV about 0.01
+        assert not any(w.collides(x, y) for x, y, _ in poses[:2000])
+        cells = m.cells_of(poses[:, :2])
+        got = np.zeros(m.shape)
+        np.add.at(got, (cells[:, 0], cells[:, 1]), 1.0 / len(poses))
+        assert 0.5 * np.abs(got - want[density]).sum() < 0.025, density
+        other = want["cell" if density == "area" else "area"]
+        assert 0.5 * np.abs(got - other).sum() > 0.05, density
+    with pytest.raises(ValueError, match="pose_density must be one of"):
+        World(m, 2.0, pose_density="volume")

@@ -47,6 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     lid.add_argument("--angle-jitter", type=float, default=0.0)
     p.add_argument("--robot-radius", type=float, default=None,
                    help="robot radius (m) for pose sampling (default 0.2 cell: the env's; 2 m on paper-10x10)")
+    p.add_argument("--pose-density", choices=("cell", "area"), default="cell",
+                   help="cell: every feasible cell equally likely, as the env draws (default); "
+                        "area: uniform over the clear area, as the paper's data were drawn")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--chunk-size", type=int, default=None,
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         chunk = args.chunk_size or max(args.samples_per_map, (1024 // args.samples_per_map) * args.samples_per_map)
         cfg = CollectConfig(n=args.samples, lidar=spec.to_dict(), seed=args.seed, chunk_size=chunk,
                             family=fam.to_dict(), samples_per_map=args.samples_per_map,
-                            robot_radius=args.robot_radius)
+                            robot_radius=args.robot_radius, pose_density=args.pose_density)
         what = f"map family {fam.to_dict()}"
     else:
         m = load_map(args.map or "paper-10x10", args.map_cell_size)
@@ -91,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                             chunk_size=args.chunk_size or 1024,
                             map={"name": m.name, "grid": m.grid.tolist(), "cell_size": m.cell_size,
                                  "origin": list(m.origin)},
-                            robot_radius=args.robot_radius)
+                            robot_radius=args.robot_radius, pose_density=args.pose_density)
         what = f"map {m.name!r} {m.shape}, {m.cell_size} m cells"
     print(f"collecting {args.samples} samples on {what} -> {args.out}")
     path = collect(args.out, cfg, workers=args.workers, resume=args.resume, overwrite=args.overwrite,

@@ -4,9 +4,11 @@ Poses are drawn exactly as ``GridLidarLoc-v0`` kidnaps its robot: a uniformly dr
 feasible free cell, a uniform collision-free point in it for a robot of ``robot_radius``
 (default 0.2 cell, the env's default; 2 m on ``paper-10x10`` keeps the paper's 2 m from
 obstacle faces), heading uniform in (-π, π]. That is uniform per cell, so a uniform prior
-over the free cells is the exact prior; the paper's data (DESIGN §6) was uniform over the
+over the free cells is the exact prior. The paper's data (DESIGN §6) were uniform over the
 clear *area*, which weights a cell by its clear area (on paper-10x10 with a 2 m radius the
-two differ by a total variation of 0.078; measured by the review of stop 19). Scans come from the exact grid ray-marcher, batched per chunk.
+two differ by a total variation of 0.078, measured by the review of stop 19):
+``pose_density="area"`` draws them so. Scans come from the exact grid ray-marcher, batched
+per chunk.
 
 Work is cut into *chunks* (one shard file each, written atomically). Chunk ``k`` draws
 from its own random stream ``SeedSequence(seed, spawn_key=(k,))``, so the result depends
@@ -27,7 +29,7 @@ import re
 import signal
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -38,7 +40,7 @@ from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map
 from ..progress import progress_bar
-from ..world import World, default_robot_radius
+from ..world import POSE_DENSITIES, World, default_robot_radius
 from .format import (MANIFEST, FORMAT, atomic_write_text, load_dataset, read_shard,
                      save_shard, write_manifest, Dataset)
 
@@ -138,13 +140,13 @@ def simulate_scans(caster: GridRaycaster, poses: np.ndarray, spec: LidarSpec,
 
 
 def collect_samples(occupancy_map: OccupancyMap, n: int, spec: LidarSpec | None = None,
-                    seed: int | np.random.Generator | None = 0, robot_radius: float | None = None
-                    ) -> Dataset:
+                    seed: int | np.random.Generator | None = 0, robot_radius: float | None = None,
+                    pose_density: str = "cell") -> Dataset:
     """Collect ``n`` samples in memory (no files); handy for tests and quick experiments."""
     spec = LidarSpec.coerce(spec)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     rr = default_robot_radius(occupancy_map.cell_size) if robot_radius is None else float(robot_radius)
-    world = World(occupancy_map, rr)
+    world = World(occupancy_map, rr, pose_density=pose_density)
     poses = sample_poses(world, n, rng)
     scans = simulate_scans(GridRaycaster(occupancy_map), poses, spec, rng)
     cells = occupancy_map.cells_of(poses[:, :2]) if n else np.zeros((0, 2), np.int64)
@@ -168,6 +170,7 @@ class CollectConfig:
     family: dict[str, Any] | None = None        # MapFamily.to_dict()
     samples_per_map: int = 64                   # family only
     robot_radius: float | None = None           # None: 0.2 cell
+    pose_density: str = "cell"                  # World.pose_density: "cell" or "area"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
@@ -180,6 +183,8 @@ class CollectConfig:
             check_int("samples_per_map", self.samples_per_map, 1)
             if self.robot_radius is not None:
                 check_real("robot_radius", self.robot_radius, 0.0, low_open=True, unit="metres")
+            if self.pose_density not in POSE_DENSITIES:
+                raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {self.pose_density!r}")
         except TypeError as exc:                # read back from collect.json too: one kind of error
             raise ValueError(str(exc)) from None
         if self.family is not None:
@@ -227,7 +232,7 @@ def _run_chunk(cfg_json: str, k: int, path: str, compress: bool) -> int:
             m = _map_from_cfg(cfg.map)
             rr = default_robot_radius(m.cell_size) if cfg.robot_radius is None else cfg.robot_radius
             _WORLD_CACHE.clear()
-            _WORLD_CACHE[key] = (m, World(m, rr), GridRaycaster(m))
+            _WORLD_CACHE[key] = (m, World(m, rr, pose_density=cfg.pose_density), GridRaycaster(m))
         m, world, caster = _WORLD_CACHE[key]
         poses = sample_poses(world, n, pose_rng)
         scans = simulate_scans(caster, poses, spec, pose_rng)
@@ -245,7 +250,7 @@ def _run_chunk(cfg_json: str, k: int, path: str, compress: bool) -> int:
         for j, m in enumerate(maps):
             cnt = min(s, n - j * s)
             rr = default_robot_radius(m.cell_size) if cfg.robot_radius is None else cfg.robot_radius
-            p = sample_poses(World(m, rr), cnt, pose_rng)
+            p = sample_poses(World(m, rr, pose_density=cfg.pose_density), cnt, pose_rng)
             poses_l.append(p)
             scans_l.append(simulate_scans(GridRaycaster(m), p, spec, pose_rng))
         poses, scans = np.concatenate(poses_l), np.concatenate(scans_l)
@@ -302,9 +307,11 @@ def _remove_collection(folder: Path, single: bool) -> None:
 
 
 def _config_diff(old: Mapping[str, Any], cfg: CollectConfig) -> list[str]:
-    """Settings in which a stored config differs from ``cfg``."""
+    """Settings in which a stored config differs from ``cfg``; a setting the stored one
+    lacks (written before it existed) counts as its default."""
     new = json.loads(cfg.to_json())
-    return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    defaults = {f.name: f.default for f in fields(CollectConfig) if f.default is not MISSING}
+    return sorted(k for k in set(old) | set(new) if old.get(k, defaults.get(k)) != new.get(k))
 
 
 def _read_config(path: Path) -> dict[str, Any] | None:

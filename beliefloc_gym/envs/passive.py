@@ -47,7 +47,8 @@ was scored against) and ``kidnapped``.
 ``raycaster`` (``"grid"``: fast exact grid traversal; ``"pymunk"``: segment queries in
 the physics space), ``robot_radius`` (m, default 0.2 cell), ``odometry_noise``,
 ``step_length`` (m, default 0.5 cell) / ``turn_std`` (rad) of the random walk,
-``reward_floor``; and ``render_mode`` (``None``, ``"rgb_array"``, ``"human"``). Values of
+``reward_floor``, ``pose_density`` (``"cell"``: each feasible cell equally likely, the
+default; ``"area"``: uniform over the clear area, as the paper drew its data); and ``render_mode`` (``None``, ``"rgb_array"``, ``"human"``). Values of
 the wrong type or range raise ``TypeError`` / ``ValueError`` from ``gym.make``.
 """
 
@@ -68,7 +69,7 @@ from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, score
-from ..world import OdometryNoise, World, as_pose, default_robot_radius, wrap_angle
+from ..world import POSE_DENSITIES, OdometryNoise, World, as_pose, default_robot_radius, wrap_angle
 
 __all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
            "ESCAPE_DIRECTIONS", "WALK_STEP_SPREAD", "ESCAPE_CLEARANCE"]
@@ -128,6 +129,9 @@ class GridLidarLocConfig:
         0.5 cell.
     turn_std: std of the random walk's heading change per step (rad).
     reward_floor: probability floor of the reward ``log(max(Bel(true cell), floor))``, in (0, 1).
+    pose_density: how reset, teleport and kidnap draw positions (:class:`~beliefloc_gym.world.World`):
+        ``"cell"`` each feasible free cell equally likely (a uniform prior over cells is
+        exact), ``"area"`` uniform over the clear area, as the paper's data were drawn.
     """
 
     map: "OccupancyMap | str | os.PathLike[str]" = "paper-10x10"
@@ -140,12 +144,15 @@ class GridLidarLocConfig:
     step_length: float | None = None
     turn_std: float = 0.5
     reward_floor: float = 1e-6
+    pose_density: Literal["cell", "area"] = "cell"
 
     def __post_init__(self) -> None:
         if self.motion not in ("teleport", "random_walk"):
             raise ValueError(f"motion must be 'teleport' or 'random_walk', got {self.motion!r}")
         if self.raycaster not in ("grid", "pymunk"):
             raise ValueError(f"raycaster must be 'grid' or 'pymunk', got {self.raycaster!r}")
+        if self.pose_density not in POSE_DENSITIES:
+            raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {self.pose_density!r}")
         for name in ("map_cell_size", "robot_radius", "step_length"):
             if getattr(self, name) is not None:
                 check_real(name, getattr(self, name), 0.0, low_open=True, unit="metres")
@@ -202,7 +209,7 @@ class GridLidarLocEnv(gym.Env):
         s = self.occupancy_map.cell_size
         self.world = World(self.occupancy_map,
                            default_robot_radius(s) if cfg.robot_radius is None else float(cfg.robot_radius),
-                           cfg.odometry_noise)
+                           cfg.odometry_noise, cfg.pose_density)
         self.step_length = 0.5 * s if cfg.step_length is None else float(cfg.step_length)
         self._grid_caster = GridRaycaster(self.occupancy_map)
         caster = (self._grid_caster if cfg.raycaster == "grid"
