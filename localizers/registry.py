@@ -84,6 +84,13 @@ def resolve(name: str) -> Factory:
     else:
         eps = _entry_points()
         if name not in eps:
+            base, bracket, _ = name.partition("[")
+            if bracket and name.endswith("]"):
+                # the command line's spec syntax, as in the README's tables
+                raise ValueError(f"unknown localizer {name!r}: {base!r} with options in brackets is the command "
+                                 f"line's syntax; in Python give the options as keywords, "
+                                 f"localizers.make({base!r}, key=value, ...), or parse the spec with "
+                                 "beliefloc_gym.evaluation.build_localizer(spec)")
             raise ValueError(f"unknown localizer {name!r}; available: {', '.join(available())} "
                              "(or give a 'module:Class' path)")
         try:

@@ -343,3 +343,17 @@ def test_real_map_evaluation_resampled(tmp_path):
                  "4", "--n", "10", "--quiet", "--out", str(tmp_path / "lse")]) == 0
     meta = json.loads((tmp_path / "lse" / "results.json").read_text())["meta"]
     assert meta["cell_size"] == 0.25 and meta["map_shape"] == [12, 16]
+
+
+def test_cli_evaluate_does_not_replace_an_earlier_run_without_a_word(tmp_path, capsys):
+    # train and collect refused an existing --out; evaluate replaced its results silently
+    out = str(tmp_path / "e")
+    args = ["evaluate", "-l", "uniform", "--n", "6", "--quiet", "--figures", "0", "--out", out]
+    assert main(args) == 0
+    capsys.readouterr()
+    assert main(args) == 2
+    assert "holds the results of an earlier run; pass --resume" in capsys.readouterr().err
+    assert main(args + ["--overwrite"]) == 0
+    assert main(args + ["--resume", "--overwrite"]) == 2
+    assert "give one" in capsys.readouterr().err
+    assert main(args + ["--resume"]) == 0

@@ -41,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/evaluate", help="run folder (default runs/evaluate)")
     p.add_argument("--resume", action="store_true",
                    help="keep results already in the run folder (made with the same settings)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in the run folder (refused without it "
+                        "or --resume)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -83,6 +86,11 @@ def run(args: argparse.Namespace) -> int:
             "episode": episode.meta, "localizers": []}
     runs: dict[str, LocalizerRun] = {}
     saved = out / "results.json"
+    if not (args.resume or args.overwrite) and saved.exists():
+        # as train and collect do: an earlier run's results are not replaced without a word
+        # (checked once the arguments and the data have been, so their errors come first)
+        raise ValueError(f"{saved} holds the results of an earlier run; pass --resume to keep them (and "
+                         "add localizers) or --overwrite to replace them, or choose another --out")
     stored = None
     if args.resume:
         try:
@@ -140,6 +148,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _check(args: argparse.Namespace) -> None:
     """Reject values and combinations that would fail late or be silently ignored."""
+    if args.resume and args.overwrite:
+        raise ValueError("--resume keeps the run folder's results and --overwrite replaces them: give one")
+
     if args.protocol == "dataset":
         given = [flag for flag, v in (("--n", args.n), ("--seed", args.seed)) if v is not None]
         if given:
