@@ -109,4 +109,6 @@ def make(name: str, **kwargs: Any) -> Localizer:
     loc = resolve(name)(**kwargs)
     if not isinstance(loc, Localizer):
         raise TypeError(f"localizer {name!r} built a {type(loc).__name__}, not a localizers.Localizer")
+    if loc.name == Localizer.name:      # a class that names itself nothing: its registry name
+        loc.name = name
     return loc

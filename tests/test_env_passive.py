@@ -204,7 +204,7 @@ class TestResetAndKidnap:
     @pytest.mark.parametrize("pose, match", [
         ((5.0, 5.0, 0.0), "wall"),               # border wall cell (0, 0)
         ((11.0, 15.0, 0.0), "wall"),             # free cell but the 2 m robot touches the wall
-        ((-30.0, 15.0, 0.0), "wall"),            # outside the map
+        ((-30.0, 15.0, 0.0), "outside the map"),  # it said "into a wall"
         ((15.0, math.nan, 0.0), "finite"),
         ((15.0, 15.0), "pose"),
         ("here", "pose"),
@@ -657,3 +657,13 @@ def test_pose_density_area_env_passes_check_env_and_draws_other_poses():
         _, again = e.reset(seed=4)
         assert again["pose"] == poses[density][0]           # seeded as ever
     assert poses["cell"] != poses["area"]
+
+
+def test_a_pose_outside_the_map_says_so():
+    env = gym.make(PASSIVE)
+    with pytest.raises(ValueError, match=r"outside the map 'paper-10x10', which spans x in \[0, 120\)"):
+        env.reset(seed=0, options={"pose": (500.0, 5.0, 0.0)})
+    with pytest.raises(ValueError, match="into a wall"):
+        env.reset(seed=0, options={"pose": (5.0, 5.0, 0.0)})
+    with pytest.raises(TypeError, match="render_mode for the env"):
+        gym.make(PASSIVE, speed=3)

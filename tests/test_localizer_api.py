@@ -266,3 +266,18 @@ def test_real_array_takes_every_real_number_type_and_refuses_overflow():
                                   [1.5, 0.5, 2.0, 1.0])
     with pytest.raises(ValueError, match="float64 range"):            # was a raw OverflowError
         real_array([10 ** 400], "x must be numeric")
+
+
+def test_a_localizer_without_a_name_of_its_own_takes_its_registry_name():
+    class Nameless(localizers.Localizer):
+        def _reset(self, m, spec):
+            return None
+
+        def _update(self, scan, odometry):
+            return np.ones(self.map.shape)
+
+    localizers.register("nameless-test", Nameless)
+    try:
+        assert localizers.make("nameless-test").name == "nameless-test"     # it said "localizer"
+    finally:
+        localizers.registry._REGISTERED.pop("nameless-test", None)

@@ -150,12 +150,11 @@ def _check(args: argparse.Namespace) -> None:
     """Reject values and combinations that would fail late or be silently ignored."""
     if args.resume and args.overwrite:
         raise ValueError("--resume keeps the run folder's results and --overwrite replaces them: give one")
-
     if args.protocol == "dataset":
         given = [flag for flag, v in (("--n", args.n), ("--seed", args.seed)) if v is not None]
         if given:
-            raise ValueError(f"{' and '.join(given)} apply to drawn poses; --protocol dataset scores every "
-                             "sample of the dataset")
+            raise ValueError(f"{' and '.join(given)} {'apply' if len(given) > 1 else 'applies'} to drawn poses; "
+                             "--protocol dataset scores every sample of the dataset")
     args.n = 500 if args.n is None else args.n
     args.seed = 2024 if args.seed is None else args.seed
     if args.n < 1:

@@ -26,7 +26,7 @@ NaN/inf, negative entries or an all-zero array raise ``ValueError``.
 
 ## Reward
 ``log(max(Bel(true cell), reward_floor))`` with ``reward_floor = 1e-6`` by default, so a
-step's reward lies in ``[log(1e-6) ≈ -13.8, 0]``. A uniform belief over the free cells of
+step's reward lies in ``[log(1e-6) ≈ -13.82, 0]``. A uniform belief over the free cells of
 ``paper-10x10`` earns ``log(1/83) ≈ -4.42``.
 
 ## Episode end
@@ -178,7 +178,8 @@ class GridLidarLocConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - names)
         if unknown:
-            raise TypeError(f"unknown GridLidarLoc argument(s) {unknown}; valid: {sorted(names)}")
+            raise TypeError(f"unknown GridLidarLoc argument(s) {unknown}; valid: {sorted(names)}, and "
+                            "render_mode for the env")
         if config is None:
             base = cls()
         elif isinstance(config, cls):
@@ -332,6 +333,10 @@ class GridLidarLocEnv(gym.Env):
     def _check_pose(self, pose: Any) -> tuple[float, float, float]:
         x, y, th = as_pose(pose)
         if not self.world.placeable(x, y):
+            (x0, y0), (h, w), cs = self.occupancy_map.origin, self.occupancy_map.shape, self.occupancy_map.cell_size
+            if not (x0 <= x < x0 + w * cs and y0 <= y < y0 + h * cs):
+                raise ValueError(f"pose {pose!r} is outside the map {self.occupancy_map.name!r}, which spans "
+                                 f"x in [{x0:g}, {x0 + w * cs:g}) and y in [{y0:g}, {y0 + h * cs:g}) m")
             raise ValueError(f"pose {pose!r} puts the robot into a wall of {self.occupancy_map.name!r} "
                              f"(robot radius {self.world.robot_radius} m)")
         return (x, y, wrap_angle(th))

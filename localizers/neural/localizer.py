@@ -210,8 +210,9 @@ class NeuralLocalizer(Localizer):
             if m.shape != shape:
                 raise ValueError(f"checkpoint {self.checkpoint_path} is a paper network for a {shape[0]}x{shape[1]} "
                                  f"map ({self.config.get('map', {}).get('name', '?')}); map {m.name!r} is "
-                                 f"{m.shape[0]}x{m.shape[1]}. Train one for this map (beliefloc train) or use "
-                                 "checkpoint='general'")
+                                 f"{m.shape[0]}x{m.shape[1]}. Train one for this map (beliefloc train) or use the "
+                                 "generalizing network: checkpoint='general' (on the command line "
+                                 "-l \"neural[checkpoint=general]\")")
             if m.cell_size != self.cell_size:
                 raise ValueError(f"checkpoint {self.checkpoint_path} was trained with {self.cell_size} m cells; "
                                  f"map {m.name!r} has {m.cell_size} m cells")
