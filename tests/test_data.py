@@ -305,7 +305,7 @@ def test_bad_datasets_give_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="missing"):
         load_dataset(tmp_path / "nometa.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="not a readable"):
+    with pytest.raises(ValueError, match="not an .npz archive; expected a dataset"):
         load_dataset(tmp_path / "junk.npz")
     with pytest.raises(FileNotFoundError):
         load_dataset(tmp_path / "missing.npz")

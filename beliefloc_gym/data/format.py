@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -165,6 +166,9 @@ def read_shard(path: str | Path, spec: LidarSpec | None = None) -> dict[str, Any
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"dataset shard {path} does not exist")
+    if not zipfile.is_zipfile(path):     # numpy took a text file for pickled data and said so
+        raise ValueError(f"{path}: not an .npz archive; expected a dataset of `beliefloc collect` or a "
+                         "point-cloud .npz (beliefloc_gym.evaluation.external.save_point_clouds)")
     try:
         with np.load(path, allow_pickle=False) as z:
             a = {k: z[k] for k in z.files}
