@@ -300,7 +300,7 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
     md += ["", *_lag_table(by_map)]
     episodes = " / ".join(str(n) for n in sorted({rs[0].far.shape[0] for rs in by_map.values()}))  # the bounds' runs
     md += ["", "The bounds (`beliefloc_gym.evaluation.twins`; "
-           f"means over the {episodes} episodes, standard error at most 0.03; they bound the expected share of "
+           f"means over the {episodes} episodes, standard error 0.031 at most; they bound the expected share of "
            "episodes, not the share in one sample): \"for local models\" — poses that a quarter turn plus a "
            "whole-cell shift of the map maps onto each other and that get bit-identical scans, and the same "
            "odometry under every rule of the walk that looks no farther than one step, so a localizer whose "

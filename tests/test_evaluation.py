@@ -354,6 +354,13 @@ def test_cli_evaluate_does_not_replace_an_earlier_run_without_a_word(tmp_path, c
     assert main(args) == 2
     assert "holds the results of an earlier run; pass --resume" in capsys.readouterr().err
     assert main(args + ["--overwrite"]) == 0
+    traj = ["evaluate", "-l", "uniform", "--n", "6", "--quiet", "--out", out, "--protocol", "trajectory",
+            "--overwrite"]
+    assert main(traj) == 0 and (tmp_path / "e" / "error_over_time.png").exists()
+    assert main(args + ["--overwrite"]) == 0       # one-shot, no figures: the trajectory's must go
+    assert not (tmp_path / "e" / "error_over_time.png").exists()
+    assert not (tmp_path / "e" / "beliefs.png").exists()
     assert main(args + ["--resume", "--overwrite"]) == 2
     assert "give one" in capsys.readouterr().err
     assert main(args + ["--resume"]) == 0
+

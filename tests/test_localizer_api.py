@@ -170,7 +170,6 @@ def test_unknown_name_lists_the_available_ones():
         localizers.make("no-such")
 
 
-
 def test_a_spec_string_given_to_make_says_how_to_pass_options():
     # the README's tables and the CLI write "markov[mode=beam,headings=8]"; make() takes keywords
     with pytest.raises(ValueError, match=r"command line's syntax.*localizers.make\('markov', key=value.*build_localizer"):
@@ -179,6 +178,7 @@ def test_a_spec_string_given_to_make_says_how_to_pass_options():
 
     label, loc = build_localizer("markov[mode=beam,headings=8]")
     assert label == "markov[mode=beam,headings=8]" and loc.name.startswith("markov")
+
 
 def test_factory_must_build_a_localizer():
     localizers.register("test-not-a-loc", lambda: object(), overwrite=True)

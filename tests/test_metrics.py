@@ -336,7 +336,7 @@ def test_scores_of_any_layout_and_batch_shape_equal_one_by_one(rng):
     cells[0, 0] = (15, 3)                          # a zero-mass true cell
     one_by_one = [[metrics.score(beliefs[i, j], cells[i, j], top=(1, 5), with_entropy=True)
                    for j in range(3)] for i in range(2)]
-    layouts = {"as is": beliefs, "float32": beliefs.astype(np.float32).astype(np.float64),
+    layouts = {"as is": beliefs, "float32": beliefs.astype(np.float32),
                "transposed twice": np.ascontiguousarray(beliefs.transpose(0, 1, 3, 2)).transpose(0, 1, 3, 2),
                "strided": np.repeat(beliefs, 2, axis=-1)[..., ::2]}
     for name, batch in layouts.items():

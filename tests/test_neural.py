@@ -917,3 +917,15 @@ def test_inference_feeds_the_map_features_training_fed(polar_ckpt, monkeypatch):
     assert len(seen) == 1 and seen[0].dtype == torch.float32
     assert torch.equal(seen[0], trained_on)
     assert len(torch.unique(trained_on)) <= 256
+
+
+def test_resuming_a_run_from_before_the_full_fingerprint_says_so(tmp_path, p10_data):
+    opts = TrainOptions(epochs=1, batch_size=64, progress=False, seed=2)
+    train_paper(p10_data, tmp_path / "o.pt", opts=opts)
+    last = last_path(tmp_path / "o.pt")
+    obj = torch.load(last, map_location="cpu", weights_only=False)
+    obj["config"]["training"]["dataset"] = {"n": len(p10_data), "n_maps": 1, "sha1": "0123456789abcdef"}
+    torch.save(obj, last)
+    with pytest.raises(ValueError, match="started by an earlier version.*start the run again"):
+        train_paper(p10_data, tmp_path / "o.pt", opts=TrainOptions(epochs=2, batch_size=64, progress=False, seed=2),
+                    resume=True)

@@ -407,7 +407,7 @@ def test_drive_follows_the_unicycle_arc(v, omega, duration):
 
 def test_pose_density_area_is_uniform_over_the_clear_area_and_cell_over_the_cells():
     # The paper's data were uniform over the clear area (DESIGN §6); the env's default draws
-    # each feasible cell equally often. They differ (TV 0.078 on paper-10x10, radius 2 m).
+    # each feasible cell equally often. They differ (TV 0.074 on paper-10x10, radius 2 m).
     m = builtin_map("paper-10x10")
     probe = World(m, 2.0)
     # each feasible cell's clear area, from a 40 x 40 lattice of points in it

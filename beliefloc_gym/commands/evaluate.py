@@ -7,9 +7,11 @@ Localizers are registry names, ``module:Class`` paths of user plugins, with keyw
 arguments in brackets. Results go to the run folder as ``results.json`` (summaries and
 per-step scores), ``results.md``, ``results_beliefs.npz`` (the beliefs the figure shows)
 and figures; the table is printed. Each localizer's result is saved as soon as it is done.
-``--resume`` keeps those already saved, and draws them too, when every setting of the run
-matches (it refuses otherwise); a kept localizer whose saved beliefs miss a pose of the
-figure (another ``--figures``) is run again.
+A run folder that already holds results is refused unless ``--resume`` or ``--overwrite``
+is given. ``--resume`` keeps those already saved, and draws them too, when every setting of
+the run matches (it refuses otherwise); a kept localizer whose saved beliefs miss a pose of
+the figure (another ``--figures``) is run again. ``--overwrite`` removes the earlier run's
+results and figures first.
 """
 
 from __future__ import annotations
@@ -91,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
         # (checked once the arguments and the data have been, so their errors come first)
         raise ValueError(f"{saved} holds the results of an earlier run; pass --resume to keep them (and "
                          "add localizers) or --overwrite to replace them, or choose another --out")
+    if args.overwrite:
+        # a figure this run does not draw (one-shot after a trajectory, --figures 0) must not stay
+        for name in ("results.json", "results.md", "results_beliefs.npz", "beliefs.png", "error_over_time.png"):
+            (out / name).unlink(missing_ok=True)
     stored = None
     if args.resume:
         try:

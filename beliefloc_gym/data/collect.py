@@ -6,7 +6,8 @@ feasible free cell, a uniform collision-free point in it for a robot of ``robot_
 obstacle faces), heading uniform in (-π, π]. That is uniform per cell, so a uniform prior
 over the free cells is the exact prior. The paper's data (DESIGN §6) were uniform over the
 clear *area*, which weights a cell by its clear area (on paper-10x10 with a 2 m radius the
-two differ by a total variation of 0.078, measured by the review of stop 19):
+two differ by a total variation of 0.074, from the cells' clear areas on lattices of up to
+400 x 400 points per cell, computed by the review of stop 19):
 ``pose_density="area"`` draws them so. Scans come from the exact grid ray-marcher, batched
 per chunk.
 

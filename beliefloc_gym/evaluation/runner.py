@@ -25,9 +25,10 @@ __all__ = ["LocalizerRun", "run_localizer", "parse_localizer_spec", "build_local
 
 CHUNK_BYTES = 1 << 20
 """Bytes of beliefs scored at once by default: a chunk and the scoring's temporaries stay in
-a core's cache. On paper-50x50 (56x56 cells) 256 beliefs (6.4 MB) took 31.7 us per step of
-harness time and 32 to 64 took 20-21; on paper-10x10 (12x12) fewer than 128 cost more in
-per-call overhead (``benchmarks/bench_evaluation.py`` measures the result)."""
+a core's cache. In one measurement with a do-nothing localizer (stop 19, machine busy), on
+paper-50x50 (56x56 cells) 256 beliefs (6.4 MB) took 31.7 us per step of harness time and 32
+to 64 took 20-21; on paper-10x10 (12x12) fewer than 128 cost more in per-call overhead.
+``benchmarks/bench_evaluation.py`` measures the result (README: harness overhead)."""
 
 LL_FLOOR = 1e-12
 """Probability floor for the mean log-likelihood, so one zero-mass answer cannot make the
@@ -127,12 +128,17 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
     if warmup and n:
         localizer.reset(episode.map, episode.spec)
         localizer.update(episode.scans[0])
+    # First calls that are no per-scan cost, made before the clock starts: the scoring kernels
+    # are compiled or loaded from numba's cache (0.6 s cold), and the bar imports tqdm (both
+    # made a first run's harness time 10x its second's on paper-10x10).
+    score(np.ones((1, 1, 1)), np.zeros((1, 2), dtype=np.int64), top=(1,), with_entropy=True)
     localizer.reset(episode.map, episode.spec)  # precomputation is not per-scan cost
+    steps = progress_bar(range(n), enabled=progress, desc=label, unit="scan", leave=False)
     t_start = time.perf_counter()
     clock = time.perf_counter
     update, scans, odometry, seconds = localizer.update, episode.scans, episode.odometry, out["update_seconds"]
     start = 0
-    for i in progress_bar(range(n), enabled=progress, desc=label, unit="scan", leave=False):
+    for i in steps:
         odom = odometry[i] if (tracking and i > 0) else None
         t0 = clock()
         belief = update(scans[i], odom)

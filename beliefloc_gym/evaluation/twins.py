@@ -48,7 +48,7 @@ escape choice at every pose of the trajectory, for every drawn heading on a 0.5Â
 could be blocked (:func:`steering_signature`); that bound holds for any localizer.
 
 Both bound the *expected* share of episodes localized (the mean over episodes estimates
-it, standard error at most 0.03 at 200 episodes), not the share in one sample of episodes.
+it, standard error 0.031 at most at 200 episodes), not the share in one sample of episodes.
 """
 
 from __future__ import annotations

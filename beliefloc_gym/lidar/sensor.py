@@ -1,7 +1,9 @@
 """From ray ranges to a binned scan: the simulated sensor and `scan_from_points`.
 
 Both paths end in the same binning kernel (:func:`.grid_cast.bin_ranges`), so a scan
-simulated here and one binned from a foreign point cloud mean exactly the same thing.
+simulated here and one binned from a foreign point cloud mean the same thing. The one
+difference: a simulated ray that lies exactly on a bin edge goes to the upper bin
+(:meth:`LidarSpec.ray_bins`, exact), where a point's ``atan2`` may round to either side.
 """
 
 from __future__ import annotations

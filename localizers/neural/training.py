@@ -51,7 +51,7 @@ def _validation_note(held_out: str | None) -> str:
         return held_out
     warnings.warn("training without a held-out set (val_fraction=0): the val_* metrics, early stopping, the "
                   "learning-rate schedule and the kept best checkpoint are computed on the training data",
-                  stacklevel=3)
+                  stacklevel=4)     # _validation_note < train_* < its torch-state wrapper < the caller
     return "the training data (no held-out set)"
 
 
@@ -171,6 +171,10 @@ class _Loop:
             keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
             keys += sorted(f"training.{k}" for k in set(old.get("training", {})) | set(new.get("training", {}))
                            if old.get("training", {}).get(k) != new.get("training", {}).get(k))
+            if "sha1" in old.get("training", {}).get("dataset", {}):
+                # fingerprinted by poses and maps only, before every array was hashed (a01f4ac)
+                raise ValueError(f"cannot resume {self.last}: it was started by an earlier version, whose "
+                                 "dataset fingerprint cannot be compared with this one; start the run again")
             raise ValueError(f"cannot resume {self.last}: it was trained with different settings "
                              f"(differs in: {', '.join(keys)})")
         self.model.load_state_dict(obj["state_dict"])
