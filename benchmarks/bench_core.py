@@ -39,10 +39,15 @@ def bench_rays(map_name: str, n_poses: int, repeats: int) -> dict[str, float]:
     t_batch = _best(lambda: grid.cast_poses(poses, rel, 10.0), repeats)
     ca, sa = np.cos(rel), np.sin(rel)
     t_scan = _best(lambda: [grid.cast_fan(x, y, th, ca, sa, 10.0) for x, y, th in poses], repeats)
-    k = max(1, n_poses // 20)  # pymunk is slow: time a subset
-    t_pm = _best(lambda: [pm.cast_fan(x, y, th, ca, sa, 10.0) for x, y, th in poses[:k]], max(1, repeats // 2))
+    # pymunk on the same poses: a subset of them hit walls in another share of rays, and the
+    # ratio then compared two workloads (56x vs 42x on two subsets of 10 poses, review)
+    t_pm = _best(lambda: [pm.cast_fan(x, y, th, ca, sa, 10.0) for x, y, th in poses], max(3, repeats // 2))
+    a = grid.cast_poses(poses, rel, 10.0)
+    b = np.array([pm.cast_fan(x, y, th, ca, sa, 10.0) for x, y, th in poses])
+    with np.errstate(invalid="ignore"):     # inf - inf: both missed, counted by the first term
+        same = (np.isinf(a) & np.isinf(b)) | (np.abs(a - b) <= 1e-6)
     return {"grid_batch": n_rays / t_batch, "grid_per_scan": n_rays / t_scan,
-            "pymunk": k * rel.size / t_pm}
+            "pymunk": n_rays / t_pm, "differing": int((~same).sum()), "rays": int(a.size)}
 
 
 def bench_env(map_name: str, raycaster: str, motion: str, n_steps: int) -> float:
@@ -71,7 +76,8 @@ def main() -> None:
         print(f"{name:12s} grid batch {r['grid_batch'] / 1e6:7.1f} M rays/s | grid per-scan "
               f"{r['grid_per_scan'] / 1e6:6.1f} M rays/s | pymunk {r['pymunk'] / 1e6:6.3f} M rays/s | "
               f"speed-up grid/pymunk {r['grid_batch'] / r['pymunk']:6.0f}x (per-scan "
-              f"{r['grid_per_scan'] / r['pymunk']:5.0f}x)")
+              f"{r['grid_per_scan'] / r['pymunk']:5.0f}x; target >= 50x) | rays differing by > 1e-6 m: "
+              f"{r['differing']} of {r['rays']:,}")
 
     print("== GridLidarLoc-v0 step() calls per second (one process, gym.make wrappers) ==")
     for name in ("paper-10x10", "paper-50x50"):
