@@ -177,19 +177,32 @@ def bench_motion_kernels(loc: MarkovLocalizer, odo: np.ndarray, reps: int) -> No
 
 
 def bench_oneshot_default(reps: int, n_scans: int) -> None:
+    """The default beam filter's one-shot cost against the dense reference, on the same
+    scans, alternating the two scan by scan for ``2 + reps`` rounds: a default timed in one
+    40 ms block and the dense one in a later 1.6 s block moved the ratio from 1/45 to 1/72
+    with the machine's load (benchmark review of stop 19)."""
     m = builtin_map("paper-10x10")
     spec = LidarSpec()
-    scans = _scans("paper-10x10", n_scans)
+    scans = _scans("paper-10x10", min(n_scans, 3))
     default = MarkovLocalizer("beam")
-    default.reset(m, spec)
-    ms_default = _median_ms(lambda s: default.update(s), scans, reps)
     dense = MarkovLocalizer("beam", headings=72, heading_samples=5, subcell=6, beams=None)
-    dense.reset(m, spec)
-    ms_dense = _median_ms(lambda s: dense.update(s), scans[:3], 1)
+    for loc in (default, dense):
+        loc.reset(m, spec)
+        loc.update(scans[0])                # warm-up: compilation, caches
+    ratios, t_default, t_dense = [], [], []
+    for _ in range(2 + reps):
+        for scan in scans:
+            dn = median_time(lambda: dense.update(scan), 1)
+            df = median_time(lambda: default.update(scan), 10)     # cheap: more calls
+            t_dense.append(dn)
+            t_default.append(df)
+            ratios.append(dn / df)
+    ms_default, ms_dense = 1e3 * float(np.median(t_default)), 1e3 * float(np.median(t_dense))
+    lo, mid, hi = np.percentile(ratios, [0, 50, 100])
     td, tr = default.model.terms_per_update, dense.model.terms_per_update
     print(f"one-shot paper-10x10: default beam {ms_default:.2f} ms ({td / 1e6:.1f} M look-ups) vs dense "
-          f"reference {ms_dense:.0f} ms ({tr / 1e6:.0f} M): time 1/{ms_dense / ms_default:.0f}, "
-          f"look-ups 1/{tr / td:.0f} (target <= 1/50)")
+          f"reference {ms_dense:.0f} ms ({tr / 1e6:.0f} M), alternated on {len(scans)} scans: time 1/{mid:.0f} "
+          f"(1/{lo:.0f}-1/{hi:.0f} over {len(ratios)} pairs), look-ups 1/{tr / td:.0f} (target <= 1/50)")
 
 
 def main(argv: list[str] | None = None) -> None:
