@@ -91,12 +91,21 @@ def main() -> int:
     g, w = locs["general"], locs["general-wide"]
     for loc in (g, w):
         loc.update_batch(scans[:256])
-    tb = {k: best_time(lambda: l.update_batch(scans), a.repeats) for k, l in locs.items()}
-    row("`update_batch`, 2,048 scans, one worker: `general` vs `general-wide`",
-        len(scans) / tb["general"], len(scans) / tb["general-wide"], "scans/s")
-    it = iter(range(10**9))
-    t1 = {k: median_time(lambda: l.update(scans[next(it) % len(scans)]), 300) for k, l in locs.items()}
-    row("`update` (one scan): `general` vs `general-wide`", 1e3 * t1["general"], 1e3 * t1["general-wide"], "ms")
+    # The two networks alternate, round by round, on the same scans: timed one after the other
+    # (and `update` on different scans) the ratio ran from 0.35x to 1.64x (benchmark review).
+    tb: dict[str, list[float]] = {"general": [], "general-wide": []}
+    t1: dict[str, list[float]] = {"general": [], "general-wide": []}
+    for _ in range(max(3, a.repeats)):
+        for k in ("general", "general-wide"):
+            tb[k].append(best_time(lambda: locs[k].update_batch(scans), 1))
+        for k in ("general", "general-wide"):
+            t1[k].append(float(np.median([median_time(lambda: locs[k].update(s), 1) for s in scans[:100]])))
+    tb_g, tb_w, t1_g, t1_w = (float(np.median(v)) for v in (tb["general"], tb["general-wide"],
+                                                             t1["general"], t1["general-wide"]))
+    row("`update_batch`, 2,048 scans, one worker: `general` vs `general-wide` (alternated, median)",
+        len(scans) / tb_g, len(scans) / tb_w, "scans/s")
+    row("`update` (one scan, the same 100 scans each): `general` vs `general-wide` (alternated, median)",
+        1e3 * t1_g, 1e3 * t1_w, "ms")
 
     print(f"torch {torch.__version__}, one thread, paper-50x50\n")
     print("| part | this | the other | unit | ratio (other / this; for scans/s this / other) |")
