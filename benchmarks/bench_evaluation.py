@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
+
 from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_localizer
 
 SPECS = {
@@ -46,15 +48,20 @@ def main() -> None:
                 continue
             run_localizer(loc, ep, progress=False)  # warm-up: compile, caches
             rows, ratios = [], []
-            for _ in range(args.repeats):
-                bare = _bare_loop(loc, ep)
-                run = run_localizer(loc, ep, label=label, progress=False)
+            for rep in range(args.repeats):
+                # which of the two goes first alternates, so neither gets the warmer cache
+                if rep % 2:
+                    run = run_localizer(loc, ep, label=label, progress=False)
+                    bare = _bare_loop(loc, ep)
+                else:
+                    bare = _bare_loop(loc, ep)
+                    run = run_localizer(loc, ep, label=label, progress=False)
                 upd = run.update_seconds.sum()
                 rows.append((run.summary()["overhead_fraction"], 1e3 * upd / len(ep),
                              1e6 * (run.wall_seconds - upd) / len(ep)))
                 ratios.append(run.wall_seconds / bare - 1.0)
-            overhead, ms, per_step_us = sorted(rows)[len(rows) // 2]     # the run with the median overhead
-            end_to_end = sorted(ratios)[len(ratios) // 2]
+            overhead, ms, per_step_us = sorted(rows)[(len(rows) - 1) // 2]   # the run with the median overhead
+            end_to_end = float(np.median(ratios))
             print(f"{map_name:12s} {label:34s} {ms:10.3f} {per_step_us:16.1f} {100 * overhead:8.1f}% "
                   f"{100 * end_to_end:12.1f}%")
 

@@ -7,9 +7,11 @@ localizer in one process, through the evaluation harness, with the OpenMP settin
 user has them (``bench_neural.py`` instead times each localizer in a process of its own) — and
 prints the neural ms/update with ``threads=1`` (the default) and ``threads=None`` (torch's
 setting), each right after a Markov run. With torch's default of one thread a core, on a
-2-core machine that also ran another job, ``threads=None`` measured 20-180x slower than
-``threads=1``; on the idle machine the two were close; with ``OMP_NUM_THREADS=1`` they are
-the same. Last, the cost of the thread switch itself (``torch_threads``, set and restore).
+2-core machine that also ran another job, ``threads=None`` once measured 20-180x slower than
+``threads=1`` (before the numpy one-scan path; at 120595d the two run alike); with
+``OMP_NUM_THREADS=1`` they are the same. Last, the cost of setting and restoring the thread
+count (``torch_threads``) with no work in between: what resizing OpenMP's pool costs at the
+next parallel region is not in it.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def main() -> int:
         with torch_threads(1 if torch.get_num_threads() != 1 else 2):
             pass
     print()
-    print(f"cost of the thread switch around a forward pass (torch_threads, set and restore): "
+    print(f"cost of setting and restoring the thread count (torch_threads, no work in between): "
           f"{1e6 * median_time(switch, 5000):.2f} us")
     return 0
 
