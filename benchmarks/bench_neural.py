@@ -96,6 +96,7 @@ def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, f
     (``direct`` below ``SPECTRAL_FROM`` scans, ``spectral`` from there), ``direct`` without
     the clamp that keeps exp out of subnormal numbers, and the numpy path that
     ``NeuralLocalizer.update`` takes for one scan."""
+    import numpy as np
     import torch
 
     import localizers
@@ -131,6 +132,13 @@ def bench_polar_paths(n_scans: int, chunk: int = 64) -> list[tuple[str, float, f
              ("direct in numpy, one scan at a time (`PolarOneScan`)", numpy_one_at_a_time)]
     rows = []
     with torch.inference_mode():
+        # every formulation must give the reference's probabilities before it is timed
+        ref = paths[0][1](x[:chunk]).numpy()
+        for name, fn in paths[1:]:
+            got = fn(x[:chunk])
+            got = np.stack(got) if isinstance(got, list) else got.numpy()
+            if not np.allclose(got, ref, rtol=1e-3, atol=1e-5):
+                raise AssertionError(f"{name} differs from the reference: max |diff| {np.abs(got - ref).max():.2e}")
         for name, fn in paths:
             fn(x[:chunk])                      # warm-up
             it = iter(range(10**9))
@@ -181,8 +189,11 @@ def bench_batch_schemes(n_scans: int) -> list[tuple[str, float]]:
              ("chunks of 256 side by side, one map pass a chunk", one_map_pass(lambda: default.update_batch(scans))),
              ("chunks of 256 side by side, ~2 MB map passes (default)", lambda: default.update_batch(scans))]
     rows = []
+    ref = cases[0][1]()
     for name, fn in cases:
-        fn()                                               # warm-up
+        got = fn()                                         # warm-up, and the same beliefs as the baseline
+        if not np.allclose(got, ref, rtol=1e-4, atol=1e-7):
+            raise AssertionError(f"{name}: beliefs differ from the baseline's by up to {np.abs(got - ref).max():.2e}")
         rows.append((name, n_scans / _best(fn, 3)))
     return rows
 
