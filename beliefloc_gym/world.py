@@ -23,7 +23,7 @@ import pymunk
 from .checks import check_real, real_vector
 from .maps.occupancy import OccupancyMap
 
-__all__ = ["World", "POSE_DENSITIES", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
+__all__ = ["World", "POSE_DENSITIES", "check_pose_density", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
 
 Pose = tuple[float, float, float]
 
@@ -149,9 +149,11 @@ def _feasible_cells(grid, x0, y0, s, radius, fractions):
     return out
 
 
-# sample_pose gives up after this many drawn cells x 64 positions each (128,000 draws, 0.3 s
-# measured): the robot then fits only in slivers of its cells.
+# sample_pose gives up after this many drawn cells x _TRIES_PER_CELL positions each (128,000
+# draws, 0.3 s measured): the robot then fits only in slivers of its cells. The "area" density
+# draws a cell per position, within the same budget of positions.
 _MAX_POSE_ROUNDS = 2_000
+_TRIES_PER_CELL = 64
 
 
 def default_robot_radius(cell_size: float) -> float:
@@ -161,6 +163,14 @@ def default_robot_radius(cell_size: float) -> float:
 
 #: The position distributions :meth:`World.sample_pose` can draw from.
 POSE_DENSITIES = ("cell", "area")
+
+
+def check_pose_density(value: object) -> str:
+    """``value`` if it is one of :data:`POSE_DENSITIES`, else a ValueError (the one check the
+    world, the env config and the collection config share)."""
+    if value not in POSE_DENSITIES:
+        raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {value!r}")
+    return value  # type: ignore[return-value]
 
 
 class World:
@@ -180,9 +190,7 @@ class World:
 
     def __init__(self, occupancy_map: OccupancyMap, robot_radius: float,
                  odometry_noise: OdometryNoise | None = None, pose_density: str = "cell") -> None:
-        if pose_density not in POSE_DENSITIES:
-            raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {pose_density!r}")
-        self.pose_density = pose_density
+        self.pose_density = check_pose_density(pose_density)
         radius = check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres")
         # Walls all around: a robot wider than the map fits nowhere, and checking each cell
         # for it would take ~(radius / cell size)^2 steps (hours for 1e9 m).
@@ -309,8 +317,8 @@ class World:
         # "area": a point uniform over the feasible cells, drawn again, cell and all, until
         # it is clear, is uniform over the clear area; keeping the cell ("cell") makes each
         # cell equally likely instead.
-        tries = 1 if self.pose_density == "area" else 64
-        for _ in range(_MAX_POSE_ROUNDS * (64 if tries == 1 else 1)):
+        tries = 1 if self.pose_density == "area" else _TRIES_PER_CELL
+        for _ in range(_MAX_POSE_ROUNDS * _TRIES_PER_CELL // tries):
             flat = int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])])
             r, c = divmod(flat, w)
             for _ in range(tries):
@@ -321,7 +329,7 @@ class World:
                     return (x, y, theta)
         raise ValueError(
             f"no collision-free pose for a robot of radius {self.robot_radius} m in "
-            f"{64 * _MAX_POSE_ROUNDS} random draws on {self.map.name!r} (cell size {s} m): it "
+            f"{_TRIES_PER_CELL * _MAX_POSE_ROUNDS} random draws on {self.map.name!r} (cell size {s} m): it "
             "barely fits its free cells; use a smaller robot"
         )
 

@@ -17,7 +17,8 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-__all__ = ["save_runs", "load_runs", "meta_changes", "covers", "episode_fingerprint", "source_sha256"]
+__all__ = ["save_runs", "load_runs", "remove_runs", "meta_changes", "covers", "episode_fingerprint",
+           "source_sha256"]
 
 
 def _beliefs_path(out: Path, name: str) -> Path:
@@ -63,6 +64,13 @@ def load_runs(out: "str | Path", name: str) -> "tuple[dict[str, Any], dict[str, 
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ValueError(f"{bpath} is damaged ({type(exc).__name__}: {exc})") from None
     return meta, runs
+
+
+def remove_runs(out: "str | Path", name: str) -> None:
+    """Delete what :func:`save_runs` wrote for ``name`` (``--overwrite``), where it exists."""
+    out = Path(out)
+    for path in (out / f"{name}.json", out / f"{name}.md", _beliefs_path(out, name)):
+        path.unlink(missing_ok=True)
 
 
 def meta_changes(stored: Mapping[str, Any], meta: Mapping[str, Any], ignore: Iterable[str] = ()) -> list[str]:

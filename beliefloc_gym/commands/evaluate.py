@@ -57,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation.figures import belief_panels, error_over_time
     from ..lidar import LidarSpec
     from ..maps import load_map
-    from ._runs import covers, episode_fingerprint, load_runs, meta_changes, save_runs, source_sha256
+    from ._runs import (covers, episode_fingerprint, load_runs, meta_changes, remove_runs, save_runs,
+                        source_sha256)
 
     _check(args)
     out = Path(args.out)
@@ -94,9 +95,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"{saved} holds the results of an earlier run; pass --resume to keep them (and "
                          "add localizers) or --overwrite to replace them, or choose another --out")
     if args.overwrite:
+        remove_runs(out, "results")
         # a figure this run does not draw (one-shot after a trajectory, --figures 0) must not stay
-        for name in ("results.json", "results.md", "results_beliefs.npz", "beliefs.png", "error_over_time.png"):
-            (out / name).unlink(missing_ok=True)
+        for figure in ("beliefs.png", "error_over_time.png"):
+            (out / figure).unlink(missing_ok=True)
     stored = None
     if args.resume:
         try:

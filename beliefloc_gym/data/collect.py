@@ -41,7 +41,7 @@ from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map
 from ..progress import progress_bar
-from ..world import POSE_DENSITIES, World, default_robot_radius
+from ..world import World, check_pose_density, default_robot_radius
 from .format import (MANIFEST, FORMAT, atomic_write_text, load_dataset, read_shard,
                      save_shard, write_manifest, Dataset)
 
@@ -184,8 +184,7 @@ class CollectConfig:
             check_int("samples_per_map", self.samples_per_map, 1)
             if self.robot_radius is not None:
                 check_real("robot_radius", self.robot_radius, 0.0, low_open=True, unit="metres")
-            if self.pose_density not in POSE_DENSITIES:
-                raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {self.pose_density!r}")
+            check_pose_density(self.pose_density)
         except TypeError as exc:                # read back from collect.json too: one kind of error
             raise ValueError(str(exc)) from None
         if self.family is not None:

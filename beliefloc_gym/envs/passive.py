@@ -69,7 +69,7 @@ from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
 from ..metrics import as_belief, score
-from ..world import POSE_DENSITIES, OdometryNoise, World, as_pose, default_robot_radius, wrap_angle
+from ..world import OdometryNoise, World, as_pose, check_pose_density, default_robot_radius, wrap_angle
 
 __all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
            "ESCAPE_DIRECTIONS", "WALK_STEP_SPREAD", "ESCAPE_CLEARANCE"]
@@ -151,8 +151,7 @@ class GridLidarLocConfig:
             raise ValueError(f"motion must be 'teleport' or 'random_walk', got {self.motion!r}")
         if self.raycaster not in ("grid", "pymunk"):
             raise ValueError(f"raycaster must be 'grid' or 'pymunk', got {self.raycaster!r}")
-        if self.pose_density not in POSE_DENSITIES:
-            raise ValueError(f"pose_density must be one of {POSE_DENSITIES}, got {self.pose_density!r}")
+        check_pose_density(self.pose_density)
         for name in ("map_cell_size", "robot_radius", "step_length"):
             if getattr(self, name) is not None:
                 check_real(name, getattr(self, name), 0.0, low_open=True, unit="metres")
@@ -333,10 +332,10 @@ class GridLidarLocEnv(gym.Env):
     def _check_pose(self, pose: Any) -> tuple[float, float, float]:
         x, y, th = as_pose(pose)
         if not self.world.placeable(x, y):
-            (x0, y0), (h, w), cs = self.occupancy_map.origin, self.occupancy_map.shape, self.occupancy_map.cell_size
-            if not (x0 <= x < x0 + w * cs and y0 <= y < y0 + h * cs):
+            xmin, xmax, ymin, ymax = self.occupancy_map.extent
+            if not (xmin <= x < xmax and ymin <= y < ymax):
                 raise ValueError(f"pose {pose!r} is outside the map {self.occupancy_map.name!r}, which spans "
-                                 f"x in [{x0:g}, {x0 + w * cs:g}) and y in [{y0:g}, {y0 + h * cs:g}) m")
+                                 f"x in [{xmin:g}, {xmax:g}) and y in [{ymin:g}, {ymax:g}) m")
             raise ValueError(f"pose {pose!r} puts the robot into a wall of {self.occupancy_map.name!r} "
                              f"(robot radius {self.world.robot_radius} m)")
         return (x, y, wrap_angle(th))

@@ -44,6 +44,17 @@ __all__ = ["TrainOptions", "train_paper", "train_polar", "paper_map_tensor", "sm
            "TrainResult", "last_path"]
 
 
+def _held_out(n: int, val_fraction: float) -> int:
+    """Samples of ``n`` held out for validation: ``val_fraction`` of them, at least one when
+    the fraction is not 0, and never all (a ValueError)."""
+    n_val = int(round(val_fraction * n))
+    if val_fraction > 0 and n_val == 0:
+        n_val = 1
+    if n_val >= n:
+        raise ValueError(f"no training samples left after a {val_fraction} validation split of {n}")
+    return n_val
+
+
 def _validation_note(held_out: str | None) -> str:
     """What the ``val_*`` metrics of a run were computed on, for its config; without a
     held-out set (``val_fraction=0``) a warning, as they are then training metrics."""
@@ -349,9 +360,7 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
                        extra={"augment_rotations": bool(augment_rotations), **(extra_config or {})})
     model = PaperNet(ds.spec.bins, h, w, activation, dropout, mask_occupied)
     perm = np.random.default_rng(opts.seed).permutation(len(ds))
-    n_val = int(round(opts.val_fraction * len(ds)))
-    if opts.val_fraction > 0 and n_val == 0:
-        n_val = 1
+    n_val = _held_out(len(ds), opts.val_fraction)
     cfg["training"]["validation"] = _validation_note("held-out samples" if n_val else None)
     loop = _Loop(model, cfg, opts, Path(out), resume, opts.lr)
 
@@ -362,8 +371,6 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
     target_all = smoothed_labels(y, free, label_smoothing)
     map_t = paper_map_tensor(m.grid)                          # the TRUE map (original bug: scrambled)
     val_idx, tr_idx = torch.as_tensor(perm[:n_val]), torch.as_tensor(perm[n_val:])
-    if len(tr_idx) == 0:
-        raise ValueError(f"no training samples left after a {opts.val_fraction} validation split of {len(ds)}")
     eval_idx = val_idx if n_val else tr_idx
 
     def train_epoch() -> float:
@@ -505,9 +512,7 @@ def train_polar(ds: Dataset, out: str | Path, *, arch: dict[str, Any] | None = N
     val_rows = {int(k): data.by_map[k] for k in val_maps}
     if not n_val and opts.val_fraction > 0:
         rows = data.by_map[0][rng.permutation(len(data.by_map[0]))]
-        n_held = max(1, int(round(opts.val_fraction * len(rows))))
-        if n_held >= len(rows):
-            raise ValueError(f"no training samples left after a {opts.val_fraction} validation split of {len(rows)}")
+        n_held = _held_out(len(rows), opts.val_fraction)
         val_rows, train_rows = {0: np.sort(rows[:n_held])}, {0: np.sort(rows[n_held:])}
     cfg["training"]["validation"] = _validation_note(
         "held-out maps" if n_val else "held-out samples of the one map" if val_rows else None)
