@@ -426,11 +426,15 @@ def test_polar_spectral_scores_match_the_direct_correlation(sectors):
             assert got.shape == (n, 300)
             np.testing.assert_allclose(got.numpy(), ref.numpy(), rtol=1e-4, atol=1e-9)
         # the map-side product in passes of 3 scans (the last one shorter) gives the same beliefs
+        # up to float32 rounding: BLAS may sum a (3, .) product in another order than a (20, .)
+        # one (it does with MKL on AMD EPYC), which moves each score by a few ulps of the
+        # largest score, and the normalisation by a few ulps of log(cells)
         x = torch.rand(20, sectors, 2 * 720 // sectors)
         whole = net.probabilities(x, net.map_spectrum(emb))
         net.MAP_PASS_BYTES = 3 * (2 * sectors + 2) * 300 * 4        # (R + A) x 3 scans x cells x float32
         passes = net.probabilities(x, net.map_spectrum(emb))
-        np.testing.assert_allclose(passes.numpy(), whole.numpy(), rtol=1e-6, atol=1e-12)
+        ulps = np.finfo(np.float32).eps * (float(net(x, emb).abs().max()) + np.log(300))
+        np.testing.assert_allclose(np.log(passes.numpy()), np.log(whole.numpy()), rtol=0, atol=4 * ulps)
         # the one-scan numpy path: same encoder output and same beliefs
         from localizers.neural.models import PolarOneScan
 
