@@ -87,17 +87,17 @@ def _normalized(belief: np.ndarray) -> np.ndarray:
     return divided_by_sum(_checked(belief))
 
 
-def divided_by_sum(b: np.ndarray) -> np.ndarray:
+def divided_by_sum(b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Each ``(H, W)`` of a float64 belief (finite, >= 0, positive mass: the callers check)
-    divided by its sum."""
+    divided by its sum, into ``out`` if given (``out=b`` divides in place)."""
     with np.errstate(over="ignore"):   # an overflowing sum takes the path below
         total = b.sum(axis=(-2, -1), keepdims=True)
     if np.all(np.isfinite(total) & (total >= np.finfo(np.float64).tiny)):
-        return b / total
+        return np.divide(b, total, out=out)
     # A finite belief whose sum overflows (entries near 1e308) or is subnormal: dividing by
     # the peak first keeps the sum within [1, H*W] and the ratios exact.
-    b = b / b.max(axis=(-2, -1), keepdims=True)
-    return b / b.sum(axis=(-2, -1), keepdims=True)
+    b = np.divide(b, b.max(axis=(-2, -1), keepdims=True), out=out)
+    return np.divide(b, b.sum(axis=(-2, -1), keepdims=True), out=b)
 
 
 def _expected_cell_of(b: np.ndarray) -> np.ndarray:
@@ -237,6 +237,34 @@ def score(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *, chec
         floor = check_real("floor", floor, 0.0, 1.0)
         b = _normalized(belief)
         cells = _true_cells(b, true_cell)
+    return _scores(b, cells, floor, top, with_entropy)
+
+
+def _score_in_place(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *,
+                    top: tuple[int, ...] = (1,), with_entropy: bool = False,
+                    scratch: np.ndarray | None = None) -> dict[str, np.ndarray | float]:
+    """:func:`score` of a float64 C-contiguous batch ``(N, H, W)`` that is checked, then
+    **normalized in place**, with ``scratch`` (float64, at least ``belief.size`` entries) as
+    the entropy's work space: the evaluation harness scores its own reused buffers this way.
+    The same numbers to the bit as :func:`score`, without its two fresh arrays of the batch's
+    size per call. Whether those cost anything depends on the allocator's state: in a process
+    where glibc handed out fresh pages for them (a page fault per 4 KiB), scoring 41 beliefs of
+    56x56 took 65 us per belief against 32 in place (AMD EPYC VM); in
+    ``benchmarks/bench_evaluation.py`` the harness time per step came out the same either way
+    (four alternating runs each), so its allocations were served without new pages there."""
+    if (not isinstance(belief, np.ndarray) or belief.dtype != np.float64 or belief.ndim != 3
+            or not belief.flags.c_contiguous or not belief.flags.writeable):
+        raise TypeError("_score_in_place takes a writeable C-contiguous float64 (N, H, W) array; "
+                        "use score() for anything else")
+    floor = check_real("floor", floor, 0.0, 1.0)
+    b = divided_by_sum(_checked(belief), out=belief)
+    cells = _true_cells(b, true_cell)
+    return _scores(b, cells, floor, top, with_entropy, scratch)
+
+
+def _scores(b: np.ndarray, cells: np.ndarray, floor: float, top: tuple[int, ...], with_entropy: bool,
+            scratch: np.ndarray | None = None) -> dict[str, np.ndarray | float]:
+    """The scores of normalized beliefs ``b`` against int64 ``cells`` (see :func:`score`)."""
     ks = [_checked_k(k) for k in top]
     idx = cells[..., 0] * b.shape[-1] + cells[..., 1]
     out = {"cell_error": _cell_error_of(b, cells)}
@@ -244,15 +272,21 @@ def score(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *, chec
     out.update({f"top{k}": _top_k_from_rank(*rank, k) for k in ks})
     out["log_likelihood"] = _log_likelihood_of(b, idx, floor)
     if with_entropy:
-        out["entropy"] = _entropy_of(b)
+        out["entropy"] = _entropy_of(b, scratch)
     return out
 
 
-def _entropy_of(b: np.ndarray) -> np.ndarray | float:
+def _entropy_of(b: np.ndarray, scratch: np.ndarray | None = None) -> np.ndarray | float:
     flat = _flat(b)
     # log(max(p, tiny)) is log p for every p > 0 that is not subnormal, and 0 * log(tiny) = 0
     # for p = 0 without a NaN on the way; one pass less than a masked log.
-    log_b = np.maximum(flat, np.finfo(np.float64).tiny)
+    work = None
+    if scratch is not None:
+        if scratch.dtype != np.float64 or scratch.size < flat.size:
+            raise ValueError(f"scratch must be float64 with at least {flat.size} entries, "
+                             f"got {scratch.dtype} with {scratch.size}")
+        work = scratch.reshape(-1)[: flat.size].reshape(flat.shape)
+    log_b = np.maximum(flat, np.finfo(np.float64).tiny, out=work)
     np.log(log_b, out=log_b)
     h = -np.einsum("...i,...i->...", flat, log_b)
     return float(h) if np.ndim(h) == 0 else h

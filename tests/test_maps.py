@@ -496,6 +496,18 @@ class TestFileLoaders:
         m = OccupancyMap(np.zeros((2, 2)))
         assert load_map(m) is m
 
+    @pytest.mark.parametrize("source", ["paper-10x10", "map-object", "file.npy"])
+    def test_a_bad_unknown_is_refused_for_every_source(self, source, tmp_path):
+        # it was ignored for built-ins, map objects and .npy/.txt files, which have no unknown cells
+        if source == "map-object":
+            source = OccupancyMap(np.zeros((2, 2)))
+        elif source == "file.npy":
+            np.save(tmp_path / "m.npy", np.zeros((2, 2)))
+            source = tmp_path / "m.npy"
+        with pytest.raises(ValueError, match="unknown must be 'occupied' or 'free', got 'fre'"):
+            load_map(source, unknown="fre")
+        assert load_map(source, unknown="free").n_free > 0          # a good value still loads
+
 
     def test_unreadable_ascii_files_are_value_errors_naming_the_file(self, tmp_path):
         (tmp_path / "folder.txt").mkdir()

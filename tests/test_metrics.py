@@ -363,3 +363,40 @@ def test_empty_batch_gives_empty_scores():
                 *score(b, cells).values()):
         assert got.shape == (0,)
     assert expected_cell(b).shape == (0, 2)
+
+
+def test_score_in_place_equals_score_to_the_bit_and_normalizes_its_buffer(rng):
+    """The harness' path: the same scores as :func:`score` (with and without a scratch
+    buffer), the buffer left normalized; sums that overflow or are subnormal take the
+    peak-first division in place too."""
+    beliefs = rng.random((7, 56, 56)) ** 6
+    beliefs[:, 10:20, :] = 0.0
+    beliefs[1] *= 1e307                              # the sum overflows
+    beliefs[2] *= 1e-310                             # the sum is subnormal
+    cells = rng.integers(0, 56, (7, 2))
+    cells[0] = (15, 3)                               # a zero-mass true cell
+    want = metrics.score(beliefs, cells, floor=1e-12, top=(1, 5), with_entropy=True)
+    for scratch in (None, np.full(8 * 56 * 56, np.nan)):        # a larger, dirty scratch
+        buf = beliefs.copy()
+        got = metrics._score_in_place(buf, cells, floor=1e-12, top=(1, 5), with_entropy=True, scratch=scratch)
+        assert list(got) == list(want)
+        for key in want:
+            np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+        np.testing.assert_array_equal(buf, metrics._normalized(beliefs))
+        np.testing.assert_allclose(buf.sum(axis=(1, 2)), 1.0, rtol=1e-12)
+
+
+def test_score_in_place_refuses_what_it_cannot_normalize_in_place(rng):
+    b = rng.random((3, 4, 5))
+    cells = np.zeros((3, 2), dtype=np.int64)
+    readonly = b.copy()
+    readonly.flags.writeable = False
+    for bad in (b.astype(np.float32), b[:, :, ::2], b[0], readonly, b.tolist()):
+        with pytest.raises(TypeError, match="writeable C-contiguous float64"):
+            metrics._score_in_place(bad, cells[: len(bad)] if np.ndim(bad) == 3 else cells[0])
+    nan = b.copy()
+    nan[1, 2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"batch index \[1\]"):
+        metrics._score_in_place(nan, cells)
+    with pytest.raises(ValueError, match="scratch must be float64 with at least 60"):
+        metrics._score_in_place(b.copy(), cells, with_entropy=True, scratch=np.empty(59))

@@ -17,7 +17,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from ..checks import check_int, real_array, yaml_number
-from ..metrics import score
+from ..metrics import _score_in_place
 from ..progress import progress_bar
 from .episodes import Episode
 
@@ -98,10 +98,13 @@ def _as_map_belief(belief: Any, shape: tuple[int, ...], label: str, step: int) -
     return belief
 
 
-def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], sl: slice) -> None:
+def _score(beliefs: np.ndarray, cells: np.ndarray, out: dict[str, np.ndarray], sl: slice,
+           scratch: np.ndarray) -> None:
     """Vectorized scores of a chunk of beliefs ``(n, H, W)`` against true ``cells`` ``(n, 2)``,
-    checked and normalized once: the harness' cost per step is mostly this."""
-    for key, values in score(beliefs, cells, floor=LL_FLOOR, top=(1, 5), with_entropy=True).items():
+    checked and normalized once, in place (the chunk buffer is the harness' own) and with a
+    reused work buffer: the harness' cost per step is mostly this."""
+    for key, values in _score_in_place(beliefs, cells, floor=LL_FLOOR, top=(1, 5), with_entropy=True,
+                                      scratch=scratch).items():
         out[key][sl] = values
 
 
@@ -125,13 +128,14 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
         chunk = max(16, min(512, CHUNK_BYTES // (8 * max(1, math.prod(shape)))))
     chunk = check_int("chunk (beliefs scored at once)", chunk, 1)
     buf = np.empty((max(1, min(chunk, n)),) + shape)
+    scratch = np.empty_like(buf)
     if warmup and n:
         localizer.reset(episode.map, episode.spec)
         localizer.update(episode.scans[0])
     # First calls that are no per-scan cost, made before the clock starts: the scoring kernels
     # are compiled or loaded from numba's cache (0.6 s cold), and the bar imports tqdm (both
     # made a first run's harness time 10x its second's on paper-10x10).
-    score(np.ones((1, 1, 1)), np.zeros((1, 2), dtype=np.int64), top=(1,), with_entropy=True)
+    _score_in_place(np.ones((1, 1, 1)), np.zeros((1, 2), dtype=np.int64), top=(1,), with_entropy=True)
     localizer.reset(episode.map, episode.spec)  # precomputation is not per-scan cost
     steps = progress_bar(range(n), enabled=progress, desc=label, unit="scan", leave=False)
     t_start = time.perf_counter()
@@ -150,7 +154,7 @@ def run_localizer(localizer: Any, episode: Episode, *, label: str | None = None,
             beliefs[i] = np.array(belief, dtype=np.float64)
         if i - start + 1 == buf.shape[0] or i + 1 == n:
             try:
-                _score(buf[: i - start + 1], episode.cells[start:i + 1], out, slice(start, i + 1))
+                _score(buf[: i - start + 1], episode.cells[start:i + 1], out, slice(start, i + 1), scratch)
             except ValueError as exc:   # a plugin without the Localizer base class's checks
                 raise ValueError(f"{label}: a belief of steps {start}..{i} cannot be scored: {exc}") from None
             start = i + 1

@@ -67,7 +67,12 @@ def load_map(
     equal width, top row = highest y; see :func:`parse_ascii`). Files without their own
     resolution use ``source_cell_size`` and ``origin``.
     ``cell_size`` coarsens the map with :meth:`OccupancyMap.resample` and ``threshold``.
+    ``unknown`` (how ROS's unknown pixels count) applies to ``.yaml`` and image files; a
+    built-in map or an :class:`OccupancyMap` has no unknown cells, but a bad value is an
+    error for every source, so that a typo does not wait for the first image to show up.
     """
+    if unknown not in ("occupied", "free"):
+        raise ValueError(f"unknown must be 'occupied' or 'free', got {unknown!r}")
     if cell_size is not None:
         cell_size = check_real("cell_size", cell_size, 0.0, low_open=True, unit="metres")
     if isinstance(source, OccupancyMap):
