@@ -125,7 +125,7 @@ def run_dense(out: Path, n: int, n_fine: int) -> None:
         fine = {
             "beam K=48 (default)": MarkovLocalizer("beam"),
             "dense 6x6 x 360, weight 0.1": dense_reference(0.1),
-            "dense 8x8 x 720, weight 0.1": dense_reference(0.1, subcell=8, headings=72, heading_samples=10),
+            "dense 8x8 x 720, weight 0.1": dense_reference(0.1, subcell=8, headings=144, heading_samples=5),
         }
         _, rows_fine = oneshot_study(fine, episode=sub, progress=True)
         md += "\n" + _table(rows_fine, f"Convergence of the dense reference: first {n_fine} of the same poses")

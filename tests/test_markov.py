@@ -221,7 +221,7 @@ def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance
         for k in range(K):
             terms = []
             for jj in range(J):
-                theta = 2 * math.pi / K * (k + (jj - J // 2) / J)
+                theta = 2 * math.pi / K * (k - 0.5 + (jj + 0.5) / J)     # midpoints of J equal parts
                 ll = 0.0
                 for b in range(0, spec.bins, step):
                     a = theta - math.pi + (b + 0.5) * spec.bin_width
@@ -952,3 +952,50 @@ def test_reset_on_the_same_map_keeps_the_precomputation():
     assert loc.model is not model and loc.model.spec.max_range == 8.0
     loc.reset(builtin_map("paper-50x50"), LidarSpec())
     assert loc.model.map.shape == (56, 56)
+
+
+@pytest.mark.parametrize("K", [1, 3, 5, 8, 9, 16, 18, 20, 24, 30, 36, 48, 72])
+def test_heading_samples_are_centred_on_their_state(K):
+    """The J samples of state k are the midpoints of J equal parts of its heading bin, so
+    their mean is theta_k for every J (with even J, offsets (j - J//2) / J put it half a
+    sample below: a quarter of the bin for J = 2, about -5 deg for K = 18)."""
+    from localizers.markov.beam import auto_heading_samples, samples_on_whole_bins
+
+    spec = LidarSpec(bins=720, max_range=5.0)
+    J = auto_heading_samples(K, spec.bins)
+    assert samples_on_whole_bins(K, J, spec.bins) and K * J >= 36
+    model = BeamModel(SMALL, spec, headings=K, heading_samples=J, subcell=1, beams=36)
+    assert model.shift_mode                          # auto J keeps every sample on a whole bin
+    step = 2 * math.pi / K
+    want = np.array([[step * (k - 0.5 + (j + 0.5) / J) for j in range(J)] for k in range(K)])
+    np.testing.assert_allclose(model.sample_headings, want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.sample_headings.mean(axis=1), step * np.arange(K), rtol=0, atol=1e-12)
+
+
+def test_auto_heading_samples_keep_even_samples_on_whole_bins():
+    from localizers.markov.beam import auto_heading_samples, samples_on_whole_bins
+
+    # 24 x 2 samples would sit at odd multiples of 3.75 bins: J = 3 is the smallest on whole bins
+    assert not samples_on_whole_bins(24, 2, 720) and auto_heading_samples(24, 720) == 3
+    assert samples_on_whole_bins(18, 2, 720) and auto_heading_samples(18, 720) == 2
+    assert samples_on_whole_bins(8, 5, 720) and not samples_on_whole_bins(72, 10, 720)
+
+
+@pytest.mark.parametrize("offset", [-0.45, -0.25, 0.0, 0.25, 0.45])
+def test_a_heading_inside_a_state_with_two_samples_is_that_state(offset):
+    """K = 18 (J = 2): a robot within half a state of theta_5 is state 5 on both sides; with
+    the samples at -5 deg and 0 it was state 6 from +0.45 of a state on."""
+    g = np.ones((8, 9), np.uint8)
+    g[1:-1, 1:-1] = 0
+    g[3, 3] = g[2, 6] = g[5, 5] = 1
+    m = OccupancyMap(g, 1.0)
+    spec = LidarSpec(bins=720, max_range=20.0)
+    model = BeamModel(m, spec, headings=18, subcell=1, beams=None, sigma=0.05)
+    assert model.J == 2
+    x, y = m.center_of(4, 2)
+    point = int(np.flatnonzero(np.abs(model.lattice.xy - (x, y)).sum(1) < 1e-9)[0])
+    theta = 2 * math.pi / 18 * (5 + offset)
+    ranges = GridRaycaster(m).cast_poses(np.array([[x, y, theta]]), spec.bin_centers(), spec.max_range)[0]
+    ll = model.loglik(np.where(np.isfinite(ranges), ranges, -1.0))[:, point]
+    post = np.exp(ll - ll.max())
+    assert post[5] / post.sum() > 0.99

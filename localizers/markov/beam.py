@@ -137,11 +137,19 @@ def _divisors(n: int) -> list[int]:
     return [d for d in range(1, n + 1) if n % d == 0]
 
 
+def samples_on_whole_bins(headings: int, samples: int, bins: int) -> bool:
+    """Whether the ``samples`` heading samples of every one of ``headings`` states (at the
+    midpoints of equal parts of the state, see :class:`BeamModel`) fall on whole scan bins:
+    ``headings * samples`` divides ``bins`` for odd ``samples``, twice that for even ones
+    (their offsets are odd multiples of half a sample spacing)."""
+    return bins % (headings * samples * (1 if samples % 2 else 2)) == 0
+
+
 def auto_heading_samples(headings: int, bins: int, min_total: int = 36) -> int:
     """Smallest J with ``headings * J >= min_total`` (heading samples at most 10° apart)
-    whose samples fall on whole bins (``headings * J`` divides ``bins``); 1 if none does."""
+    whose samples fall on whole bins (:func:`samples_on_whole_bins`); 1 if none does."""
     for j in range(1, max(1, min_total) + 1):
-        if headings * j >= min_total and bins % (headings * j) == 0:
+        if headings * j >= min_total and samples_on_whole_bins(headings, j, bins):
             return j
     return 1
 
@@ -238,12 +246,13 @@ class BeamModel:
         self.band_levels = max(1, int(round(sigma_band / self.res)))
         self._kernel = beam_loglik_kernel_parallel if check_bool("parallel", parallel) else beam_loglik_kernel
 
-        # Heading samples theta_kj, k-major, at offsets (j - J//2) / J of the heading bin:
-        # symmetric for odd J, and on whole bins whenever K*J divides the bin count (for
-        # even J that costs a half-sample asymmetry, far below the bin width).
-        frac = np.arange(self.J) - (self.J // 2)
+        # Heading samples theta_kj, k-major, at the midpoints (j + 1/2) / J - 1/2 of J equal
+        # parts of the state's heading bin, so that their mean is theta_k: the motion update
+        # takes state k as uniform on theta_k +- half a bin. Written (2j + 1 - J) / (2J), an
+        # exact integer ratio (for odd J the offsets (j - J//2) / J to the bit).
+        frac = 2 * np.arange(self.J) + 1 - self.J
         self.sample_headings = (2.0 * math.pi / self.K) * (
-            np.arange(self.K)[:, None] + frac[None, :] / self.J)          # (K, J) rad
+            np.arange(self.K)[:, None] + frac[None, :] / (2 * self.J))    # (K, J) rad
         shifts = self.sample_headings.ravel() / spec.bin_width
         self.shift_mode = bool(np.allclose(shifts, np.round(shifts), atol=1e-9))
         self._build_table()
