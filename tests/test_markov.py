@@ -999,3 +999,23 @@ def test_a_heading_inside_a_state_with_two_samples_is_that_state(offset):
     ll = model.loglik(np.where(np.isfinite(ranges), ranges, -1.0))[:, point]
     post = np.exp(ll - ll.max())
     assert post[5] / post.sum() > 0.99
+
+
+def test_model_settings_are_read_only_and_shown():
+    """reset() keeps the model of an unchanged map and sensor, so a sigma set afterwards was
+    ignored on that map and used on the next one; the settings are read-only now."""
+    loc = MarkovLocalizer("beam", headings=8, sigma=0.3, floor=0.01, subcell=1)
+    for name, value in (("sigma", 0.1), ("K", 16), ("mode", "paper"), ("model_kwargs", {})):
+        with pytest.raises(AttributeError, match="no setter"):
+            setattr(loc, name, value)
+    kw = loc.model_kwargs
+    kw["subcell"] = 3                                   # a copy: the localizer keeps its own
+    assert loc.model_kwargs == {"subcell": 1}
+    assert repr(loc) == "MarkovLocalizer(mode='beam', headings=8, subcell=1, sigma=0.3, floor=0.01)"
+    assert repr(MarkovLocalizer("paper")) == "MarkovLocalizer(mode='paper', headings=8)"
+
+
+def test_the_model_keeps_no_expected_ranges_beside_its_levels():
+    # (P, S, bins) float64 ranges were kept and never read: 47.8 MB on paper-50x50 by default
+    model = BeamModel(SMALL, LidarSpec(bins=72, max_range=2.5), headings=4, subcell=2, beams=36)
+    assert not hasattr(model, "expected")

@@ -343,20 +343,20 @@ class BeamModel:
         if P * S * bins > 200_000_000:
             if self.shift_mode:
                 raise ValueError(
-                    f"{P} lattice points x {bins} beams of expected scans is too much memory; "
+                    f"{P} lattice points x {bins} bins of expected scans is too much memory; "
                     f"choose a smaller subcell, a coarser map (load_map(..., cell_size=...)) or "
                     f"fewer scan bins")
             raise ValueError(
                 f"{self.K} headings x {self.J} heading samples do not fall on whole scan bins "
                 f"({bins} bins), so every heading needs its own expected scan: {P} points x {S} "
-                f"headings x {bins} beams is too much memory; choose headings * heading_samples "
-                f"dividing {bins}")
+                f"headings x {bins} bins is too much memory; choose headings and heading_samples "
+                f"whose samples fall on whole bins (headings * heading_samples dividing {bins}, "
+                f"twice that for an even heading_samples)")
         poses = np.empty((P, S, 3))
         poses[..., 0] = xy[:, None, 0]
         poses[..., 1] = xy[:, None, 1]
         poses[..., 2] = thetas[None, :]
         ranges = caster.cast_poses(poses.reshape(-1, 3), rel, self.r_ext).reshape(P, S, bins)
-        self.expected = ranges                          # (P, S, bins) m, inf = nothing in reach
         levels = np.where(np.isfinite(ranges), np.round(ranges / self.res), self.level_miss)
         levels = np.minimum(levels, self.level_miss).astype(np.int64)
         if self.band_of_level[-1] > 0:

@@ -63,6 +63,10 @@ _BEAM_ONLY = ("heading_samples", "subcell", "clearance", "sigma_slope", "sigma_b
 _PAPER_ONLY = ("n_bins", "bin_width", "original_binning")
 
 
+#: Weight of the uniform prior mixed into every prediction (lets the filter recover from a kidnapping).
+DEFAULT_FLOOR = 1e-3
+
+
 class MarkovLocalizer(Localizer):
     """Markov (grid Bayes) localization; ``mode="paper"`` (the report's baseline,
     :mod:`.paper`) or ``mode="beam"`` (full per-beam model, :mod:`.beam`).
@@ -77,7 +81,7 @@ class MarkovLocalizer(Localizer):
     name = "markov"
 
     def __init__(self, mode: str = "beam", headings: int | None = None, *, sigma: float | None = None,
-                 motion: MotionModel | Mapping[str, float] | None = None, floor: float = 1e-3,
+                 motion: MotionModel | Mapping[str, float] | None = None, floor: float = DEFAULT_FLOOR,
                  **model_kwargs: Any) -> None:
         super().__init__()
         if mode not in ("beam", "paper"):
@@ -100,16 +104,39 @@ class MarkovLocalizer(Localizer):
             motion = MotionModel(**motion)
         elif not isinstance(motion, MotionModel):
             raise TypeError(f"motion must be a MotionModel or a dict of its fields, got {type(motion).__name__}")
-        self.mode = mode
-        self.K = int(headings)
-        self.sigma = sigma
+        # What the expected scans are built from is read-only: reset() keeps the model of an
+        # unchanged map and sensor, so a setting changed afterwards would be silently ignored
+        # (motion and floor are read at every update and may change).
+        self._mode = mode
+        self._K = int(headings)
+        self._sigma = sigma
+        self._model_kwargs = dict(model_kwargs)
         self.motion = motion
         self.floor = float(floor)
-        self.model_kwargs = dict(model_kwargs)
         self.name = f"markov-{mode}"
         self.model: BeamModel | PaperModel | None = None
         self.lattice: Lattice | None = None
         self._bel: np.ndarray | None = None
+
+    @property
+    def mode(self) -> str:
+        """``"beam"`` or ``"paper"`` (read-only: make a new localizer for another model)."""
+        return self._mode
+
+    @property
+    def K(self) -> int:
+        """Number of heading states (read-only)."""
+        return self._K
+
+    @property
+    def sigma(self) -> float | None:
+        """The model's range std (m) as given; ``None`` = the mode's default (read-only)."""
+        return self._sigma
+
+    @property
+    def model_kwargs(self) -> dict[str, Any]:
+        """The mode's other options as given (a copy: read-only)."""
+        return dict(self._model_kwargs)
 
     # ------------------------------------------------------------------ Localizer API
     def _reset(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> np.ndarray:
@@ -123,10 +150,10 @@ class MarkovLocalizer(Localizer):
     def _build(self, occupancy_map: OccupancyMap, spec: LidarSpec) -> None:
         if self.mode == "beam":
             model: BeamModel | PaperModel = BeamModel(occupancy_map, spec, **dict(
-                self.model_kwargs, headings=self.K, sigma=self.sigma))
+                self._model_kwargs, headings=self.K, sigma=self.sigma))
             lat = model.lattice
         else:
-            kw = dict(self.model_kwargs)
+            kw = dict(self._model_kwargs)
             if self.sigma is not None:
                 kw["sigma"] = self.sigma
             model = PaperModel(occupancy_map, spec, **kw)
@@ -137,7 +164,7 @@ class MarkovLocalizer(Localizer):
         prior_pts = w / (w.sum() * self.K)                             # (P,) per heading
         # Assigned together, after everything that can fail: a failed build leaves the
         # previous model, lattice and prior consistent with each other.
-        self.model, self.lattice, self._prior_pts = model, lat, prior_pts
+        self.model, self.lattice = model, lat
         self._prior = np.broadcast_to(prior_pts, (self.K, lat.n_points)).copy()
         self._log_prior = np.log(self._prior)
 
@@ -192,5 +219,11 @@ class MarkovLocalizer(Localizer):
         return cells.reshape(self.map.shape)
 
     def __repr__(self) -> str:
-        extra = "".join(f", {k}={v!r}" for k, v in self.model_kwargs.items())
+        extra = "".join(f", {k}={v!r}" for k, v in self._model_kwargs.items())
+        if self.sigma is not None:
+            extra += f", sigma={self.sigma!r}"
+        if self.floor != DEFAULT_FLOOR:
+            extra += f", floor={self.floor!r}"
+        if self.motion != MotionModel():
+            extra += f", motion={self.motion!r}"
         return f"MarkovLocalizer(mode={self.mode!r}, headings={self.K}{extra})"

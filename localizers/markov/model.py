@@ -22,7 +22,7 @@ from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 from beliefloc_gym.world import clear_points
 
-__all__ = ["Lattice", "check_every_bin_has_a_ray", "log_normal_cdf", "normal_cdf", "normal_interval", "logsumexp"]
+__all__ = ["Lattice", "check_every_bin_has_a_ray", "log_normal_cdf", "normal_cdf", "normal_interval"]
 
 
 def normal_cdf(x: np.ndarray | float) -> np.ndarray:
@@ -68,15 +68,6 @@ def normal_interval(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     qb = normal_cdf(-b)
     # With a >= 0 both tails are small and exact; straddling 0 the result is O(1) anyway.
     return qa - qb
-
-
-def logsumexp(a: np.ndarray, axis: int | tuple[int, ...]) -> np.ndarray:
-    """``log(sum(exp(a)))`` along ``axis`` without overflow; all ``-inf`` gives ``-inf``."""
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
-    return np.squeeze(out, axis=axis)
 
 
 def check_every_bin_has_a_ray(spec: LidarSpec) -> None:
