@@ -202,7 +202,8 @@ def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance
                 continue
             px, py = x0 + (j + 0.5) * s / n, y0 + (i + 0.5) * s / n
             if clearance > 0:
-                near = False
+                # outside the grid counts as occupied (DESIGN §3)
+                near = min(px - x0, x0 + w * s - px, py - y0, y0 + h * s - py) < clearance
                 for rr in range(h):
                     for cc in range(w):
                         if grid[rr, cc]:
@@ -228,6 +229,8 @@ def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance
                     zhat = cast_ray(grid, x0, y0, s, px, py, math.cos(a), math.sin(a), r_ext)
                     lz = round(zhat / res) if math.isfinite(zhat) else None
                     z = float(scan[b])
+                    if z < r0:
+                        z = -1.0                 # a sensor with this r0 reports no return there
                     if z >= 0:
                         qz = min(round(z / res), Q)
                         if lz is None:
@@ -270,6 +273,24 @@ BEAM_CASES = [
 ]
 
 
+def test_beam_clearance_counts_the_outside_of_the_grid_as_occupied():
+    """A map without border walls: the brute force's clearance must see the grid's edge too
+    (SMALL's walls hid that the reference ignored it: 5.65 apart in log belief)."""
+    grid = np.zeros((3, 4), dtype=np.uint8)
+    grid[1, 2] = 1
+    m = OccupancyMap(grid, 1.0, origin=(0.5, -1.0))
+    spec = LidarSpec(bins=72, max_range=2.5, min_range=0.1, dropout=0.02)
+    kw = dict(K=4, J=3, n=3, beams=36, sigma=0.3, eps=0.05, tau=0.5, clearance=0.2)
+    loc = MarkovLocalizer("beam", headings=kw["K"], heading_samples=kw["J"], subcell=kw["n"], beams=kw["beams"],
+                          sigma=kw["sigma"], p_rand=kw["eps"], beam_weight=kw["tau"], clearance=kw["clearance"])
+    loc.reset(m, spec)
+    scan = _scan(m, spec, (1.2, 0.3, 0.4))
+    marginal = loc.update(scan)
+    ref = brute_beam(m, spec, scan, res=0.01, **kw)
+    free = m.free_mask
+    np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
+
+
 @pytest.mark.parametrize("case", BEAM_CASES)
 def test_beam_mode_matches_brute_force(case):
     rng = np.random.default_rng(7)
@@ -286,7 +307,7 @@ def test_beam_mode_matches_brute_force(case):
     for _ in range(2):
         scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
         scan[rng.integers(0, 72, 5)] = -1.0              # spurious dropouts
-        scan[3] = 0.05                                   # a return below min_range
+        scan[3] = 0.05                                   # a reading below min_range: scored as -1
         marginal = loc.update(scan)
         ref = brute_beam(SMALL, spec, scan, K=case["K"], J=case["J"], n=case["n"], beams=case["beams"],
                          sigma=case["sigma"], eps=case["eps"], tau=case["tau"], res=case.get("res", 0.01),
@@ -1019,3 +1040,16 @@ def test_the_model_keeps_no_expected_ranges_beside_its_levels():
     # (P, S, bins) float64 ranges were kept and never read: 47.8 MB on paper-50x50 by default
     model = BeamModel(SMALL, LidarSpec(bins=72, max_range=2.5), headings=4, subcell=2, beams=36)
     assert not hasattr(model, "expected")
+
+
+def test_a_reading_below_min_range_scores_as_no_return():
+    spec = LidarSpec(bins=72, max_range=2.5, min_range=0.5)
+    model = BeamModel(SMALL, spec, headings=4, subcell=1, beams=None)
+    scan = _scan(SMALL, spec, _free_pose(SMALL, np.random.default_rng(3))).astype(np.float64)
+    below, none = scan.copy(), scan.copy()
+    below[[3, 40]] = (0.0, 0.3)
+    none[[3, 40]] = -1.0
+    np.testing.assert_array_equal(model.loglik(below), model.loglik(none))
+    at = scan.copy()
+    at[3] = 0.5                                          # the min range itself is a range
+    assert model.measured_levels(at)[3] == 50
