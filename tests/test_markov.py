@@ -1053,3 +1053,23 @@ def test_a_reading_below_min_range_scores_as_no_return():
     at = scan.copy()
     at[3] = 0.5                                          # the min range itself is a range
     assert model.measured_levels(at)[3] == 50
+
+
+@pytest.mark.parametrize("spec", [LidarSpec(bins=72, max_range=20.0, angle_jitter=0.1),
+                                  LidarSpec(bins=72, max_range=20.0, angle_jitter=0.05, dropout=0.2),
+                                  LidarSpec(bins=72, rays=100, max_range=20.0, angle_jitter=0.03),
+                                  LidarSpec(bins=72, rays=144, max_range=20.0, dropout=0.3)])
+def test_bin_dropout_is_the_share_of_empty_bins_the_sensor_makes(spec):
+    """In a closed room every ray hits a wall in range, so a bin reads -1 only when no ray
+    was binned into it: the simulated share against bin_dropout (0.0087 rad bins of 720 and
+    0.01 rad jitter leave 32 % of them empty; the models had taken the spec's dropout)."""
+    from beliefloc_gym.lidar import LidarSensor
+    from localizers.markov.model import bin_dropout
+
+    sensor = LidarSensor(spec, GridRaycaster(SMALL))
+    rng = np.random.default_rng(0)
+    x, y = SMALL.center_of(*np.argwhere(SMALL.free_mask)[0])
+    share = np.array([np.mean(sensor.scan((x, y, 0.3), rng) == -1.0) for _ in range(2000)])
+    # scans are independent; bins within a scan are not, so the error is taken over scans
+    assert share.mean() == pytest.approx(bin_dropout(spec), abs=4 * share.std() / math.sqrt(share.size))
+    assert bin_dropout(LidarSpec(dropout=0.02)) == 0.02 and bin_dropout(LidarSpec()) == 0.0

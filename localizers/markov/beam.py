@@ -52,7 +52,7 @@ from beliefloc_gym.lidar import GridRaycaster, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 
 from ..base import check_scan
-from .model import Lattice, check_every_bin_has_a_ray, log_normal_cdf
+from .model import Lattice, bin_dropout, check_every_bin_has_a_ray, log_normal_cdf
 
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
@@ -275,7 +275,7 @@ class BeamModel:
         entries apart, so a stored level ``level(zhat) - band * table_stride`` selects its
         band's table with the same single look-up."""
         spec, res, eps = self.spec, self.res, self.p_rand
-        R, r0, q = spec.max_range, spec.min_range, spec.dropout
+        R, r0, q = spec.max_range, spec.min_range, bin_dropout(spec)
         self.r_ext = R + 5.0 * math.hypot(self.sigma, self.sigma_slope * R)  # beyond: no return
         Q = int(math.floor(R / res + 0.5))
         Qe = int(math.ceil(self.r_ext / res))

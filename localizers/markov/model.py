@@ -22,7 +22,7 @@ from beliefloc_gym.lidar import LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 from beliefloc_gym.world import clear_points
 
-__all__ = ["Lattice", "check_every_bin_has_a_ray", "log_normal_cdf", "normal_cdf", "normal_interval"]
+__all__ = ["Lattice", "check_every_bin_has_a_ray", "log_normal_cdf", "normal_cdf", "normal_interval", "bin_dropout"]
 
 
 def normal_cdf(x: np.ndarray | float) -> np.ndarray:
@@ -68,6 +68,34 @@ def normal_interval(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     qb = normal_cdf(-b)
     # With a >= 0 both tails are small and exact; straddling 0 the result is O(1) anyway.
     return qa - qb
+
+
+def bin_dropout(spec: LidarSpec) -> float:
+    """Chance (mean over bins) that a bin reads -1 although a wall is within range: every
+    ray binned into it dropped out (``spec.dropout`` each), and, with ``angle_jitter``, the
+    rays that would have been are cast off into a neighbour, as the sensor bins each ray by
+    the angle it was cast at. That is ``prod_i (1 - (1 - dropout) P(ray i lands in the
+    bin))`` over the scan's rays, with the jitter a wrapped Gaussian; one ray per bin and no
+    jitter gives ``spec.dropout`` itself. (0.01 rad of jitter over 720 bins of 0.0087 rad
+    leaves about 30 % of the bins empty; the models had taken none.)"""
+    if spec.angle_jitter == 0.0 and spec.rays is None:
+        return float(spec.dropout)
+    # Evenly spaced rays put every bin in the same place relative to its rays after
+    # bins / gcd(bins, rays) bins: those are enough for the mean.
+    period = spec.bins // math.gcd(spec.bins, spec.n_rays)
+    lo = -math.pi + np.arange(period) * spec.bin_width                 # lower bin edges (rad)
+    rel = lo[None, :] - spec.ray_angles()[:, None]                     # (rays, period)
+    if spec.angle_jitter == 0.0:
+        p_in = (spec.ray_bins()[:, None] == np.arange(period)[None, :]).astype(np.float64)
+    else:
+        turns = int(math.ceil(4.0 * spec.angle_jitter / (2.0 * math.pi))) + 1
+        p_in = np.zeros(rel.shape)
+        for t in range(-turns, turns + 1):                               # the wrapped Gaussian
+            a = (rel + 2.0 * math.pi * t) / spec.angle_jitter
+            p_in += normal_cdf(a + spec.bin_width / spec.angle_jitter) - normal_cdf(a)
+    with np.errstate(divide="ignore"):
+        log_empty = np.log1p(-(1.0 - spec.dropout) * np.minimum(p_in, 1.0)).sum(axis=0)
+    return float(np.mean(np.exp(log_empty)))
 
 
 def check_every_bin_has_a_ray(spec: LidarSpec) -> None:
