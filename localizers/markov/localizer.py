@@ -5,7 +5,7 @@
     belief = loc.update(scan)                  # one-shot: prior x likelihood of this scan
     belief = loc.update(scan, odometry)        # tracking: motion update, then perception
 
-    # in GridLidarLoc-v0
+    # in GridLidarLoc-v0 with motion="random_walk" (the default teleports: zero odometry)
     loc.reset(env.unwrapped.occupancy_map, env.unwrapped.lidar)
     obs, reward, terminated, truncated, info = env.step(loc.update(obs["scan"], obs["odometry"]))
 

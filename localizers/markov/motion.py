@@ -94,17 +94,22 @@ Z_REACH, Z_STEP = 4.0, 0.5
 
 
 def _axis_grid(sd: float, widest_sd: float, reach: float | None = None) -> tuple[np.ndarray, float, bool]:
-    """Standard-normal points ``z`` for one axis of a blur whose widest axis is ``widest_sd``
-    lattice units (which sets the spacing, so that no two neighbours land more than Z_STEP
-    lattice units apart), the sum of their weights ``exp(-z^2 / 2)`` over the whole
-    +-Z_REACH grid, and whether some were left out. ``reach``: points that move farther
-    than this (lattice units, along an axis of ``sd``) are left out: they leave the lattice
-    anyway."""
-    # Below two lattice steps one spacing serves both axes (as it always has: the kernels
-    # of the stored runs are these to the bit). A wider blur spaces each axis on its own,
-    # half a standard deviation and at most one lattice step apart: a narrow axis beside a
-    # wide one, or a blur of 50 steps, got millions of points per layer.
-    step = Z_STEP / max(1.0, widest_sd) if widest_sd < 2.0 else min(Z_STEP, 1.0 / sd) if sd > 0 else Z_STEP
+    """Standard-normal points ``z`` (spacing ``step`` standard deviations) for one axis of
+    a blur of ``sd`` lattice units whose widest axis is ``widest_sd``, the sum of their
+    weights ``exp(-z^2 / 2)`` over the whole +-Z_REACH grid, and whether some were left out.
+    The spacing: while the widest axis is under two lattice units, one spacing serves both
+    axes, Z_STEP standard deviations and at most Z_STEP lattice units along the widest
+    axis; from two lattice units on, each axis is spaced on its own, Z_STEP standard
+    deviations and at most one lattice unit apart (so a narrow axis beside a wide one, or a
+    blur of 50 units, does not get millions of points per layer). ``reach``: points that
+    move farther than this (lattice units, along an axis of ``sd``) are left out: they
+    leave the lattice anyway."""
+    if widest_sd < 2.0:
+        step = Z_STEP / max(1.0, widest_sd)
+    elif sd > 0:
+        step = min(Z_STEP, 1.0 / sd)
+    else:
+        step = Z_STEP
     z = np.arange(-math.ceil(Z_REACH / step), math.ceil(Z_REACH / step) + 1) * step
     total = float(np.exp(-0.5 * z * z).sum())
     if reach is not None and sd * Z_REACH > reach:
