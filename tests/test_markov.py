@@ -333,6 +333,27 @@ def test_beam_general_headings_cast_per_heading():
     np.testing.assert_allclose(np.log(marginal[free]), np.log(ref.sum(0)[free]), atol=1e-9, rtol=0)
 
 
+@pytest.mark.parametrize("K, J, beams", [(5, 3, 36), (7, 2, 24), (11, 1, 8), (8, 2, 36)])
+def test_beam_general_headings_with_samples_and_subsampled_beams_match_brute_force(K, J, beams):
+    """Heading samples off the bin grid (one expected scan per sample) with J > 1 and every
+    bins/beams-th beam: the gather of the non-shift path against the equations. (8, 2): even
+    samples 2.25 bins off their state. (Headings whose rays run exactly through grid corners
+    are left out: there the reference's scalar cast and the batch caster may pass a corner
+    on different sides by rounding.)"""
+    spec = LidarSpec(bins=72, max_range=2.5, min_range=0.1, dropout=0.02)
+    rng = np.random.default_rng(2)
+    loc = MarkovLocalizer("beam", headings=K, heading_samples=J, subcell=2, beams=beams, sigma=0.3,
+                          p_rand=0.05, beam_weight=0.7)
+    loc.reset(SMALL, spec)
+    assert not loc.model.shift_mode
+    scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
+    scan[[4, 9]] = -1.0
+    loc.update(scan)
+    ref = brute_beam(SMALL, spec, scan, K=K, J=J, n=2, beams=beams, sigma=0.3, eps=0.05, tau=0.7, res=0.01)
+    free = SMALL.free_mask
+    np.testing.assert_allclose(np.log(loc.belief_full[:, free]), np.log(ref[:, free]), atol=1e-9, rtol=0)
+
+
 def test_beam_finds_an_exact_lattice_pose():
     m = builtin_map("paper-50x50")
     spec = LidarSpec()
