@@ -1094,3 +1094,26 @@ def test_bin_dropout_is_the_share_of_empty_bins_the_sensor_makes(spec):
     # scans are independent; bins within a scan are not, so the error is taken over scans
     assert share.mean() == pytest.approx(bin_dropout(spec), abs=4 * share.std() / math.sqrt(share.size))
     assert bin_dropout(LidarSpec(dropout=0.02)) == 0.02 and bin_dropout(LidarSpec()) == 0.0
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_motion_moves_each_heading_layer_by_the_composed_pose(k):
+    """Noise-free motion of a point mass at heading layer k: the robot-frame odometry
+    (dx, dy, dtheta), dy != 0, rotated by theta_k into the world (row = y, col = x), then
+    the heading turned by dtheta: the moved mean is the pose composition, on a non-square map."""
+    from localizers.markov.model import Lattice
+
+    m = OccupancyMap(np.zeros((30, 40), np.uint8), 1.0)
+    lat = Lattice(m, 1)
+    K, (dx, dy, dth) = 8, (3.0, 2.0, math.pi / 4)
+    bel = np.zeros((K,) + lat.shape)
+    bel[k, 15, 20] = 1.0
+    out = MotionModel(trans_per_m=0.0, rot_per_rad=0.0, rot_per_m=0.0).apply(
+        bel, lat.valid, lat.spacing, np.array([dx, dy, dth]))
+    theta = 2 * math.pi * k / K
+    assert out.sum() == pytest.approx(1.0)
+    mean_row = (out.sum(axis=(0, 2)) * np.arange(lat.shape[0])).sum()
+    mean_col = (out.sum(axis=(0, 1)) * np.arange(lat.shape[1])).sum()
+    assert mean_row == pytest.approx(15 + math.sin(theta) * dx + math.cos(theta) * dy, abs=1e-9)
+    assert mean_col == pytest.approx(20 + math.cos(theta) * dx - math.sin(theta) * dy, abs=1e-9)
+    assert int(np.argmax(out.sum(axis=(1, 2)))) == (k + 1) % K          # turned by 45 deg = 1 layer
