@@ -958,14 +958,30 @@ def test_tracking_converges_and_recovers_after_kidnap():
     assert good >= 2
 
 
-def test_tracking_without_motion_is_one_shot_repeated():
-    loc = localizers.make("markov", headings=4, subcell=1, beams=36, sigma=0.3)
+def test_tracking_with_zero_odometry_is_the_floored_belief_times_the_likelihood():
+    """Without motion a tracking step is Bayes' rule on the last belief mixed with the
+    floor: post2 ~ ((1 - floor) post1 + floor prior) L(scan2), with L(scan2) ~ the one-shot
+    posterior of scan2 under the uniform prior of these states (one point per cell). The
+    first update from the prior is the one-shot update itself."""
+    loc = localizers.make("markov", headings=4, subcell=1, beams=36, sigma=0.3, floor=0.05)
     loc.reset(SMALL, SPEC)
-    scan = _scan(SMALL, SPEC, (2.0, 0.7, 0.3))
-    one = loc.update(scan)
+    scan1, scan2 = _scan(SMALL, SPEC, (2.0, 0.7, 0.3)), _scan(SMALL, SPEC, (1.2, 1.6, 2.0))
+    one1 = loc.update(scan1)
+    post1 = loc.belief_full.copy()
     loc.reset(SMALL, SPEC)
-    again = loc.update(scan, odometry=(0.0, 0.0, 0.0))
-    np.testing.assert_allclose(again, one, atol=1e-12)
+    loc.update(scan2)
+    oneshot2 = loc.belief_full.copy()
+    loc.reset(SMALL, SPEC)
+    np.testing.assert_allclose(loc.update(scan1, odometry=(0.0, 0.0, 0.0)), one1, atol=1e-12)
+    loc.update(scan2, odometry=(0.0, 0.0, 0.0))
+    free = SMALL.free_mask
+    prior = np.where(free, 1.0, 0.0)[None] / (4 * free.sum())
+    want = (0.95 * post1 + 0.05 * prior) * oneshot2
+    want /= want.sum()
+    np.testing.assert_allclose(loc.belief_full[:, free], want[:, free], rtol=1e-9, atol=1e-15)
+    # the first scan counts: forgetting it (the one-shot belief of scan2) is far outside that tolerance
+    ratio = loc.belief_full[:, free] / oneshot2[:, free]
+    assert ratio.max() / ratio.min() > 10.0
 
 
 def test_env_three_lines():
