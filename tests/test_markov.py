@@ -581,6 +581,13 @@ def test_update_batch_checks_its_scans(name):
     with pytest.raises(ValueError, match="NaN or inf"):
         loc.update_batch(np.full((3, 72), np.nan))
     assert loc.update_batch(np.full((3, 72), -1.0)).shape == (3,) + SMALL.shape
+    # the values: each scan's one-shot belief, as a fresh localizer gives it
+    rng = np.random.default_rng(5)
+    scans = np.stack([_scan(SMALL, SPEC, _free_pose(SMALL, rng)) for _ in range(3)])
+    batch = loc.update_batch(scans)
+    for scan, got in zip(scans, batch):
+        loc.reset(SMALL, SPEC)
+        np.testing.assert_array_equal(got, loc.update(scan))
 
 
 @pytest.mark.parametrize("kwargs, spec, match", [
