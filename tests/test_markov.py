@@ -346,6 +346,7 @@ def test_beam_general_headings_with_samples_and_subsampled_beams_match_brute_for
                           p_rand=0.05, beam_weight=0.7)
     loc.reset(SMALL, spec)
     assert not loc.model.shift_mode
+    assert loc.model.q0.shape[1:] == (K * J, 1, beams)    # only the used beams are cast and kept
     scan = _scan(SMALL, spec, _free_pose(SMALL, rng))
     scan[[4, 9]] = -1.0
     loc.update(scan)

@@ -82,7 +82,8 @@ def beam_loglik_kernel(q0, scan_of, phase_of, offset_of, base, table, out):
     (less ``band * table_stride`` with several sigma bands): expected scan ``s`` of point
     ``p`` decimated by the beam stride, one row per phase, stored twice so that a heading
     shift never wraps; a shift of ``sh`` bins reads phase ``sh % stride`` from
-    ``sh // stride``, so the inner loop is contiguous. base: (nb,) int64 measured level +
+    ``sh // stride``, so the inner loop is contiguous; without shifts (one scan per heading
+    sample, of the used beams only) ``(P, S, 1, nb)``. base: (nb,) int64 measured level +
     table offset. Serial: on a machine whose cores are shared, the static split of a
     parallel loop waits for the busiest core (measured 2x slower than serial under load)."""
     for p in range(q0.shape[0]):
@@ -330,19 +331,25 @@ class BeamModel:
         caster = GridRaycaster(self.map)
         xy = self.lattice.xy
         P = xy.shape[0]
-        rel = spec.bin_centers()
         if self.shift_mode:
+            # one whole scan per point, at heading 0: every heading reads it shifted
             thetas = np.zeros((1,))
+            rel = spec.bin_centers()
             self.scan_of = np.zeros(self.K * self.J, dtype=np.int64)
             self.shift_of = np.mod(np.round(shifts).astype(np.int64), bins)
+            self.phase_of = self.shift_of % self.stride
+            self.offset_of = self.shift_of // self.stride
+            cast = bins
         else:
+            # one scan per heading sample, of the used beams only (read unshifted: phase 0)
             thetas = self.sample_headings.ravel()
+            rel = spec.bin_centers()[self.beam_idx]
             self.scan_of = np.arange(self.K * self.J, dtype=np.int64)
             self.shift_of = np.zeros(self.K * self.J, dtype=np.int64)
-        self.phase_of = self.shift_of % self.stride
-        self.offset_of = self.shift_of // self.stride
+            self.phase_of = self.offset_of = self.shift_of
+            cast = self.n_beams
         S = thetas.size
-        if P * S * bins > 200_000_000:
+        if P * S * cast > 200_000_000:
             if self.shift_mode:
                 raise ValueError(
                     f"{P} lattice points x {bins} bins of expected scans is too much memory; "
@@ -351,14 +358,14 @@ class BeamModel:
             raise ValueError(
                 f"{self.K} headings x {self.J} heading samples do not fall on whole scan bins "
                 f"({bins} bins), so every heading needs its own expected scan: {P} points x {S} "
-                f"headings x {bins} bins is too much memory; choose headings and heading_samples "
+                f"headings x {cast} beams is too much memory; choose headings and heading_samples "
                 f"whose samples fall on whole bins (headings * heading_samples dividing {bins}, "
                 f"twice that for an even heading_samples)")
         poses = np.empty((P, S, 3))
         poses[..., 0] = xy[:, None, 0]
         poses[..., 1] = xy[:, None, 1]
         poses[..., 2] = thetas[None, :]
-        ranges = caster.cast_poses(poses.reshape(-1, 3), rel, self.r_ext).reshape(P, S, bins)
+        ranges = caster.cast_poses(poses.reshape(-1, 3), rel, self.r_ext).reshape(P, S, cast)
         levels = np.where(np.isfinite(ranges), np.round(ranges / self.res), self.level_miss)
         levels = np.minimum(levels, self.level_miss).astype(np.int64)
         if self.band_of_level[-1] > 0:
@@ -368,10 +375,13 @@ class BeamModel:
         i16 = np.iinfo(np.int16)
         small = levels.min() >= i16.min and levels.max() <= i16.max   # e.g. 1 cm levels beyond ~160 m
         levels = levels.astype(np.int16 if small else np.int32)
-        twice = np.concatenate([levels, levels], axis=-1)                 # (P, S, 2*bins)
-        # phase f, element i  <-  bin f + i*stride of the doubled scan
-        self.q0 = np.ascontiguousarray(
-            twice.reshape(P, S, 2 * self.n_beams, self.stride).transpose(0, 1, 3, 2))
+        if self.shift_mode:
+            twice = np.concatenate([levels, levels], axis=-1)             # (P, S, 2*bins)
+            # phase f, element i  <-  bin f + i*stride of the doubled scan
+            self.q0 = np.ascontiguousarray(
+                twice.reshape(P, S, 2 * self.n_beams, self.stride).transpose(0, 1, 3, 2))
+        else:
+            self.q0 = np.ascontiguousarray(levels[:, :, None, :])        # (P, S, 1 phase, beams)
 
     # ------------------------------------------------------------------ evaluation
     def measured_levels(self, scan: np.ndarray) -> np.ndarray:
