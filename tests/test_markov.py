@@ -418,7 +418,7 @@ def test_beam_table_is_the_exact_log_likelihood(eps, q, r0):
 
     for d in range(-bm.Qe, bm.Q + 1, 3):                 # a return, d levels from zhat
         p = (1 - E) * (1 - Q) * mpmath.npdf(mpmath.mpf(d) * bm.res / sig) / sig + E / 2 / (R - r0)
-        got, want = bm.table[bm.offset + d], exact_log(p)
+        got, want = bm.table[bm.table_zero + d], exact_log(p)
         assert got == want if math.isinf(want) else abs(got - want) <= 1e-12 * max(1.0, abs(want)), d
     for lz in range(0, bm.Qe + 1, 3):                   # no return, expected range lz levels
         zh = mpmath.mpf(lz) * bm.res
@@ -426,7 +426,7 @@ def test_beam_table_is_the_exact_log_likelihood(eps, q, r0):
         # the tails (1 - Phi(x) = Phi(-x)): 40 digits cannot hold 1 - p_in = 1e-50 otherwise.
         miss = Q + (1 - Q) * (mpmath.ncdf((zh - R) / sig) + mpmath.ncdf((r0 - zh) / sig))
         p = (1 - E) * miss + E / 2
-        got, want = bm.table[bm.offset + bm.level_none - lz], exact_log(p)
+        got, want = bm.table[bm.table_zero + bm.level_none - lz], exact_log(p)
         assert got == want if math.isinf(want) else abs(got - want) <= 1e-12 * max(1.0, abs(want)), lz
 
 
@@ -438,13 +438,13 @@ def _direct_table_reference(bm):
     t = np.full(bm.table_stride, np.nan)
     d = np.arange(-bm.Qe, bm.Q + 1)
     dens = np.exp(-0.5 * (d * res / sig) ** 2) / (sig * math.sqrt(2.0 * math.pi))
-    t[bm.offset + d] = np.log((1 - eps) * (1 - q) * dens + eps * 0.5 / (R - r0))
-    t[bm.offset - bm.level_miss: bm.offset - bm.Qe] = math.log(eps * 0.5 / (R - r0))
+    t[bm.table_zero + d] = np.log((1 - eps) * (1 - q) * dens + eps * 0.5 / (R - r0))
+    t[bm.table_zero - bm.level_miss: bm.table_zero - bm.Qe] = math.log(eps * 0.5 / (R - r0))
     zhat = np.arange(bm.Qe + 1) * res
     phi = np.vectorize(_phi)
     p_in = (1 - q) * (phi((R - zhat) / sig) - phi((r0 - zhat) / sig))
-    t[bm.offset + bm.level_none - np.arange(bm.Qe + 1)] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
-    t[bm.offset + bm.level_none - bm.level_miss] = math.log((1 - eps) + eps * 0.5)
+    t[bm.table_zero + bm.level_none - np.arange(bm.Qe + 1)] = np.log((1 - eps) * (1 - p_in) + eps * 0.5)
+    t[bm.table_zero + bm.level_none - bm.level_miss] = math.log((1 - eps) + eps * 0.5)
     return t
 
 

@@ -274,7 +274,19 @@ class BeamModel:
         """The lookup tables of per-beam log-likelihoods (module docstring), in float64:
         one per expected-range band (one in all when ``sigma_slope == 0``), ``table_stride``
         entries apart, so a stored level ``level(zhat) - band * table_stride`` selects its
-        band's table with the same single look-up."""
+        band's table with the same single look-up.
+
+        A beam reads ``table[table_zero + d]``, ``d = measured level - expected level``, with
+        ranges in levels of ``range_resolution``: ``Q`` the max range, ``Qe`` the farthest
+        expected return (``r_ext``), ``M = Q + Qe + 1`` stored for "nothing within r_ext"
+        and ``D = M + Q + Qe + 2`` measured for -1. The four cases fall in disjoint ranges::
+
+            measured     expected          d                 entry
+            hit  0..Q    hit  0..Qe        -Qe .. Q           Gaussian + uniform
+            hit  0..Q    nothing (M)       -M .. -Qe-1        uniform only
+            -1   (D)     hit  0..Qe        D-Qe .. D          dropout + censored tails + uniform
+            -1   (D)     nothing (M)       D-M                1 - eps/2
+        """
         spec, res, eps = self.spec, self.res, self.p_rand
         R, r0, q = spec.max_range, spec.min_range, bin_dropout(spec)
         self.r_ext = R + 5.0 * math.hypot(self.sigma, self.sigma_slope * R)  # beyond: no return
@@ -283,7 +295,7 @@ class BeamModel:
         M = Q + Qe + 1                                  # level of "nothing within r_ext"
         D = M + Q + Qe + 2                              # level of a measured -1
         self.Q, self.Qe, self.level_miss, self.level_none = Q, Qe, M, D
-        self.offset = M                                 # table index = offset + d, d in [-M, D]
+        self.table_zero = M                             # table index = table_zero + d, d in [-M, D]
         T = M + D + 1
         width = self.band_levels if self.sigma_slope > 0 else Qe + 1   # a constant sigma: one band
         n_bands = Qe // width + 1
@@ -312,16 +324,16 @@ class BeamModel:
                 sig = float(self.sigma_at(b * width))
                 t = table[b]
                 z2 = (d * res / sig) ** 2
-                t[self.offset + d] = np.logaddexp(
+                t[self.table_zero + d] = np.logaddexp(
                     log_keep + log_ret - 0.5 * z2 - math.log(sig * math.sqrt(2.0 * math.pi)), log_u_hit)
-                t[self.offset - M: self.offset - Qe] = log_u_hit
+                t[self.table_zero - M: self.table_zero - Qe] = log_u_hit
                 mine = levels[bands == b]
                 zhat = mine * res
                 # 1 - p_in = q + (1 - q) (P(z > R) + P(z < r0)), from the two tails directly.
                 log_out = np.logaddexp(log_normal_cdf((zhat - R) / sig), log_normal_cdf((r0 - zhat) / sig))
-                t[self.offset + D - mine] = np.logaddexp(log_keep + np.logaddexp(log_q, log_ret + log_out),
+                t[self.table_zero + D - mine] = np.logaddexp(log_keep + np.logaddexp(log_q, log_ret + log_out),
                                                          log_u_none)
-                t[self.offset + D - M] = np.logaddexp(log_keep, log_u_none)
+                t[self.table_zero + D - M] = np.logaddexp(log_keep, log_u_none)
         self.table = table.ravel()
 
     def _precompute(self, shifts: np.ndarray) -> None:
@@ -398,7 +410,7 @@ class BeamModel:
         ``checked=True``: ``scan`` already passed :func:`localizers.check_scan`."""
         if not checked:
             scan = check_scan(scan, self.spec)
-        base = self.offset + self.measured_levels(scan)
+        base = self.table_zero + self.measured_levels(scan)
         out = np.empty((self.K * self.J, self.lattice.n_points))
         self._kernel(self.q0, self.scan_of, self.phase_of, self.offset_of, base, self.table, out)
         return out
