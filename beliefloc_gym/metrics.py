@@ -49,6 +49,10 @@ def _checked(belief: np.ndarray) -> np.ndarray:
     b = real_array(belief, "a belief must be a numeric array of shape (H, W) or (N, H, W)")
     if b.ndim < 2:
         raise ValueError(f"a belief must have shape (H, W) or (N, H, W), got {b.shape}")
+    # C order, so that every sum below runs in the same order whatever the caller's layout
+    # (a transposed or strided belief summed in memory order: its normalized values, and so
+    # its log-likelihood, differed in the last bit)
+    b = np.ascontiguousarray(b, dtype=np.float64)
     bad = _bad_beliefs(_rows(b))
     if np.any(bad):
         where = "" if b.ndim == 2 else f" (batch index {np.flatnonzero(bad)[:5].tolist()})"
@@ -102,8 +106,12 @@ def divided_by_sum(b: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 
 def _expected_cell_of(b: np.ndarray) -> np.ndarray:
     h, w = b.shape[-2:]
-    er = b.sum(axis=-1) @ (np.arange(h) + 0.5)  # marginal over rows, then its mean
-    ec = b.sum(axis=-2) @ (np.arange(w) + 0.5)
+    # Marginal over rows, then its mean: a product and numpy's pairwise sum, not ``@``. BLAS
+    # sums a batch (gemv) and one belief (dot) in different orders, and other orders on other
+    # CPUs, and a mean exactly on a cell edge (a belief symmetric about it) then fell in either
+    # cell by rounding: chunking moved 21-24 of 200 such beliefs to the other cell.
+    er = (b.sum(axis=-1) * (np.arange(h) + 0.5)).sum(axis=-1)
+    ec = (b.sum(axis=-2) * (np.arange(w) + 0.5)).sum(axis=-1)
     return np.stack([np.floor(er), np.floor(ec)], axis=-1).astype(np.int64)
 
 

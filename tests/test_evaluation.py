@@ -3,6 +3,7 @@
 import json
 import sys
 import textwrap
+import zlib
 
 import numpy as np
 import pytest
@@ -146,7 +147,7 @@ class _Varied:
         self.shape = m.shape
 
     def update(self, scan, odometry=None):
-        rng = np.random.default_rng(abs(hash(np.asarray(scan).tobytes())) % 2**32)
+        rng = np.random.default_rng(zlib.crc32(np.asarray(scan).tobytes()))   # hash() is salted per process
         b = rng.random(self.shape) ** 8
         b[rng.random(self.shape) < 0.3] = 0.0
         return self.as_type(b.astype(np.float32).astype(np.float64))

@@ -349,10 +349,9 @@ def test_scores_of_any_layout_and_batch_shape_equal_one_by_one(rng):
                     assert values[i, j] == want, (name, key, i, j)
                     if name == "float32":
                         continue
-                    # numpy's einsum sums a strided view in another order: the entropy of
-                    # another layout agrees to rounding, every other score exactly
-                    ref = one_by_one[i][j][key]
-                    assert want == (pytest.approx(ref, rel=1e-14) if key == "entropy" else ref), (name, key)
+                    # every layout is scored in C order: the same bits (a strided view was
+                    # normalized in memory order, 1 ulp off in 45 of 300 seeds' log-likelihoods)
+                    assert want == one_by_one[i][j][key], (name, key)
 
 
 def test_empty_batch_gives_empty_scores():
@@ -400,3 +399,31 @@ def test_score_in_place_refuses_what_it_cannot_normalize_in_place(rng):
         metrics._score_in_place(nan, cells)
     with pytest.raises(ValueError, match="scratch must be float64 with at least 60"):
         metrics._score_in_place(b.copy(), cells, with_entropy=True, scratch=np.empty(59))
+
+
+def test_a_mean_on_a_cell_edge_gets_the_same_cell_whatever_the_batch(rng):
+    """Beliefs mirror-symmetric about the edge between rows 5 and 6 (expected row 6.0 in
+    exact arithmetic) fall in a cell decided by rounding; it must be the same rounding one by
+    one and in any chunk (BLAS's gemv and dot summed in different orders: 21-24 of 200
+    changed cell between chunk sizes)."""
+    half = rng.random((200, 6, 12)) ** 3
+    bel = np.concatenate([half, half[:, ::-1]], axis=1)
+    bel /= bel.sum(axis=(1, 2), keepdims=True)
+    single = np.array([metrics.expected_cell(b) for b in bel])
+    for n in (2, 3, 5, 8, 37, 200):
+        chunked = np.concatenate([metrics.expected_cell(bel[i:i + n]) for i in range(0, 200, n)])
+        np.testing.assert_array_equal(chunked, single, err_msg=f"chunks of {n}")
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_transposed_layout_scores_to_the_bit(seed):
+    # normalized in memory order, 45 of 300 such draws had a log-likelihood 1 ulp apart
+    rng = np.random.default_rng(seed)
+    beliefs = rng.random((6, 56, 56)) ** 6
+    beliefs[:, 10:20, :] = 0.0
+    cells = rng.integers(0, 56, (6, 2))
+    transposed = np.ascontiguousarray(beliefs.transpose(0, 2, 1)).transpose(0, 2, 1)
+    want = metrics.score(beliefs, cells, top=(1, 5), with_entropy=True)
+    got = metrics.score(transposed, cells, top=(1, 5), with_entropy=True)
+    for key in want:
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
