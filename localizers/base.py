@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from beliefloc_gym.checks import real_array
-from beliefloc_gym.lidar import LidarSpec
+from beliefloc_gym.lidar import NO_RETURN, LidarSpec
 from beliefloc_gym.maps import OccupancyMap
 from beliefloc_gym.metrics import divided_by_sum
 
@@ -49,12 +49,19 @@ def _check_scan_array(scan: Any, spec: LidarSpec, batch: bool) -> np.ndarray:
             f"scan values must be -1 (no return) or ranges in [0, {spec.max_range}] m; "
             f"found {arr[bad][:3].tolist()}"
         )
+    if spec.min_range > 0.0:
+        # A reading below the min range is one the sensor drops: every localizer sees -1
+        # there (a copy: the caller's scan is not changed).
+        below = spec.below_min_range(arr)
+        if np.any(below):
+            arr = np.where(below, NO_RETURN, arr)
     return arr
 
 
 def check_scan(scan: Any, spec: LidarSpec) -> np.ndarray:
     """A scan as a float64 ``(bins,)`` array, or a clear error (wrong length, NaN/inf,
-    values that are neither -1 nor a range in [0, max_range] m)."""
+    values that are neither -1 nor a range in [0, max_range] m). Ranges below the spec's
+    ``min_range`` come back as -1, what the sensor reports for them."""
     return _check_scan_array(scan, spec, batch=False)
 
 

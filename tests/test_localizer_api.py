@@ -281,3 +281,20 @@ def test_a_localizer_without_a_name_of_its_own_takes_its_registry_name():
         assert localizers.make("nameless-test").name == "nameless-test"     # it said "localizer"
     finally:
         localizers.registry._REGISTERED.pop("nameless-test", None)
+
+
+def test_check_scan_turns_readings_below_the_min_range_into_no_return():
+    """One place for the sensor's convention: a return below min_range is dropped, so every
+    localizer sees -1 there (the beam model scored it as a range on top of the -1 term's
+    P(z < r0); paper mode and the networks as a range). The caller's scan is not changed."""
+    spec = LidarSpec(bins=6, max_range=5.0, min_range=0.5)
+    scan = np.array([0.0, 0.3, 0.5 * (1 - 1e-7), 0.5, 4.0, -1.0], dtype=np.float32)
+    before = scan.copy()
+    want = scan.astype(np.float64)
+    want[:2] = -1.0                                     # 0.5 (1 - 1e-7) is within the float32 slack
+    np.testing.assert_array_equal(localizers.check_scan(scan, spec), want)
+    np.testing.assert_array_equal(scan, before)
+    got = localizers.check_scans(np.stack([scan, scan]), spec)
+    assert got.shape == (2, 6) and np.all(got[:, :2] == -1.0)
+    plain = np.array([0.0, 0.3, 1.0, 2.0, 4.0, -1.0])
+    np.testing.assert_array_equal(localizers.check_scan(plain, LidarSpec(bins=6, max_range=5.0)), plain)

@@ -24,6 +24,8 @@ NO_RETURN = -1.0
 
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+# Relative slack of the range limits: a float32 scan rounds a range at a limit to either side.
+_FLOAT32_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
@@ -125,7 +127,14 @@ class LidarSpec:
         ``[0, max_range]`` m (relative slack 1e-6 for float32 rounding); NaN is not flagged
         here (check finiteness first). The one definition every scan validator uses."""
         a = np.asarray(scans)
-        return (a != NO_RETURN) & ((a < 0.0) | (a > self.max_range * (1 + 1e-6)))
+        return (a != NO_RETURN) & ((a < 0.0) | (a > self.max_range * (1 + _FLOAT32_SLACK)))
+
+    def below_min_range(self, scans: np.ndarray) -> np.ndarray:
+        """Boolean mask of ranges in ``[0, min_range)`` m (the same relative slack): returns
+        this sensor drops, so they read as ``NO_RETURN`` (a real sensor's data may hold them;
+        the simulated one never does). All False when ``min_range`` is 0."""
+        a = np.asarray(scans)
+        return (a >= 0.0) & (a < self.min_range * (1 - _FLOAT32_SLACK))
 
     # ------------------------------------------------------------------ (de)serialization
     def to_dict(self) -> dict[str, Any]:
