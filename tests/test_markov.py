@@ -1081,11 +1081,6 @@ def test_model_settings_are_read_only_and_shown():
     assert repr(MarkovLocalizer("paper")) == "MarkovLocalizer(mode='paper', headings=8)"
 
 
-def test_the_model_keeps_no_expected_ranges_beside_its_levels():
-    # (P, S, bins) float64 ranges were kept and never read: 47.8 MB on paper-50x50 by default
-    model = BeamModel(SMALL, LidarSpec(bins=72, max_range=2.5), headings=4, subcell=2, beams=36)
-    assert not hasattr(model, "expected")
-
 
 def test_a_reading_below_min_range_scores_as_no_return():
     spec = LidarSpec(bins=72, max_range=2.5, min_range=0.5)

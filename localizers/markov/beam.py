@@ -21,8 +21,8 @@ i.e. a Gaussian range, censored at the sensor's range limits exactly as the sens
 out-of-range returns into -1 (so a wall just beyond ``R`` makes -1 likely but not certain),
 plus a small uniform term (half on -1, half spread over ``[r0, R]``). With nothing within
 reach (``zhat = inf``) ``p(-1) = 1 - eps/2``. A reading below ``r0`` (from a real sensor: the
-simulated one drops such returns) is scored as -1, what the model's sensor reports for it;
-scored as a range it got the full Gaussian density on top of the -1 term's P(z < r0). ``sigma`` is one number by default; with
+simulated one drops such returns) arrives as -1, what the sensor reports for it
+(:func:`localizers.check_scan`). ``sigma`` is one number by default; with
 ``sigma_slope > 0`` it grows with the expected range, ``sigma(zhat)^2 = sigma^2 +
 (sigma_slope * zhat)^2`` (per 25 cm band of ``zhat``), since a heading error moves far
 returns more than near ones (off by default: it gained no more than noise in tracking,
@@ -257,7 +257,7 @@ class BeamModel:
         self.sample_headings = (2.0 * math.pi / self.K) * (
             np.arange(self.K)[:, None] + frac[None, :] / (2 * self.J))    # (K, J) rad
         shifts = self.sample_headings.ravel() / spec.bin_width
-        self.shift_mode = bool(np.allclose(shifts, np.round(shifts), atol=1e-9))
+        self.shift_mode = samples_on_whole_bins(self.K, self.J, bins)
         self._build_table()
         self._precompute(shifts)
         self._empty_ll: np.ndarray | None = None
@@ -398,10 +398,10 @@ class BeamModel:
     # ------------------------------------------------------------------ evaluation
     def measured_levels(self, scan: np.ndarray) -> np.ndarray:
         """Integer range level (``round(z / range_resolution)``, at most the max range's) of
-        each used beam of a ``(bins,)`` scan (m), :attr:`level_none` for -1 and for a reading
-        below the min range (see the module docstring)."""
+        each used beam of a checked ``(bins,)`` scan (m; :func:`localizers.check_scan` has
+        turned readings below the min range into -1), :attr:`level_none` for -1."""
         z = np.asarray(scan, dtype=np.float64)[self.beam_idx]
-        hit = z >= self.spec.min_range * (1.0 - 1e-6)       # float32 slack, as LidarSpec.invalid_values
+        hit = z >= 0
         lv = np.where(hit, np.clip(np.round(np.where(hit, z, 0.0) / self.res), 0, self.Q), self.level_none)
         return lv.astype(np.int64)
 

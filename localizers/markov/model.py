@@ -77,17 +77,17 @@ def bin_dropout(spec: LidarSpec) -> float:
     the angle it was cast at. That is ``prod_i (1 - (1 - dropout) P(ray i lands in the
     bin))`` over the scan's rays, with the jitter a wrapped Gaussian; one ray per bin and no
     jitter gives ``spec.dropout`` itself. (0.01 rad of jitter over 720 bins of 0.0087 rad
-    leaves about 30 % of the bins empty; the models had taken none.)"""
+    leaves 32 % of the bins empty; the models had taken none.)"""
     if spec.angle_jitter == 0.0 and spec.rays is None:
         return float(spec.dropout)
     # Evenly spaced rays put every bin in the same place relative to its rays after
     # bins / gcd(bins, rays) bins: those are enough for the mean.
     period = spec.bins // math.gcd(spec.bins, spec.n_rays)
-    lo = -math.pi + np.arange(period) * spec.bin_width                 # lower bin edges (rad)
-    rel = lo[None, :] - spec.ray_angles()[:, None]                     # (rays, period)
     if spec.angle_jitter == 0.0:
         p_in = (spec.ray_bins()[:, None] == np.arange(period)[None, :]).astype(np.float64)
     else:
+        lo = -math.pi + np.arange(period) * spec.bin_width             # lower bin edges (rad)
+        rel = lo[None, :] - spec.ray_angles()[:, None]                 # (rays, period)
         turns = int(math.ceil(4.0 * spec.angle_jitter / (2.0 * math.pi))) + 1
         p_in = np.zeros(rel.shape)
         for t in range(-turns, turns + 1):                               # the wrapped Gaussian
