@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import re
@@ -70,6 +71,51 @@ def polar_ckpt(tmp_path_factory):
     train_polar(_family_data(), out, arch={"channels": 4, "hidden": 16},
                 opts=TrainOptions(epochs=1, batch_size=24, lr=2e-3, val_fraction=0.2, progress=False))
     return out
+
+
+def _float64_beliefs(loc, scans):
+    """``loc``'s beliefs of ``(n, bins)`` scans with its network run in float64 on the same
+    inputs (its float32 map features, the same exp floor): the exact value that every float32
+    path of :class:`NeuralLocalizer` rounds."""
+    from localizers.neural.features import normalize_scans
+    from localizers.neural.models import EXP_FLOOR
+
+    net = copy.deepcopy(loc.model).double()
+    with torch.no_grad():
+        if loc.arch == "paper":
+            x = torch.as_tensor(normalize_scans(scans, loc.config["scan_norm"])).double()
+            z = net(x, loc._map_feat.double()).numpy()[:, loc._free_idx]
+            mass = np.exp(np.maximum(z - z.max(axis=1, keepdims=True), EXP_FLOOR))
+        else:
+            x = torch.as_tensor(scan_sector_features(scans, loc.spec.max_range,
+                                                     loc.config["features"]["sectors"])).double()
+            z = net.heading_scores(x, loc._map_spec["emb"].double()).numpy()       # (n, A, cells)
+            mass = np.exp(np.maximum(z - z.max(axis=(1, 2), keepdims=True), EXP_FLOOR)).sum(axis=1)
+    n, (h, w), k = len(scans), loc.map.shape, loc._refine
+    fine = np.zeros((n, loc.map_input.numel()))
+    fine[:, loc._free_idx] = mass / mass.sum(axis=1, keepdims=True)
+    return fine.reshape(n, h, k, w, k).sum(axis=(2, 4)) if k > 1 else fine.reshape(n, h, w)
+
+
+def assert_same_to_rounding(got, want, loc, scans, factor=4.0):
+    """``got`` and ``want``, two float32 computations of ``loc``'s beliefs of ``scans``, agree
+    in log belief to ``factor`` times ``want``'s own rounding error, its distance to
+    :func:`_float64_beliefs`; that error itself must be far below anything a wrong model gives.
+
+    The tolerance scales with the network. A fixed rtol of 1e-5 held for the small fixtures
+    (scores of about 1), but update and update_batch of the shipped networks differ by 5e-5 to
+    1.4e-4 relative: 0.8 to 2.6 times the batch path's rounding error, measured on 3 and 30
+    scans of each. The fixtures' pairs differ by 0 to 1.7 times it."""
+    scans = np.atleast_2d(scans)
+    shape = (len(scans),) + loc.map.shape
+    got, want = got.reshape(shape), want.reshape(shape)
+    np.testing.assert_array_equal(got == 0, want == 0)          # the same occupied cells
+    pos = want > 0
+    err = np.abs(np.log(want[pos]) - np.log(_float64_beliefs(loc, scans)[pos])).max()
+    assert err < 1e-3, f"the reference path is {err:.3g} from the float64 network in log belief"
+    diff = np.abs(np.log(got[pos]) - np.log(want[pos])).max()
+    assert diff <= factor * err + 1e-12, (
+        f"log beliefs differ by {diff:.3g}, over {factor} x the float32 rounding {err:.3g}")
 
 
 # ---------------------------------------------------------------------------- import hygiene
@@ -220,9 +266,9 @@ def test_beliefs_are_valid_and_batch_matches_single(paper_ckpt, p10, p10_data):
     np.testing.assert_allclose(batch.sum((1, 2)), 1.0, atol=1e-9)
     assert np.all(batch[:, p10.grid == 1] == 0)
     single = np.stack([loc.update(s) for s in scans])
-    np.testing.assert_allclose(single, batch, rtol=1e-5, atol=1e-8)
+    assert_same_to_rounding(single, batch, loc, scans)
     # one-shot: odometry is accepted and does not change the answer
-    np.testing.assert_allclose(loc.update(scans[0], odometry=(1.0, 0.0, 0.1)), batch[0], rtol=1e-5, atol=1e-8)
+    assert_same_to_rounding(loc.update(scans[0], odometry=(1.0, 0.0, 0.1)), batch[0], loc, scans[0])
 
 
 def test_threads_option_applies_to_forward_passes_and_is_restored(paper_ckpt, p10, p10_data, monkeypatch):
@@ -242,7 +288,7 @@ def test_threads_option_applies_to_forward_passes_and_is_restored(paper_ckpt, p1
     assert seen[-1] == 1 and torch.get_num_threads() == 2    # one thread inside update, restored after
     batch = loc.update_batch(scans)
     assert seen[-1] == 2 and torch.get_num_threads() == 2    # update_batch: torch's setting
-    np.testing.assert_allclose(single, batch[0], rtol=1e-5, atol=1e-9)
+    assert_same_to_rounding(single, batch[0], loc, scans[0])
     loc2 = NeuralLocalizer(paper_ckpt, threads=None, batch_threads=1)
     loc2.model.register_forward_hook(lambda mod, inp, out: seen.append(torch.get_num_threads()))
     loc2.reset(p10, SPEC)
@@ -295,13 +341,13 @@ def test_update_batch_runs_chunks_side_by_side(ckpt, request, p10, p10_data):
     want = seq.update_batch(scans)
     got = par.update_batch(scans)
     # float32 rounding only: MKL's kernels may differ with the buffers' alignment
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-10)
+    assert_same_to_rounding(got, want, seq, scans)
     assert torch.get_num_threads() == 2
     assert len(seen) == 5 and all(name.startswith("beliefloc-neural") and n == 1 for name, n in seen)
     np.testing.assert_array_equal(par.belief, got[-1])
     # a short batch (one chunk) runs in the calling thread
     seen.clear()
-    np.testing.assert_allclose(par.update_batch(scans[:7]), want[:7], rtol=1e-5, atol=1e-10)
+    assert_same_to_rounding(par.update_batch(scans[:7]), want[:7], seq, scans[:7])
     assert [name for name, _ in seen] == [threading.current_thread().name]
 
     def boom(mod, inp, out):
@@ -379,7 +425,7 @@ def test_polar_fast_probabilities_match_the_logsumexp_reference(polar_ckpt):
     full[:, m.grid.ravel() == 0] = ref
     got = loc.update_batch(scans)
     np.testing.assert_allclose(got.reshape(len(scans), -1), full, rtol=1e-4, atol=1e-9)
-    np.testing.assert_allclose(loc.update(scans[7]), got[7], rtol=1e-5, atol=1e-10)
+    assert_same_to_rounding(loc.update(scans[7]), got[7], loc, scans[7])
 
 
 @pytest.mark.parametrize("sectors,kernel", [(8, 3), (9, 3), (12, 5)])
@@ -826,7 +872,7 @@ def test_smallest_polar_architecture_trains_and_localizes(tmp_path, p10):
     loc.reset(OccupancyMap(grid, cell_size=2.0), SPEC)
     b = loc.update_batch(np.full((3, 720), 4.0))
     assert b.shape == (3, 8, 9) and np.allclose(b.sum(axis=(1, 2)), 1.0)
-    np.testing.assert_allclose(loc.update(np.full(720, 4.0)), b[0], rtol=1e-5, atol=1e-8)
+    assert_same_to_rounding(loc.update(np.full(720, 4.0)), b[0], loc, np.full(720, 4.0))
 
 
 def test_polar_map_features_drop_returns_below_min_range():
