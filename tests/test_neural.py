@@ -707,6 +707,20 @@ def test_shipped_checkpoints(p10):
 
 
 @pytest.mark.skipif(not shipped_names(), reason="weights not shipped yet")
+@pytest.mark.parametrize("name", shipped_names())
+def test_shipped_networks_update_equals_update_batch_to_rounding(name):
+    # their scores reach 20-160, where update and update_batch differed by up to 1.4e-4
+    # relative, over the rtol of 1e-5 that the small fixtures met
+    loc = localizers.make("neural", checkpoint=name)
+    m = builtin_map(load_checkpoint(name)["config"].get("map", {}).get("name", "paper-50x50"))
+    loc.reset(m, SPEC)
+    scans = collect_samples(m, 12, seed=1).scans
+    torch.set_num_threads(2)
+    batch = loc.update_batch(scans)
+    assert_same_to_rounding(np.stack([loc.update(s) for s in scans]), batch, loc, scans)
+
+
+@pytest.mark.skipif(not shipped_names(), reason="weights not shipped yet")
 def test_shipped_checkpoints_say_how_they_were_made():
     for name in shipped_names():
         cfg = load_checkpoint(name)["config"]
