@@ -178,7 +178,35 @@ def test_paper_rotation_sense_finds_the_heading():
 
 # ---------------------------------------------------------------------- brute force: beam
 def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance=0.0, slope=0.0, band=0.25):
-    """The beam model straight from its equations, one state and one beam at a time."""
+    """The beam model's one-shot posterior ``(K, H, W)`` straight from its equations, one
+    state and one beam at a time: the likelihood of :func:`brute_beam_loglik` times the
+    prior (each free cell the same mass, shared by its points and headings)."""
+    points, loglik = brute_beam_loglik(m, spec, scan, K=K, J=J, n=n, beams=beams, sigma=sigma, eps=eps, tau=tau,
+                                       res=res, clearance=clearance, slope=slope, band=band)
+    logpost = loglik + np.log(_brute_prior(points, K))
+    post = np.exp(logpost - logpost.max())
+    post /= post.sum()
+    full = np.zeros((K,) + m.shape)
+    for p, (r, c, _, _) in enumerate(points):
+        full[:, r, c] += post[:, p]
+    return full
+
+
+def _brute_prior(points, K):
+    """``(K, P)``: every free cell the same mass, shared by its points and the K headings."""
+    counts = {}
+    for r, c, _, _ in points:
+        counts[(r, c)] = counts.get((r, c), 0) + 1
+    w = np.array([1.0 / counts[(r, c)] for r, c, _, _ in points])
+    return np.broadcast_to(w / (len(counts) * K), (K, len(points)))
+
+
+def brute_beam_loglik(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance=0.0, slope=0.0,
+                      band=0.25):
+    """The beam model straight from its equations, one state and one beam at a time: the
+    lattice points ``[(row, col, x, y)]`` (row-major over the ``n``-times finer lattice; those
+    within ``clearance`` of a wall or the grid's edge left out) and the ``(K, P)``
+    log-likelihood of ``scan`` at each heading state and point."""
 
     def sigma_of(lz):  # the std at the centre of the expected range's band
         if slope == 0:
@@ -213,11 +241,8 @@ def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance
                 if near:
                     continue
             points.append((r, c, px, py))
-    counts = {}
-    for r, c, _, _ in points:
-        counts[(r, c)] = counts.get((r, c), 0) + 1
     step = spec.bins // beams
-    logpost = np.full((K, len(points)), -np.inf)
+    loglik = np.full((K, len(points)), -np.inf)
     for p, (r, c, px, py) in enumerate(points):
         for k in range(K):
             terms = []
@@ -251,15 +276,8 @@ def brute_beam(m, spec, scan, *, K, J, n, beams, sigma, eps, tau, res, clearance
                     ll += math.log(prob)
                 terms.append(tau * ll)
             mx = max(terms)
-            lse = mx + math.log(sum(math.exp(t - mx) for t in terms)) - math.log(J)
-            logpost[k, p] = lse + math.log(1.0 / counts[(r, c)] / K)
-    mx = logpost.max()
-    post = np.exp(logpost - mx)
-    post /= post.sum()
-    full = np.zeros((K, h, w))
-    for p, (r, c, _, _) in enumerate(points):
-        full[:, r, c] += post[:, p]
-    return full
+            loglik[k, p] = mx + math.log(sum(math.exp(t - mx) for t in terms)) - math.log(J)
+    return points, loglik
 
 
 BEAM_CASES = [
@@ -991,6 +1009,69 @@ def test_tracking_with_zero_odometry_is_the_floored_belief_times_the_likelihood(
     ratio = loc.belief_full[:, free] / oneshot2[:, free]
     assert ratio.max() / ratio.min() > 10.0
 
+
+
+@pytest.mark.parametrize("odometry", [(0.6, 0.25, 0.5), (-0.3, 0.0, -2.0), (0.0, 0.0, 0.7)])
+def test_a_tracking_step_matches_the_filter_equations(odometry):
+    """A whole tracking step against its equations, from independent parts: the moved
+    belief of every heading layer (the displacement R(theta_k) (dx, dy), the odometry noise
+    and the heading bin's lateral spread as a Gaussian, then the turn, blurred), mixed with
+    the floor, times the brute-force likelihood of the second scan."""
+    K, J, n, beams, sigma, eps, tau, floor = 4, 3, 2, 36, 0.3, 0.05, 0.5, 0.05
+    spec = LidarSpec(bins=72, max_range=2.5, min_range=0.1, dropout=0.02)
+    motion = MotionModel(trans_per_m=0.15, rot_per_rad=0.1, rot_per_m=0.05, floor_trans=0.02, floor_rot=0.01)
+    loc = MarkovLocalizer("beam", headings=K, heading_samples=J, subcell=n, beams=beams, sigma=sigma,
+                          p_rand=eps, beam_weight=tau, motion=motion, floor=floor)
+    loc.reset(SMALL, spec)
+    kw = dict(K=K, J=J, n=n, beams=beams, sigma=sigma, eps=eps, tau=tau, res=0.01)
+    scan1, scan2 = _scan(SMALL, spec, (2.1, 0.6, 0.3)), _scan(SMALL, spec, (2.5, 0.9, 0.8))
+    loc.update(scan1)
+    loc.update(scan2, odometry)
+
+    points, ll1 = brute_beam_loglik(SMALL, spec, scan1, **kw)
+    _, ll2 = brute_beam_loglik(SMALL, spec, scan2, **kw)
+    prior = _brute_prior(points, K)
+    post1 = prior * np.exp(ll1 - ll1.max())
+    post1 /= post1.sum()
+    # the dense lattice (rows = y) of n x n points per cell
+    H, W = SMALL.shape[0] * n, SMALL.shape[1] * n
+    a = SMALL.cell_size / n
+    idx = [(int(round((y - SMALL.origin[1]) / a - 0.5)), int(round((x - SMALL.origin[0]) / a - 0.5)))
+           for _, _, x, y in points]
+    valid = np.zeros((H, W), bool)
+    dense = np.zeros((K, H, W))
+    for p, (i, j) in enumerate(idx):
+        valid[i, j] = True
+        dense[:, i, j] = post1[:, p]
+    dx, dy, dth = odometry
+    dist = math.hypot(dx, dy)
+    if dist > 0:
+        shift, covs = np.zeros((K, 2)), np.zeros((K, 2, 2))
+        for k in range(K):
+            th = 2 * math.pi * k / K
+            wx, wy = math.cos(th) * dx - math.sin(th) * dy, math.sin(th) * dx + math.cos(th) * dy
+            shift[k] = (wy / a, wx / a)
+            along = np.array([wy, wx]) / dist                       # (row, col)
+            across = np.array([along[1], -along[0]])
+            iso = (motion.trans_per_m * dist + motion.floor_trans) / a
+            lateral = dist * (2 * math.pi / K) / math.sqrt(12) / a   # a heading uniform over its bin
+            covs[k] = iso ** 2 * np.eye(2) + lateral ** 2 * np.outer(across, across)
+        dense = _translate_reference(dense, valid, shift, covs)
+    turn_sd = (motion.rot_per_rad * abs(dth) + motion.rot_per_m * dist + motion.floor_rot) / (2 * math.pi / K)
+    dense = _rotate_reference(dense, dth / (2 * math.pi / K), turn_sd ** 2)
+    moved = np.array([dense[:, i, j] for i, j in idx]).T             # (K, P)
+    predicted = (1 - floor) * moved / moved.sum() + floor * prior
+    post2 = predicted * np.exp(ll2 - ll2.max())
+    post2 /= post2.sum()
+    want = np.zeros((K,) + SMALL.shape)
+    for p, (r, c, _, _) in enumerate(points):
+        want[:, r, c] += post2[:, p]
+    free = SMALL.free_mask
+    np.testing.assert_allclose(np.log(loc.belief_full[:, free]), np.log(want[:, free]), atol=1e-9, rtol=0)
+    # the motion counts: the one-shot belief of scan2 is far outside that tolerance
+    loc.reset(SMALL, spec)
+    loc.update(scan2)
+    assert np.abs(np.log(loc.belief_full[:, free]) - np.log(want[:, free])).max() > 0.1
 
 def test_env_three_lines():
     env = gym.make("GridLidarLoc-v0")
