@@ -90,6 +90,40 @@ def test_existing_output_needs_overwrite(tmp_path):
         collect(tmp_path / "a.npz", _map_cfg(m, n=50), workers=1, progress=False)
 
 
+@pytest.mark.parametrize("key, value, match", [
+    ("map_index", lambda a: a["map_index"].astype(np.float64), "map_index must hold integers"),  # was IndexError
+    ("cells", lambda a: a["cells"].astype(np.float64) + 0.25, "cells must hold integers"),
+    ("poses", lambda a: a["poses"].astype(str), "poses must hold real numbers"),                # was TypeError
+    ("poses", lambda a: a["poses"].astype(np.complex128), "poses must hold real numbers"),      # was TypeError
+    ("origins", lambda a: a["origins"].astype(str), "origins must hold real numbers"),          # was TypeError
+    ("cell_size", lambda a: np.array([10.0, 10.0]), r"cell_size must be a single number"),      # was TypeError
+    ("cell_size", lambda a: np.array("10"), "cell_size must hold a real number"),               # was accepted
+    ("meta", lambda a: np.asarray(json.dumps({**json.loads(str(a["meta"])), "version": "1"})),
+     "version must be an integer"),                                                              # was int("1")
+    ("meta", lambda a: np.asarray(json.dumps({**json.loads(str(a["meta"])), "version": [1]})),
+     "version must be an integer"),                                                              # was TypeError
+])
+def test_a_shard_of_wrong_dtypes_is_a_clear_error_and_resume_recollects_it(tmp_path, key, value, match):
+    m = builtin_map("paper-10x10")
+    cfg = CollectConfig(n=40, lidar=LidarSpec(bins=16).to_dict(), seed=1, chunk_size=20,
+                        map={"name": m.name, "grid": m.grid.tolist(), "cell_size": m.cell_size,
+                             "origin": list(m.origin)})
+    out = collect(tmp_path / "d", cfg, workers=1, progress=False)
+    good = load_dataset(out)
+    shard = out / "shard_000001.npz"
+    with np.load(shard) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays[key] = value(arrays)
+    np.savez(shard, **arrays)
+    with pytest.raises(ValueError, match=rf"shard_000001.npz: .*{match}"):
+        load_dataset(out)
+    (out / MANIFEST).unlink()                      # an interrupted collection, resumed
+    collect(out, cfg, workers=1, resume=True, progress=False)
+    again = load_dataset(out)
+    np.testing.assert_array_equal(again.poses, good.poses)
+    np.testing.assert_array_equal(again.scans, good.scans)
+
+
 def test_resume_after_interruption(tmp_path):
     m = builtin_map("paper-50x50")
     cfg = _map_cfg(m, n=500, chunk=100)

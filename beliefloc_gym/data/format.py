@@ -105,7 +105,10 @@ def validate_arrays(a: dict[str, np.ndarray], spec: LidarSpec | None = None, *,
         raise bad(f"metadata is not valid JSON ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise bad(f"metadata does not declare format {FORMAT!r}")
-    if int(meta.get("version", -1)) > FORMAT_VERSION:
+    version = meta.get("version", -1)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise bad(f"metadata version must be an integer, got {version!r}")
+    if version > FORMAT_VERSION:
         raise bad(f"format version {meta.get('version')} is newer than this reader ({FORMAT_VERSION})")
     try:
         file_spec = LidarSpec.from_dict(meta["lidar"])
@@ -115,6 +118,17 @@ def validate_arrays(a: dict[str, np.ndarray], spec: LidarSpec | None = None, *,
         raise bad(f"LidarSpec {file_spec} differs from the expected {spec}")
     scans, poses, cells, mi = a["scans"], a["poses"], a["cells"], a["map_index"]
     grids, origins = a["grids"], a["origins"]
+    # Kinds before values: a float map_index used to fail as an IndexError, text or complex
+    # poses as a TypeError of numpy's, neither naming the file (nor caught by --resume).
+    for name, arr, kinds, what in (("poses", poses, "fiu", "real numbers (float64)"),
+                                   ("cells", cells, "iu", "integers (int32)"),
+                                   ("map_index", mi, "iu", "integers (int32)"),
+                                   ("origins", origins, "fiu", "real numbers (float64)"),
+                                   ("cell_size", a["cell_size"], "fiu", "a real number (float64)")):
+        if arr.dtype.kind not in kinds:
+            raise bad(f"{name} must hold {what}, got dtype {arr.dtype}")
+    if a["cell_size"].shape != ():
+        raise bad(f"cell_size must be a single number (shape ()), got shape {a['cell_size'].shape}")
     if scans.ndim != 2 or scans.shape[1] != file_spec.bins:
         raise bad(f"scans must have shape (N, {file_spec.bins}) (LidarSpec.bins), got {scans.shape}")
     if scans.dtype != np.float32:
