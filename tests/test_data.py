@@ -146,6 +146,24 @@ def test_resume_after_interruption(tmp_path):
     np.testing.assert_array_equal(res.poses, full.poses)
 
 
+def test_resume_removes_the_temp_files_of_killed_workers(tmp_path):
+    # Ctrl-C terminates the workers (SIGTERM: no clean-up runs), as does the OOM killer: a
+    # shard being written stays behind as its temp file; the resumed dataset must not keep it
+    m = builtin_map("paper-10x10")
+    cfg = _map_cfg(m, n=60, chunk=20)
+    out = collect(tmp_path / "d", cfg, workers=1, progress=False)
+    (out / MANIFEST).unlink()
+    (out / "shard_000001.npz").unlink()
+    stale = [out / ".shard_000001.npz.k2x9q_1a.tmp", out / ".collect.json.abcd1234.tmp"]
+    for p in stale:
+        p.write_bytes(b"half a shard")
+    (out / ".notes.tmp").write_text("mine")            # not the collection's: kept
+    collect(out, cfg, workers=1, resume=True, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == [".notes.tmp", "collect.json", MANIFEST] + [
+        f"shard_{k:06d}.npz" for k in range(3)]
+    assert len(load_dataset(out)) == 60
+
+
 @pytest.mark.parametrize("field, bad", [("seed", -1), ("seed", 1.5), ("n", True), ("n", 0), ("chunk_size", "64"),
                                         ("samples_per_map", 0), ("robot_radius", float("nan")),
                                         ("robot_radius", "0.5")])

@@ -464,6 +464,11 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
                 raise ValueError(f"--resume with different settings than the interrupted collection "
                                  f"in {work} (differs in: {', '.join(diff)})")
     work.mkdir(parents=True, exist_ok=True)
+    # A worker terminated mid-write (Ctrl-C terminates them; the OOM killer, SIGKILL) cannot
+    # remove its temp file: clear those of an interrupted run before going on.
+    for p in work.iterdir():
+        if p.name.startswith(".") and p.name.endswith(".tmp") and _own_file(p, single):
+            p.unlink()
     atomic_write_text(work / CONFIG_FILE, cfg.to_json())
 
     prefix = "part" if single else "shard"
