@@ -223,6 +223,39 @@ def test_ctrl_c_stops_a_multi_worker_collection_and_resume_completes_it(tmp_path
     np.testing.assert_array_equal(res.scans[:4000], first.scans)
 
 
+_GOOD_MAP = {"name": "m", "grid": [[1, 1, 1], [1, 0, 1], [1, 1, 1]], "cell_size": 1.0, "origin": [0, 0]}
+_GOOD_FAMILY = {"kinds": ["rooms"], "size": [12, 12], "cell_size": 2.0}
+
+
+@pytest.mark.parametrize("source, bad, match", [
+    ("map", {k: v for k, v in _GOOD_MAP.items() if k != "cell_size"}, "keys"),   # was KeyError
+    ("map", "paper-10x10", "mapping"),                                             # was TypeError
+    ("map", {**_GOOD_MAP, "grid": [[1, 1], [1, 1]]}, "no free cell"),
+    ("map", {**_GOOD_MAP, "grid": [[0, 1.7]]}, "binary"),                          # was read as [[0, 1]]
+    ("map", {**_GOOD_MAP, "grid": [[0, -1]]}, "binary"),                           # was OverflowError
+    ("map", {**_GOOD_MAP, "cell_size": "0.5"}, "cell_size"),                       # was 0.5
+    ("family", {k: v for k, v in _GOOD_FAMILY.items() if k != "size"}, "keys"),    # was KeyError
+    ("family", {**_GOOD_FAMILY, "size": [8, 10]}, "size"),
+    ("family", {**_GOOD_FAMILY, "size": [12.7, 14]}, "size"),                      # was (12, 14)
+    ("family", {**_GOOD_FAMILY, "size": [12, 13, 14]}, "size"),                    # was "too many values"
+    ("family", {**_GOOD_FAMILY, "kinds": ["castles"]}, "kinds"),
+    ("family", {**_GOOD_FAMILY, "cell_size": "2"}, "cell_size"),                   # was 2.0
+])
+def test_a_bad_map_or_family_is_refused_before_anything_is_written(tmp_path, source, bad, match):
+    # they failed in the first chunk, after collect.json was written: the corrected command
+    # was then refused ("already holds a (partial) collection", or "different settings")
+    good = {"map": _GOOD_MAP, "family": _GOOD_FAMILY}[source]
+    kw = {} if source == "map" else {"samples_per_map": 8}
+    cfg = CollectConfig(n=8, lidar=LidarSpec(bins=16).to_dict(), chunk_size=8, **{source: bad}, **kw)
+    with pytest.raises(ValueError, match=match):
+        cfg.validate()
+    with pytest.raises(ValueError, match=match):
+        collect(tmp_path / "d", cfg, workers=1, progress=False)
+    assert not (tmp_path / "d").exists()
+    fixed = CollectConfig(n=8, lidar=LidarSpec(bins=16).to_dict(), chunk_size=8, **{source: good}, **kw)
+    assert len(load_dataset(collect(tmp_path / "d", fixed, workers=1, progress=False))) == 8
+
+
 @pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(),
                     reason="the patched chunk function reaches the workers by fork")
 @pytest.mark.parametrize("how", ["dies", "raises"])

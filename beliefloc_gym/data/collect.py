@@ -71,12 +71,18 @@ class MapFamily:
         bad = [k for k in kinds if k not in ("rooms", "clutter", "maze")]
         if not kinds or bad:
             raise ValueError(f"map family kinds must be among rooms, clutter, maze; got {list(kinds)}")
-        lo, hi = (int(v) for v in self.size)
+        size = self.size
+        if isinstance(size, (str, bytes)) or not hasattr(size, "__len__") or len(size) != 2:
+            raise ValueError(f"map family size must be (lo, hi) with 12 <= lo <= hi, got {size!r}")
+        lo, hi = (check_int(f"map family size[{i}]", v) for i, v in enumerate(size))  # 12.7 was 12
         if lo < 12 or hi < lo:
             raise ValueError(f"map family size must be (lo, hi) with 12 <= lo <= hi, got {self.size}")
-        cs = float(self.cell_size)
-        if not (math.isfinite(cs) and cs > 0):
-            raise ValueError(f"map family cell_size must be positive, got {self.cell_size}")
+        try:
+            cs = check_real("cell_size", self.cell_size)    # "2" was 2.0, True 1.0
+        except (TypeError, ValueError):
+            cs = math.nan
+        if not cs > 0:
+            raise ValueError(f"map family cell_size must be positive, got {self.cell_size!r}")
         object.__setattr__(self, "kinds", kinds)
         object.__setattr__(self, "size", (lo, hi))
         object.__setattr__(self, "cell_size", cs)
@@ -111,7 +117,7 @@ class MapFamily:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "MapFamily":
-        return cls(kinds=tuple(d["kinds"]), size=tuple(d["size"]), cell_size=float(d["cell_size"]))
+        return cls(kinds=tuple(d["kinds"]), size=tuple(d["size"]), cell_size=d["cell_size"])
 
 
 # ---------------------------------------------------------------------------- sampling
@@ -192,6 +198,17 @@ class CollectConfig:
                 raise ValueError(f"chunk size ({self.chunk_size}) must be a multiple of samples "
                                  f"per map ({self.samples_per_map}): each shard holds whole maps")
         LidarSpec.from_dict(self.lidar)
+        # The map or family too, before the output folder exists: a bad one failed in the
+        # first chunk (a KeyError for a missing key), after collect.json was written, so the
+        # corrected command was refused as a resume "with different settings".
+        what, d = ("map", self.map) if self.map is not None else ("family", self.family)
+        keys = ("grid", "cell_size", "origin") if what == "map" else ("kinds", "size", "cell_size")
+        if not isinstance(d, Mapping) or any(k not in d for k in keys):
+            raise ValueError(f"the collection's {what} must be a mapping with the keys {list(keys)}, got {d!r:.200}")
+        try:
+            _map_from_cfg(d) if what == "map" else MapFamily.from_dict(d)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"the collection's {what}: {exc}") from None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -205,8 +222,10 @@ class CollectConfig:
 
 
 def _map_from_cfg(d: Mapping[str, Any]) -> OccupancyMap:
-    return OccupancyMap(np.asarray(d["grid"], dtype=np.uint8), float(d["cell_size"]),
-                        tuple(d["origin"]), name=str(d.get("name", "map")))
+    # No uint8 cast here: it turned 1.7 into 1 and -1 into an OverflowError; OccupancyMap
+    # checks the values (and the cell size: float() took "0.5" and True).
+    return OccupancyMap(np.asarray(d["grid"]), d["cell_size"], tuple(d["origin"]),
+                        name=str(d.get("name", "map")))
 
 
 # ---------------------------------------------------------------------------- one chunk
