@@ -37,6 +37,20 @@ def test_batched_scans_equal_the_sensor():
     assert not np.array_equal(a, ds.scans[:8])
 
 
+@pytest.mark.parametrize("kw, error, match", [
+    ({"n": -5}, ValueError, r"n \(number of samples\) must be"),                   # was "negative dimensions are not allowed"
+    ({"n": 2.5}, TypeError, r"n \(number of samples\) must be"),
+    ({"n": True}, TypeError, r"n \(number of samples\) must be"),
+    ({"seed": -1}, ValueError, "seed must be"),      # was "expected non-negative integer"
+    ({"seed": True}, TypeError, "seed must be"),             # was seed 1
+    ({"seed": 1.5}, TypeError, "seed must be"),
+    ({"robot_radius": "2"}, TypeError, "robot_radius must be"),   # was 2.0 m
+])
+def test_collect_samples_names_a_bad_argument(kw, error, match):
+    with pytest.raises(error, match=match):
+        collect_samples(builtin_map("paper-10x10"), **{"n": 3, **kw})
+
+
 def test_poses_follow_the_paper_rule_on_paper_10x10():
     m = builtin_map("paper-10x10")
     ds = collect_samples(m, 400, seed=0)

@@ -149,10 +149,17 @@ def simulate_scans(caster: GridRaycaster, poses: np.ndarray, spec: LidarSpec,
 def collect_samples(occupancy_map: OccupancyMap, n: int, spec: LidarSpec | None = None,
                     seed: int | np.random.Generator | None = 0, robot_radius: float | None = None,
                     pose_density: str = "cell") -> Dataset:
-    """Collect ``n`` samples in memory (no files); handy for tests and quick experiments."""
+    """Collect ``n`` samples in memory (no files); handy for tests and quick experiments.
+    ``seed``: a non-negative int, a Generator or None; ``robot_radius`` in metres (> 0)."""
+    # numpy's own errors named no argument ("negative dimensions are not allowed" for n=-5),
+    # and seed=True or robot_radius="2" passed
+    n = check_int("n (number of samples)", n, 0)
     spec = LidarSpec.coerce(spec)
+    if not (seed is None or isinstance(seed, np.random.Generator)):
+        check_int("seed", seed, 0)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    rr = default_robot_radius(occupancy_map.cell_size) if robot_radius is None else float(robot_radius)
+    rr = (default_robot_radius(occupancy_map.cell_size) if robot_radius is None
+          else check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres"))
     world = World(occupancy_map, rr, pose_density=pose_density)
     poses = sample_poses(world, n, rng)
     scans = simulate_scans(GridRaycaster(occupancy_map), poses, spec, rng)
