@@ -88,7 +88,9 @@ class TestOccupancyMapValidation:
         with pytest.raises(ValueError, match=match):
             OccupancyMap(grid)
 
-    @pytest.mark.parametrize("grid", ["##..", None, np.array([[object(), 0]], dtype=object)])
+    @pytest.mark.parametrize("grid", ["##..", None, np.array([[object(), 0]], dtype=object),
+                                      np.array([[0, 1 + 0j]]),                   # was accepted, cast with a warning
+                                      np.array([[0, 1]], dtype="m8[s]")])        # was accepted as 0/1
     def test_non_array_grid_raises_type_error(self, grid):
         with pytest.raises(TypeError, match="grid"):
             OccupancyMap(grid)

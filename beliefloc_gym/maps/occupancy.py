@@ -27,10 +27,8 @@ def validate_grid(grid: object, *, name: str = "grid") -> np.ndarray:
     if isinstance(grid, (str, bytes)) or grid is None:
         raise TypeError(f"{name} must be a 2-D array of 0/1 values, got {type(grid).__name__}")
     arr = np.asarray(grid)
-    if arr.dtype == object or not (
-        np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_
-    ):
-        raise TypeError(f"{name} must be a numeric or boolean array, got dtype {arr.dtype}")
+    if arr.dtype.kind not in "biuf":     # np.number let complex (cast with a warning) and timedelta in
+        raise TypeError(f"{name} must be a numeric or boolean array (bool, integer or float), got dtype {arr.dtype}")
     if arr.ndim != 2:
         raise ValueError(f"{name} must be 2-D (rows, cols), got shape {arr.shape}")
     if arr.size == 0:
