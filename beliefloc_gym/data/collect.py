@@ -82,7 +82,7 @@ class MapFamily:
         except (TypeError, ValueError):
             cs = math.nan
         if not cs > 0:
-            raise ValueError(f"map family cell_size must be positive, got {self.cell_size!r}")
+            raise ValueError(f"map family cell_size must be a positive number (metres), got {self.cell_size!r}")
         object.__setattr__(self, "kinds", kinds)
         object.__setattr__(self, "size", (lo, hi))
         object.__setattr__(self, "cell_size", cs)
