@@ -567,6 +567,29 @@ class TestNoise:
         np.testing.assert_allclose(ranges, analytic(x, y, th + rel), atol=TOL)  # exact at jittered angle
 
 
+def test_range_noise_acts_before_the_range_limit():
+    """A wall at d returns with probability Phi((max_range - d) / noise_std), the censored
+    Gaussian the beam model assumes: also when d is just beyond max_range (the sensor cast
+    only to max_range, so a wall 0.1 sigma past it never returned)."""
+    m = room_map()
+    x, y, th = POSES[0]
+    R, sig, n = 3.5, 0.2, 400
+    spec = LidarSpec(max_range=R, noise_std=sig)
+    true = GridRaycaster(m).cast(x, y, th + spec.bin_centers(), math.inf)
+    beyond = (true > R) & (true < R + 2 * sig)
+    within = (true <= R) & (true > R - 2 * sig)
+    assert beyond.sum() > 20 and within.sum() > 20
+    sensor = LidarSensor(spec, GridRaycaster(m))
+    rng = np.random.default_rng(21)
+    got = np.stack([sensor.scan((x, y, th), rng) != -1 for _ in range(n)])
+    p = np.array([0.5 * math.erfc((d - R) / (sig * math.sqrt(2.0))) for d in true])
+    for sel in (beyond, within):
+        want, se = n * p[sel].sum(), math.sqrt(n * (p[sel] * (1 - p[sel])).sum())
+        assert abs(got[:, sel].sum() - want) < 4 * se, (got[:, sel].sum(), want, se)
+    np.testing.assert_array_equal(got[:, true > R + 8 * sig], False)
+    assert spec.cast_range == R + 8 * sig and LidarSpec(max_range=R).cast_range == R
+
+
 def test_ray_bins_are_exact_and_edge_rays_go_to_the_upper_bin():
     from fractions import Fraction
 

@@ -107,10 +107,15 @@ def test_cells_behind_walls_do_not_matter_but_jitter_makes_every_cell_count():
     assert jitter <= exact and (0, 0, 6) not in jitter and (0, 0, 0) in jitter
 
     def twins(**spec):
-        return {tuple(int(v) for v in t) for t in find_twins(m, poses, LidarSpec(bins=360, max_range=3.0, **spec), WALK)}
+        spec = LidarSpec(**{"bins": 360, "max_range": 3.0, **spec})
+        return {tuple(int(v) for v in t) for t in find_twins(m, poses, spec, WALK)}
 
     assert (0, 0, 6) in twins(noise_std=0.02, dropout=0.1)            # one ray per bin: noise on equal ranges
     assert (0, 0, 6) not in twins(rays=720, noise_std=0.02)           # equal bin means, unequal rays
+    # The left wall, 3.5 m away, lies beyond max range 3.45 m but within the noise's reach
+    # (8 sigma): noise brings it into range from this pose, never from the one 6 cells right.
+    assert (0, 0, 6) in twins(max_range=3.45)
+    assert (0, 0, 6) not in twins(max_range=3.45, noise_std=0.02)
 
 
 def test_twins_see_exactly_the_same_scans():

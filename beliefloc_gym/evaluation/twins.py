@@ -35,7 +35,10 @@ Only exact grid symmetries are counted; near-twins and continuous ambiguity (a r
 sees one straight wall, or nothing) only lower the true limit, so the bound stays an
 upper bound. With ``angle_jitter`` the rays are random, and with noise on several rays per
 bin equal bin means do not make equal rays; then every cell within max range must match
-instead of the scans (a stricter test, so still a bound).
+instead of the scans (a stricter test, so still a bound). Range noise acts on the true
+range before the sensor's range limits, so with it "within max range" and the noiseless
+scans compared reach as far as the noisy sensor casts
+(:attr:`~beliefloc_gym.lidar.LidarSpec.cast_range`, 8 sigma beyond max range), from 0.
 
 One rule of the env looks beyond the sensor: a blocked random walk turns to the longest
 of 16 rays cast *without* a range limit (:func:`beliefloc_gym.envs.passive.walk_escape`),
@@ -179,9 +182,12 @@ class _Twins:
         self.caster = GridRaycaster(occupancy_map)
         self.spec = spec
         # The noiseless sensor: equal noiseless ranges give equally distributed noisy scans.
+        # Range noise acts before the range limits, so with it the noiseless ranges count
+        # from 0 out to the range the noisy sensor casts (LidarSpec.cast_range).
         noisy = spec.noise_std > 0.0 or spec.dropout > 0.0
         self.by_scan = spec.angle_jitter == 0.0 and not (noisy and spec.n_rays != spec.bins)
-        self.sensor = LidarSensor(dataclasses.replace(spec, noise_std=0.0, dropout=0.0), self.caster)
+        limits = {} if spec.noise_std == 0.0 else {"min_range": 0.0, "max_range": spec.cast_range}
+        self.sensor = LidarSensor(dataclasses.replace(spec, noise_std=0.0, dropout=0.0, **limits), self.caster)
         self.local = walk_reach(self.step_length, self.robot_radius)
         self.grid = np.ascontiguousarray(occupancy_map.grid, dtype=np.uint8)
         # Every quarter turn, shifted so that the first cell lands on a free cell.
@@ -204,7 +210,7 @@ class _Twins:
     def add(self, pose: np.ndarray) -> None:
         """The next pose (x, y, θ) of the trajectory."""
         pose = np.asarray(pose, dtype=np.float64)
-        self._match_cells(pose, self.local if self.by_scan else max(self.local, self.spec.max_range))
+        self._match_cells(pose, self.local if self.by_scan else max(self.local, self.spec.cast_range))
         if self.by_scan:
             self._match_scans(pose)
         if self.steering and self._last is not None:
@@ -224,8 +230,9 @@ class _Twins:
             return
         moved = self._moved(idx, pose)
         probe = self.spec.ray_angles()[:: max(1, self.spec.n_rays // 16)]
-        own = self.caster.cast_poses(pose[None], probe, self.spec.max_range)
-        got = self.caster.cast_poses(moved, probe, self.spec.max_range)
+        reach = self.sensor.spec.max_range
+        own = self.caster.cast_poses(pose[None], probe, reach)
+        got = self.caster.cast_poses(moved, probe, reach)
         with np.errstate(invalid="ignore"):
             near = np.all((got == own) | (np.abs(got - own) <= 1e-4), axis=1)
         self.keep[idx[~near]] = False

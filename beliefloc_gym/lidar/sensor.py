@@ -72,15 +72,18 @@ class LidarSensor:
 
     def ranges(self, pose: tuple[float, float, float], rng: np.random.Generator | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
-        """Per-ray measured ranges (m, ``inf`` = none) and the robot-relative angles they were
-        cast at (the nominal ones plus the spec's jitter)."""
+        """Per-ray measured ranges (m, ``inf`` = none; with noise they may lie outside
+        ``[min_range, max_range]``, which binning drops) and the robot-relative angles they
+        were cast at (the nominal ones plus the spec's jitter)."""
         spec = self.spec
         x, y, theta = pose
         rel, cos, sin = self._rel, self._cos, self._sin
         if spec.angle_jitter > 0.0:
             rel = rel + _rng(rng).normal(0.0, spec.angle_jitter, rel.shape[0])
             cos, sin = np.cos(rel), np.sin(rel)
-        r = self.raycaster.cast_fan(x, y, theta, cos, sin, spec.max_range)
+        # the noise acts on the true range: cast beyond max_range (LidarSpec.cast_range), or
+        # a wall just past it would never return, as the censored Gaussian says it does
+        r = self.raycaster.cast_fan(x, y, theta, cos, sin, spec.cast_range)
         if spec.noise_std > 0.0:
             r = r + _rng(rng).normal(0.0, spec.noise_std, r.shape[0])
         if spec.dropout > 0.0:

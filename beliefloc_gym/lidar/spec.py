@@ -17,11 +17,17 @@ import numpy as np
 
 from ..checks import check_real
 
-__all__ = ["LidarSpec", "NO_RETURN"]
+__all__ = ["LidarSpec", "NO_RETURN", "NOISE_REACH"]
 
 NO_RETURN = -1.0
 """Scan value for a bin without any return (the paper's choice)."""
 
+
+#: With range noise the sensor casts its rays this many ``noise_std`` beyond ``max_range``
+#: (:attr:`LidarSpec.cast_range`): the noise acts on the true range, so a wall just beyond
+#: ``max_range`` returns when the noise brings it inside (``P = Phi((max_range - d) / noise_std)``;
+#: 6e-16 for a wall 8 sigma out).
+NOISE_REACH = 8.0
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 # Relative slack of the range limits: a float32 scan rounds a range at a limit to either side.
@@ -39,7 +45,9 @@ class LidarSpec:
         With more or fewer rays than bins each return is binned by its nominal angle
         (:meth:`ray_bins`; a ray on the edge between two bins goes to the upper one).
     max_range, min_range: returns outside ``[min_range, max_range]`` (metres) are dropped.
-    noise_std: standard deviation (metres) of additive Gaussian range noise per ray.
+    noise_std: standard deviation (metres) of additive Gaussian range noise per ray. It acts
+        on the true range before the range limits: a wall just beyond ``max_range`` returns
+        with probability ``Phi((max_range - d) / noise_std)`` (:attr:`cast_range`).
     dropout: probability that a ray returns nothing.
     angle_jitter: standard deviation (radians) of a per-ray random perturbation of the
         direction a ray is cast in. The return is binned by that angle, as the points of a
@@ -84,6 +92,15 @@ class LidarSpec:
     @property
     def n_rays(self) -> int:
         return self.bins if self.rays is None else self.rays
+
+    @property
+    def cast_range(self) -> float:
+        """How far (m) the simulated sensor casts its rays: ``max_range``, and with range
+        noise :data:`NOISE_REACH` ``noise_std`` farther (at most the float32 maximum), so
+        that noise can bring a wall beyond ``max_range`` into range."""
+        if self.noise_std == 0.0:
+            return self.max_range
+        return min(self.max_range + NOISE_REACH * self.noise_std, _FLOAT32_MAX)
 
     @property
     def bin_width(self) -> float:
