@@ -20,7 +20,7 @@ import numba as nb
 import numpy as np
 import pymunk
 
-from .checks import check_real, real_vector
+from .checks import check_int, check_real, real_vector
 from .maps.occupancy import OccupancyMap
 
 __all__ = ["World", "POSE_DENSITIES", "check_pose_density", "OdometryNoise", "default_robot_radius", "merge_rectangles", "wrap_angle", "wrap_angles", "relative_motion", "clear_points", "as_pose"]
@@ -348,6 +348,7 @@ class World:
         check_real("v", v)                      # NaN would end up in the robot's pose
         check_real("omega", omega)
         check_real("duration", duration, 0.0, unit="seconds")
+        substeps = check_int("substeps", substeps, low=1)   # 0 divided the duration by zero
         start = self.pose
         self._integrate(v, omega, duration, substeps)
         end = self.pose
@@ -356,7 +357,7 @@ class World:
     def _integrate(self, v: float, omega: float, duration: float, substeps: int) -> None:
         """Run the physics for ``duration`` s under a constant (v, omega) command."""
         # A substep moves at most a tenth of the radius: no tunnelling, shallow impacts.
-        substeps = max(int(substeps), math.ceil(abs(v) * duration / (0.1 * self.robot_radius)))
+        substeps = max(substeps, math.ceil(abs(v) * duration / (0.1 * self.robot_radius)))
         dt = duration / substeps
         if self._teleported:
             self._new_robot()
@@ -399,6 +400,7 @@ class World:
         physics (stopping at or sliding along walls). Returns the noisy odometry."""
         check_real("turn", turn)                # NaN would end up in the robot's pose
         check_real("distance", distance)
+        substeps = check_int("substeps", substeps, low=1)   # before the turn: a refused move moves nothing
         start = self.pose
         self.body.angle = wrap_angle(start[2] + turn)  # a disc turning in place cannot collide
         self._integrate(distance, 0.0, 1.0, substeps)

@@ -165,7 +165,11 @@ def test_world_argument_errors():
                         (lambda: w.move(0.0, math.inf, rng), "distance must be a finite number"),
                         (lambda: w.drive(1.0, math.nan, 1.0, rng), "omega must be a finite number"),
                         (lambda: w.drive(1.0, 0.0, -1.0, rng), "duration must be a finite number of seconds >= 0"),
-                        (lambda: w.move("1", 1.0, rng), "turn must be a number")):
+                        (lambda: w.move("1", 1.0, rng), "turn must be a number"),
+                        # substeps=0 divided the duration by zero (after turning the robot)
+                        (lambda: w.move(1.0, 1.0, rng, substeps=0), "substeps must be an integer >= 1"),
+                        (lambda: w.drive(0.0, 1.0, 1.0, rng, substeps=-3), "substeps must be an integer >= 1"),
+                        (lambda: w.drive(1.0, 0.0, 1.0, rng, substeps=2.5), "substeps must be an integer")):
         with pytest.raises((ValueError, TypeError), match=match):
             call()
     assert w.pose == before                          # a refused command moves nothing
