@@ -324,6 +324,30 @@ def test_pymunk_caster_with_unlimited_range():
         cs["pymunk"].cast(15.0, 15.0, angles, math.nan)
 
 
+@pytest.mark.parametrize("backend", ["grid", "pymunk"])
+def test_both_casters_refuse_a_nan_or_negative_range_and_a_non_finite_pose(backend):
+    # The grid caster took max_range=NaN as unlimited (65 m on paper-10x10) and -1 as "nothing
+    # in range", and a NaN position as one inside a wall (0 m) where pymunk saw nothing (inf).
+    cs, _ = casters(builtin_map("paper-10x10"))
+    c = cs[backend]
+    one = (np.array([1.0]), np.array([0.0]))
+    for bad in (math.nan, -1.0):
+        with pytest.raises(ValueError, match="max_range must be a number of metres >= 0"):
+            c.cast(15.0, 15.0, np.array([0.0]), bad)
+        with pytest.raises(ValueError, match="max_range must be a number of metres >= 0"):
+            c.cast_fan(15.0, 15.0, 0.0, *one, bad)
+        with pytest.raises(ValueError, match="max_range must be a number of metres >= 0"):
+            c.cast_poses(np.array([[15.0, 15.0, 0.0]]), np.array([0.0]), bad)
+    for x, y, th in ((math.nan, 15.0, 0.0), (15.0, math.inf, 0.0), (15.0, 15.0, math.nan)):
+        with pytest.raises(ValueError, match="finite"):
+            c.cast_fan(x, y, th, *one, 10.0)
+        with pytest.raises(ValueError, match="finite"):
+            c.cast_poses(np.array([[x, y, th]]), np.array([0.0]), 10.0)
+    with pytest.raises(ValueError, match="finite"):
+        c.cast(math.nan, 15.0, np.array([0.0]), 10.0)
+    assert c.cast(15.0, 20.0, np.array([-math.pi / 2]), 10.0)[0] == 10.0             # still casts
+
+
 # ---------------------------------------------------------------------- scan_from_points
 class TestScanFromPoints:
     def test_angle_plus_minus_pi_goes_to_bin_zero(self):

@@ -162,6 +162,19 @@ def bin_ranges(ranges, bin_idx, n_bins, min_range, max_range, out):
     return out
 
 
+def check_cast(max_range: float, *pose: float) -> float:
+    """``max_range`` as a float after checking the cast's arguments, with the same errors for
+    both backends: ``ValueError`` for a NaN or negative ``max_range`` (``inf``: unlimited)
+    or a non-finite robot position / heading ``pose`` (the grid caster read a NaN position
+    as one inside a wall, pymunk's as one that sees nothing)."""
+    max_range = float(max_range)
+    if math.isnan(max_range) or max_range < 0:
+        raise ValueError(f"max_range must be a number of metres >= 0 (inf: unlimited), got {max_range!r}")
+    if not all(math.isfinite(v) for v in pose):
+        raise ValueError(f"the ray origin / heading must be finite, got {tuple(pose)!r}")
+    return max_range
+
+
 class GridRaycaster:
     """Ray casting on the static occupancy grid of an :class:`OccupancyMap`.
 
@@ -178,25 +191,32 @@ class GridRaycaster:
 
     def cast(self, x: float, y: float, angles: np.ndarray, max_range: float) -> np.ndarray:
         """Ranges (m) from (x, y) along world-frame ``angles``; ``inf`` = no hit within range."""
+        x, y = float(x), float(y)
+        max_range = check_cast(max_range, x, y)
         angles = np.ascontiguousarray(angles, dtype=np.float64)
         out = np.empty(angles.shape[0])
-        return cast_rays(self._grid, self._x0, self._y0, self._s, float(x), float(y), angles,
-                         float(max_range), out)
+        return cast_rays(self._grid, self._x0, self._y0, self._s, x, y, angles, max_range, out)
 
     def cast_fan(self, x: float, y: float, theta: float, cos_rel: np.ndarray, sin_rel: np.ndarray,
                  max_range: float) -> np.ndarray:
         """Ranges for a robot at (x, y, theta) and rays with robot-relative direction
         cosines/sines ``cos_rel``/``sin_rel`` (contiguous float64); the sensor's fast path."""
+        x, y, theta, max_range = float(x), float(y), float(theta), float(max_range)
+        if not (max_range >= 0.0 and -math.inf < x + y + theta < math.inf):   # the sensor's hot path
+            check_cast(max_range, x, y, theta)
         out = np.empty(cos_rel.shape[0])
-        return cast_fan(self._grid, self._x0, self._y0, self._s, float(x), float(y),
-                        math.cos(theta), math.sin(theta), cos_rel, sin_rel, float(max_range), out)
+        return cast_fan(self._grid, self._x0, self._y0, self._s, x, y,
+                        math.cos(theta), math.sin(theta), cos_rel, sin_rel, max_range, out)
 
     def cast_poses(self, poses: np.ndarray, rel_angles: np.ndarray, max_range: float) -> np.ndarray:
         """Ranges for ``(N, 3)`` poses (x, y, theta) x robot-relative angles -> ``(N, R)``."""
         poses = np.ascontiguousarray(np.atleast_2d(poses), dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 3:
             raise ValueError(f"poses must have shape (N, 3), got {poses.shape}")
+        max_range = check_cast(max_range)
+        if not np.isfinite(poses).all():
+            raise ValueError("poses must be finite (x, y, theta)")
         rel = np.ascontiguousarray(rel_angles, dtype=np.float64)
         out = np.empty((poses.shape[0], rel.shape[0]))
         return cast_poses(self._grid, self._x0, self._y0, self._s, poses[:, 0].copy(),
-                          poses[:, 1].copy(), poses[:, 2].copy(), rel, float(max_range), out)
+                          poses[:, 1].copy(), poses[:, 2].copy(), rel, max_range, out)

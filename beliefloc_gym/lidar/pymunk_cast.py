@@ -17,6 +17,8 @@ import math
 import numpy as np
 import pymunk
 
+from .grid_cast import check_cast
+
 __all__ = ["PymunkRaycaster"]
 
 
@@ -38,14 +40,13 @@ class PymunkRaycaster:
                  max_range: float) -> np.ndarray:
         """Ranges for a robot at (x, y, theta) and rays with robot-relative direction
         cosines/sines (same directions, to the last bit, as the grid backend's)."""
+        check_cast(max_range, float(theta))
         ct, st = math.cos(theta), math.sin(theta)
         return self._cast_dirs(x, y, ct * cos_rel - st * sin_rel, st * cos_rel + ct * sin_rel, max_range)
 
     def _cast_dirs(self, x: float, y: float, dx: np.ndarray, dy: np.ndarray, max_range: float) -> np.ndarray:
         x, y = float(x), float(y)
-        max_range = float(max_range)
-        if math.isnan(max_range) or max_range < 0:
-            raise ValueError(f"max_range must be a number of metres >= 0 (inf: unlimited), got {max_range!r}")
+        max_range = check_cast(max_range, x, y)
         reach = self._beyond_every_shape(x, y) if math.isinf(max_range) else max_range
         # A segment that ends exactly on a face may miss it; the grid caster counts a face
         # at exactly max_range as a hit, so query a little farther and clip.
@@ -74,5 +75,10 @@ class PymunkRaycaster:
     def cast_poses(self, poses: np.ndarray, rel_angles: np.ndarray, max_range: float) -> np.ndarray:
         """Ranges for ``(N, 3)`` poses x robot-relative angles -> ``(N, R)``."""
         poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+        if poses.ndim != 2 or poses.shape[1] != 3:
+            raise ValueError(f"poses must have shape (N, 3), got {poses.shape}")
+        check_cast(max_range)
+        if not np.isfinite(poses).all():
+            raise ValueError("poses must be finite (x, y, theta)")
         rel = np.asarray(rel_angles, dtype=np.float64)
         return np.stack([self.cast(px, py, th + rel, max_range) for px, py, th in poses])
