@@ -66,3 +66,24 @@ def test_reproduce_resume_reruns_what_changed_under_the_same_settings(tmp_path, 
         assert len(meta["episode_sha256"]) == 64 and meta["episode_sha256"] != "0" * 64
         assert meta["lidar"] != {"rays": 8} and meta["lidar"]["bins"] == 720
         assert "0" * 64 not in meta["sources"].values()
+
+
+def test_reproduce_resume_reruns_a_label_saved_from_another_spec(tmp_path, capsys):
+    # Runs were kept by label alone: p50_traj_oneshot's "one-shot" made with headings=36 (quick)
+    # was reused for a plan whose tracking localizer is another spec on the same trajectory,
+    # its scores reported under the new spec's title.
+    from beliefloc_gym.commands.reproduce import _Stages
+    from beliefloc_gym.evaluation import oneshot_episode
+
+    ep = oneshot_episode("paper-10x10", n=6, seed=1)
+    first = _Stages(tmp_path, resume=False, progress=False).run(
+        "s", ep, ["markov[mode=beam,headings=8]"], labels=["one-shot"])["one-shot"]
+    capsys.readouterr()
+    again = _Stages(tmp_path, resume=True, progress=False).run("s", ep, ["uniform"], labels=["one-shot"])["one-shot"]
+    assert "reused" not in capsys.readouterr().out
+    assert again.cell_error.tolist() != first.cell_error.tolist()
+    assert json.loads((tmp_path / "s.json").read_text())["meta"]["specs"] == {"one-shot": "uniform"}
+    # the same spec again is still reused
+    kept = _Stages(tmp_path, resume=True, progress=False).run("s", ep, ["uniform"], labels=["one-shot"])["one-shot"]
+    assert "s: one-shot reused" in capsys.readouterr().out
+    assert kept.cell_error.tolist() == again.cell_error.tolist()

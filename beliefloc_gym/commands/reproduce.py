@@ -98,14 +98,14 @@ class _Stages:
         from ._runs import load_runs, meta_changes
 
         if not self.resume:
-            return {}, {}
+            return {}, {}, {}
         try:
             stored = load_runs(self.out, name)
         except ValueError:
-            return {}, {}  # a damaged stage is simply recomputed
-        if stored is None or meta_changes(stored[0], meta, ignore=("sources",)):
-            return {}, {}
-        return stored[1], dict(stored[0].get("sources", {}))
+            return {}, {}, {}  # a damaged stage is simply recomputed
+        if stored is None or meta_changes(stored[0], meta, ignore=("sources", "specs")):
+            return {}, {}, {}
+        return stored[1], dict(stored[0].get("sources", {})), dict(stored[0].get("specs", {}))
 
     def run(self, name: str, episode, specs, *, tracking: bool = False, keep=(), labels=None):
         from ..evaluation import build_localizer, run_localizer
@@ -117,18 +117,24 @@ class _Stages:
         meta = {"stage": name, **episode_fingerprint(episode), "n": len(episode), "protocol": episode.protocol,
                 "episode": episode.meta, "tracking": tracking, "keep": [int(k) for k in keep],
                 "version": _version()}
-        runs, sources = self._load(name, meta)
+        runs, sources, built_from = self._load(name, meta)
         for i, spec in enumerate(specs):
             label = labels[i] if labels else spec
             _, loc = build_localizer(spec)
             source = source_sha256(loc)
-            if label in runs and covers(runs[label], keep) and sources.get(label) == source:
+            # A label need not be its spec ("one-shot"): a saved run must have been made with
+            # this spec too (a stage saved without specs: a label is its spec unless labels
+            # are given, and then the run is made again).
+            saved_spec = built_from.get(label, None if labels else label)
+            if (label in runs and covers(runs[label], keep) and sources.get(label) == source
+                    and saved_spec == spec):
                 print(f"{name}: {label} reused from the previous run")
                 continue
             runs[label] = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep,
                                         progress=self.progress)
-            sources[label] = source
-            save_runs(self.out, name, runs, {**meta, "sources": {k: sources.get(k) for k in runs}})
+            sources[label], built_from[label] = source, spec
+            save_runs(self.out, name, runs, {**meta, "sources": {k: sources.get(k) for k in runs},
+                                             "specs": {k: built_from.get(k) for k in runs}})
         return {label: runs[label] for label in (labels or specs)}
 
 
