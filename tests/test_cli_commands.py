@@ -103,8 +103,8 @@ def test_evaluate_resume_refuses_a_regenerated_dataset(tmp_path, capsys):
     # independent poses: zero odometry between them is no trajectory to track
     assert evaluate(tmp_path / "ev2", "--tracking") == 2
     assert "no odometry" in capsys.readouterr().err
-    # a dataset's poses are its own: --n and --seed were ignored silently
-    for extra in (("--n", "3"), ("--seed", "5")):
+    # a dataset's poses are its own: --n, --seed and --robot-radius were ignored silently
+    for extra in (("--n", "3"), ("--seed", "5"), ("--robot-radius", "3")):
         assert evaluate(tmp_path / "ev4", *extra) == 2
         assert "--protocol dataset scores every sample" in capsys.readouterr().err
     # a one-step trajectory has no odometry either, and is no mistake

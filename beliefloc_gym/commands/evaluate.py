@@ -159,7 +159,8 @@ def _check(args: argparse.Namespace) -> None:
     if args.resume and args.overwrite:
         raise ValueError("--resume keeps the run folder's results and --overwrite replaces them: give one")
     if args.protocol == "dataset":
-        given = [flag for flag, v in (("--n", args.n), ("--seed", args.seed)) if v is not None]
+        given = [flag for flag, v in (("--n", args.n), ("--seed", args.seed), ("--robot-radius", args.robot_radius))
+                 if v is not None]
         if given:
             raise ValueError(f"{' and '.join(given)} {'apply' if len(given) > 1 else 'applies'} to drawn poses; "
                              "--protocol dataset scores every sample of the dataset")
