@@ -261,3 +261,22 @@ def test_readme_maps_example_runs(tmp_path, monkeypatch):
     scope: dict = {}
     exec(compile(block, "README.md (Maps)", "exec"), scope)
     assert scope["m"].name == "maze"
+
+
+@pytest.mark.parametrize("arch, extra, says", [
+    # each was accepted and ignored: --arch polar --loss kl trained with the polar network's NLL
+    ("polar", ("--loss", "kl"), "--loss applies to the paper network"),
+    ("polar", ("--mask-occupied", "--dropout", "0.3"), "--dropout, --mask-occupied apply to the paper network"),
+    ("polar", ("--augment-rotations",), "--augment-rotations applies to the paper network"),
+    ("paper", ("--sectors", "16"), "--sectors applies to the polar network"),
+    ("paper", ("--maps-per-batch", "2"), "--maps-per-batch applies to the polar network"),
+    (None, ("--hidden", "32"), "this run trains the paper network"),       # a one-map dataset's default
+])
+def test_train_refuses_options_of_the_other_architecture(tmp_path, tiny_dataset, capsys, arch, extra, says):
+    out = tmp_path / "m.pt"
+    chosen = () if arch is None else ("--arch", arch)
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(out), *chosen, "--epochs", "1",
+                 "--no-progress", *extra]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1
+    assert not out.exists()

@@ -24,6 +24,23 @@ _DEFAULTS = {  # per architecture: epochs, batch size, lr, patience, lr patience
 }
 
 
+# Options of one architecture and their defaults: given with a value other than the default to
+# a run of the other architecture, an option is refused (it would be ignored).
+_PAPER_ONLY = {"loss": "mse", "activation": "tanh", "dropout": 0.1, "mask_occupied": False,
+               "augment_rotations": False, "label_smoothing": 0.05}
+_POLAR_ONLY = {"sectors": None, "sub": None, "channels": None, "hidden": None, "scan_convs": None,
+               "maps_per_batch": 8}
+
+
+def _check_arch_options(args: argparse.Namespace, arch: str) -> None:
+    """Refuse the options of the architecture this run does not train."""
+    other, name = (_POLAR_ONLY, "polar") if arch == "paper" else (_PAPER_ONLY, "paper")
+    given = ["--" + k.replace("_", "-") for k, default in other.items() if getattr(args, k) != default]
+    if given:
+        raise ValueError(f"{', '.join(given)} {'apply' if len(given) > 1 else 'applies'} to the {name} network "
+                         f"(--arch {name}); this run trains the {arch} network")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset (.npz or folder) from `beliefloc collect`")
     p.add_argument("--out", required=True, help="checkpoint to write (.pt)")
@@ -31,14 +48,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="paper network (one map) or the generalizing polar network (map family); "
                         "default: paper for a single-map dataset, polar otherwise")
     g = p.add_argument_group("paper network")
-    g.add_argument("--loss", choices=["mse", "kl", "ce"], default="mse",
+    g.add_argument("--loss", choices=["mse", "kl", "ce"], default=_PAPER_ONLY["loss"],
                    help="mse (paper default) on the softmax, kl to the smoothed label, ce with the hard label")
-    g.add_argument("--activation", choices=["tanh", "relu"], default="tanh")
-    g.add_argument("--dropout", type=float, default=0.1)
+    g.add_argument("--activation", choices=["tanh", "relu"], default=_PAPER_ONLY["activation"])
+    g.add_argument("--dropout", type=float, default=_PAPER_ONLY["dropout"])
     g.add_argument("--mask-occupied", action="store_true", help="exclude occupied cells from the softmax")
     g.add_argument("--augment-rotations", action="store_true",
                    help="train on randomly rotated scans (cyclic shifts; not in the paper)")
-    g.add_argument("--label-smoothing", type=float, default=0.05,
+    g.add_argument("--label-smoothing", type=float, default=_PAPER_ONLY["label_smoothing"],
                    help="label mass spread uniformly over free cells (default 0.05)")
     q = p.add_argument_group("generalizing (polar) network")
     # None = the shipped network's setting (localizers.neural.training.POLAR_DEFAULTS)
@@ -49,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     q.add_argument("--channels", type=int, default=None, help="embedding channels per sector (default 8)")
     q.add_argument("--hidden", type=int, default=None, help="width of the per-sector MLPs (default 64)")
     q.add_argument("--scan-convs", type=int, default=None, help="circular convolutions over scan sectors (default 2)")
-    q.add_argument("--maps-per-batch", type=int, default=8)
+    q.add_argument("--maps-per-batch", type=int, default=_POLAR_ONLY["maps_per_batch"])
     t = p.add_argument_group("optimization")
     t.add_argument("--epochs", type=int, default=None, help="max epochs (paper 2000, polar 40)")
     t.add_argument("--batch-size", type=int, default=None, help="paper: 64; polar: scans per map in a step, 32")
@@ -93,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
     _check_out(args)
     ds = load_dataset(args.data)
     arch = args.arch or ("paper" if ds.single_map else "polar")
+    _check_arch_options(args, arch)
     d = _DEFAULTS[arch]
     from localizers.neural.checkpoint import load_model, save_checkpoint
     from localizers.neural.training import TrainOptions, last_path, train_paper, train_polar
