@@ -111,6 +111,49 @@ def test_evaluate_resume_refuses_a_regenerated_dataset(tmp_path, capsys):
     assert _evaluate(tmp_path / "ev3", "--protocol", "trajectory", "--tracking", "--n", "1") == 0
 
 
+def _mangle_steps(per):
+    per["cell_error"] = per["cell_error"][:3]
+
+
+def _nan_top1(per):
+    per["top1"][0] = float("nan")
+
+
+def _no_steps(per):
+    for values in per.values():
+        del values[:]
+
+
+@pytest.mark.parametrize("mangle", [_mangle_steps, _nan_top1, _no_steps])
+def test_evaluate_resume_refuses_mangled_per_step_scores(tmp_path, capsys, mangle):
+    # were kept: a run of 3 cell errors (summary n 3, mean over 3 of the 8 poses), a NaN top-1
+    # (the table's top-1 nan) or none at all was summarized and saved again as this run's result
+    out = tmp_path / "ev"
+    assert _evaluate(out) == 0
+    path = out / "results.json"
+    saved = json.loads(path.read_text())
+    mangle(saved["results"]["uniform"]["per_step"])
+    path.write_text(mangled := json.dumps(saved))
+    capsys.readouterr()
+    assert _evaluate(out, "--resume") == 2
+    err = capsys.readouterr().err
+    assert "is damaged" in err and err.count("\n") == 1
+    assert path.read_text() == mangled                 # left as it was, for the user to see
+
+
+def test_evaluate_resume_refuses_kept_beliefs_of_another_shape(tmp_path, capsys):
+    import numpy as np
+
+    out = tmp_path / "ev"
+    args = ["evaluate", "-l", "uniform", "--n", "8", "--quiet", "--figures", "2", "--out", str(out)]
+    assert main(args) == 0
+    np.savez(out / "results_beliefs.npz", **{"uniform|0": np.ones((3, 3)), "uniform|7": np.ones((3, 3))})
+    capsys.readouterr()
+    assert main(args + ["--resume"]) == 2          # was a traceback from the figure (masked_where shapes)
+    err = capsys.readouterr().err
+    assert "results_beliefs.npz is damaged" in err and "(12, 12)" in err and "Traceback" not in err
+
+
 def test_evaluate_resume_keeps_results_saved_before_the_episode_hash(tmp_path, capsys):
     out = tmp_path / "ev"
     assert _evaluate(out) == 0

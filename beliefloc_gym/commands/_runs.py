@@ -51,16 +51,27 @@ def load_runs(out: "str | Path", name: str) -> "tuple[dict[str, Any], dict[str, 
         saved = json.loads(path.read_text(encoding="utf-8"))
         meta = dict(saved["meta"])
         runs = {k: LocalizerRun.from_json(v) for k, v in saved["results"].items()}
+        # every run scores the meta's n steps (a shorter one passed for a run of the episode)
+        short = {k: r.cell_error.size for k, r in runs.items() if "n" in meta and r.cell_error.size != meta["n"]}
+        if short:
+            raise ValueError(f"runs of other lengths than the {meta['n']} steps of the meta: {short}")
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise ValueError(f"{path} is damaged ({type(exc).__name__}: {exc})") from None
     bpath = _beliefs_path(out, name)
+    shape = tuple(meta["map_shape"]) if isinstance(meta.get("map_shape"), list) else None
     if bpath.exists():
         try:
             with np.load(bpath, allow_pickle=False) as z:
                 for key in z.files:
                     label, _, i = key.rpartition("|")
                     if label in runs:
-                        runs[label].beliefs[int(i)] = z[key]
+                        b = z[key]
+                        # a figure draws it on the map: another shape was a traceback there
+                        if (b.ndim != 2 or (shape is not None and b.shape != shape)
+                                or not np.issubdtype(b.dtype, np.floating) or not np.isfinite(b).all()):
+                            raise ValueError(f"belief {key!r} is not a finite float map {shape or ''}: "
+                                             f"{b.dtype} {b.shape}")
+                        runs[label].beliefs[int(i)] = b
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise ValueError(f"{bpath} is damaged ({type(exc).__name__}: {exc})") from None
     return meta, runs

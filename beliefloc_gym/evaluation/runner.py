@@ -80,11 +80,24 @@ class LocalizerRun:
         """Inverse of :meth:`to_json` (kept beliefs are not stored)."""
         try:
             per = d["per_step"]
-            return cls(label=str(d["label"]), tracking=bool(d["tracking"]),
-                       wall_seconds=float(d["wall_seconds"]),
-                       **{k: np.asarray(per[k], dtype=np.float64) for k in cls.PER_STEP})
+            run = cls(label=str(d["label"]), tracking=bool(d["tracking"]),
+                      wall_seconds=float(d["wall_seconds"]),
+                      **{k: np.asarray(per[k], dtype=np.float64) for k in cls.PER_STEP})
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a saved LocalizerRun (missing {exc})") from None
+        # An edited or mangled file: per-step lists of other lengths gave a summary over fewer
+        # steps than the run had, and a NaN a NaN mean, both saved again as results.
+        lengths = {k: getattr(run, k).shape for k in cls.PER_STEP}
+        if len(set(lengths.values())) != 1 or run.cell_error.ndim != 1:
+            raise ValueError(f"saved LocalizerRun {run.label!r}: per-step scores of different lengths or shapes "
+                             f"({', '.join(f'{k} {v}' for k, v in lengths.items())})")
+        for k in cls.PER_STEP:
+            v = getattr(run, k)
+            if np.isnan(v).any() or (k != "log_likelihood" and not np.isfinite(v).all()):
+                raise ValueError(f"saved LocalizerRun {run.label!r}: {k} holds NaN or inf")
+        if not (math.isfinite(run.wall_seconds) and run.wall_seconds >= 0.0):
+            raise ValueError(f"saved LocalizerRun {run.label!r}: wall_seconds is {run.wall_seconds}")
+        return run
 
 
 def _as_map_belief(belief: Any, shape: tuple[int, ...], label: str, step: int) -> np.ndarray:
