@@ -183,3 +183,28 @@ def test_tracking_result_refuses_rows_of_other_episodes():
     with pytest.raises(ValueError, match="first_return"):
         TrackingResult.from_far("x", np.zeros((2, 4), int), tracking_phases(4, None), 1.0,
                                 first_return={"start": np.ones(1)})
+
+
+def test_tracking_study_times_steady_state_updates():
+    # The first updates of a process (numba compiling or loading the filter's kernels: 0.3 s
+    # and 0.7 s for the beam filter, whose steps take 14 ms) were timed as steps: a 20-episode
+    # study's ms_per_step came out 4 % high, a 2-episode one several times the real cost.
+    import time
+
+    calls = []
+
+    class SlowFirst:
+        name = "slow-first"
+
+        def reset(self, occupancy_map, lidar_spec):
+            self.shape = occupancy_map.shape
+
+        def update(self, scan, odometry=None):
+            calls.append(odometry)
+            if len(calls) <= 2:
+                time.sleep(0.25)          # compiled on the first calls of the process
+            return np.ones(self.shape)
+
+    res = tracking_study(SlowFirst, episodes=2, steps=3, kidnap_at=None, label="s", progress=False, bounds=False)
+    assert res.ms_per_step < 50.0         # 0.5 s over 6 timed steps was >= 83 ms a step
+    assert len(calls) == 2 + 2 * 3 and res.far.shape == (2, 3)

@@ -315,7 +315,8 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     that scan. ``make()`` builds a fresh localizer per episode; it is fed
     ``update(scan, odometry)`` every step (zero odometry on the first scan and after the
     kidnapping, as the env reports). ``bounds=False`` skips the exact twins (about 0.1-1 s
-    per episode on the paper maps, more on large open maps)."""
+    per episode on the paper maps, more on large open maps). ``ms_per_step`` times the
+    updates only, after two untimed ones on the first episode's localizer (reset again)."""
     phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
     first: dict[str, list[float]] = {name: [] for name in phases}
@@ -330,6 +331,13 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
             for name, r in per_phase.items():
                 twins.setdefault(kind, {}).setdefault(name, []).append(r)
         loc = make()
+        if e == 0:
+            # Untimed first calls, as the harness' warm-up: JIT compilation and lazy set-up
+            # of the first one-shot and the first motion update (0.3 s and 0.7 s for the beam
+            # filter on paper-10x10, against 14 ms a step) are no per-step cost; then reset.
+            loc.reset(ep.map, ep.spec)
+            for t in range(min(2, steps)):
+                loc.update(ep.scans[t], ep.odometry[t])
         loc.reset(ep.map, ep.spec)
         for t in range(steps):
             t0 = time.perf_counter()
