@@ -35,6 +35,9 @@ def test_reproduce_resume_keeps_finished_stages(tmp_path, capsys):
     out_text = capsys.readouterr().out
     assert "p10_oneshot: uniform reused" in out_text and "p50_tracking: tracking reused" in out_text
     assert _per_step(tmp_path / "r", "p10_oneshot") == first
+    # the report's run time was this session's seconds, given as the run's
+    report = (tmp_path / "r" / "report.md").read_text()
+    assert "this session with `--resume`, which reused 18 of 18 localizer runs" in report
 
 
 def test_reproduce_resume_reruns_what_changed_under_the_same_settings(tmp_path, capsys):

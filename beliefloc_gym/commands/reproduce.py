@@ -93,6 +93,8 @@ class _Stages:
 
     def __init__(self, out: Path, resume: bool, progress: bool) -> None:
         self.out, self.resume, self.progress = out, resume, progress
+        self.reused: list[str] = []     # "stage: label" of the runs kept from an earlier run
+        self.ran: list[str] = []
 
     def _load(self, name: str, meta: dict[str, Any]):
         from ._runs import load_runs, meta_changes
@@ -129,7 +131,9 @@ class _Stages:
             if (label in runs and covers(runs[label], keep) and sources.get(label) == source
                     and saved_spec == spec):
                 print(f"{name}: {label} reused from the previous run")
+                self.reused.append(f"{name}: {label}")
                 continue
+            self.ran.append(f"{name}: {label}")
             runs[label] = run_localizer(loc, episode, label=label, tracking=tracking, keep=keep,
                                         progress=self.progress)
             sources[label], built_from[label] = source, spec
@@ -235,7 +239,12 @@ def run(args: argparse.Namespace) -> int:
         "",
         f"Run: `beliefloc reproduce{' --quick' if args.quick else ''} --seed {seed}` "
         f"({time.perf_counter() - t0:.0f} s on {platform.processor() or platform.machine()}, "
-        f"{platform.python_version()}). Setting of the paper: `paper-10x10` (12x12 cells with the "
+        f"{platform.python_version()}"
+        # a resumed run's time is this session's: the reused runs' scores and speeds are from before
+        + (f"; this session with `--resume`, which reused {len(stages.reused)} of "
+           f"{len(stages.reused) + len(stages.ran)} localizer runs from an earlier run in the folder, "
+           "their scores and ms / update as measured then" if stages.reused else "")
+        + "). Setting of the paper: `paper-10x10` (12x12 cells with the "
         "border, 10 m cells), 360° LiDAR with 720 bins and 10 m range, continuous poses (any "
         "position in a free cell at >= 2 m from walls, any heading). Cell error is the paper's "
         "eq. 5 (cell of the expected position vs true cell, in cells).",
