@@ -7,8 +7,9 @@
   robot slides along walls instead of passing through them.
 * Odometry: the true displacement in the previous robot frame plus Gaussian noise whose
   standard deviation grows with the distance travelled and the angle turned.
-* Kidnapping: a continuous collision-free pose in a uniformly chosen free cell, heading
-  uniform in (-pi, pi].
+* Kidnapping: a continuous collision-free pose drawn by ``pose_density`` (``"cell"``, the
+  default: in a uniformly chosen feasible free cell; ``"area"``: uniform over the clear
+  area), heading uniform in (-pi, pi].
 """
 
 from __future__ import annotations
