@@ -11,6 +11,8 @@ All functions take a single belief ``(H, W)`` or a batch ``(N, H, W)``.
 
 from __future__ import annotations
 
+import functools
+
 import numba as nb
 import numpy as np
 
@@ -254,16 +256,276 @@ def _score_in_place(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.
     """:func:`score` of a float64 C-contiguous batch ``(N, H, W)`` that is checked, then
     **normalized in place**, with ``scratch`` (float64, at least ``belief.size`` entries) as
     the entropy's work space: the evaluation harness scores its own reused buffers this way.
-    The same numbers to the bit as :func:`score`, without its two fresh arrays of the batch's
-    size per call. Whether those cost anything depends on the allocator's state: in a process
-    where glibc handed out fresh pages for them (a page fault per 4 KiB), scoring 41 beliefs of
-    56x56 took 65 us per belief against 32 in place (AMD EPYC VM); in
-    ``benchmarks/bench_evaluation.py`` the harness time per step came out the same either way
-    (four alternating runs each), so its allocations were served without new pages there."""
+
+    One compiled pass per belief (:func:`_score_kernel`) computes every score in the order
+    of the numpy expressions :func:`score` evaluates (:func:`_score_in_place_numpy`, kept as
+    the reference), so the same numbers to the bit; numpy made ~12 passes over the batch with
+    a temporary each, and a log of every cell. The check, the normalization, the cell error
+    and the top-k use exact operations only (sums in numpy's pairwise order, division,
+    comparisons), the same on any CPU. The logs are compiled only where
+    :func:`compiled_log_is_numpys`; elsewhere (numpy's own SIMD log on AVX-512 CPUs) the
+    log-likelihood and the entropy are numpy's expressions on the normalized buffer.
+    Anything the kernel does not take (a bad belief, true cell, ``k`` or scratch) goes to the
+    reference, which raises what it always raised."""
     if (not isinstance(belief, np.ndarray) or belief.dtype != np.float64 or belief.ndim != 3
             or not belief.flags.c_contiguous or not belief.flags.writeable):
         raise TypeError("_score_in_place takes a writeable C-contiguous float64 (N, H, W) array; "
                         "use score() for anything else")
+    n, h, w = belief.shape
+    tc = np.asarray(true_cell)
+    try:
+        floor = check_real("floor", floor, 0.0, 1.0)
+        ks = np.array([_checked_k(k) for k in top], dtype=np.int64)
+    except (TypeError, ValueError):
+        ks = None
+    if scratch is not None and with_entropy and not (
+            isinstance(scratch, np.ndarray) and scratch.dtype == np.float64 and scratch.size >= belief.size):
+        ks = None                                    # the reference's error about the scratch
+    if (ks is None or tc.shape != (n, 2) or not np.issubdtype(tc.dtype, np.integer)
+            or n * h * w == 0 or h * w > KERNEL_MAX_CELLS):
+        # the reference raises the error it always raised (or scores an empty batch, or a map
+        # whose sums numpy splits)
+        return _score_in_place_numpy(belief, true_cell, floor, top=top, with_entropy=with_entropy,
+                                     scratch=scratch)
+    work = scratch.reshape(-1)[: h * w] if with_entropy and scratch is not None else None
+    if work is None or not (work.flags.c_contiguous and work.flags.writeable):
+        work = np.empty(h * w if with_entropy else 0)
+    cells = np.ascontiguousarray(tc, dtype=np.int64)
+    logs = compiled_log_is_numpys()
+    out = np.empty((3 + len(ks), n))
+    if _score_kernel(belief.reshape(n, h * w), h, w, cells, ks, floor, TIE_RTOL, logs, with_entropy, work, out):
+        # a bad belief or true cell, found before the buffer was touched: the reference's message
+        return _score_in_place_numpy(belief, true_cell, floor, top=top, with_entropy=with_entropy,
+                                     scratch=scratch)
+    scores = {"cell_error": out[0]}
+    scores.update({f"top{k}": out[3 + j] for j, k in enumerate(ks.tolist())})
+    if logs:
+        scores["log_likelihood"] = out[1]
+        if with_entropy:
+            scores["entropy"] = out[2]
+    else:            # numpy's own logs, on the normalized buffer
+        scores["log_likelihood"] = _log_likelihood_of(belief, cells[:, 0] * w + cells[:, 1], floor)
+        if with_entropy:
+            scores["entropy"] = _entropy_of(belief, scratch)
+    return scores
+
+
+#: Largest map (cells) the compiled scoring takes: numpy sums a longer run in pieces of its
+#: buffer size (8192), whose order changed between versions (1.24 split a sum of 40,000
+#: where 2.4 did not), so only a sum of at most 8192 is the same pairwise sum in all of them.
+KERNEL_MAX_CELLS = 8192
+
+
+@nb.njit(cache=True, nogil=True)
+def _compiled_logs(x: np.ndarray) -> np.ndarray:
+    out = np.empty_like(x)
+    for i in range(x.size):
+        out[i] = np.log(x[i])
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_log_is_numpys() -> bool:
+    """Whether a compiled ``np.log`` (libm's ``log``, which numba calls) gives numpy's float64
+    log to the bit on this machine, on 20,000 probes spread over every binade from the
+    smallest subnormal to 1e300. Numpy calls libm's too, except where it has its own SIMD
+    code (AVX-512 CPUs), whose last bits differ; there the harness takes numpy's logs."""
+    rng = np.random.default_rng(0)
+    probe = np.concatenate([10.0 ** rng.uniform(-323.0, 300.0, 10_000), rng.random(10_000),
+                            [np.finfo(np.float64).tiny, 0.5, 1.0, 2.0, 1e-12]])
+    return bool(np.array_equal(_compiled_logs(probe).view(np.int64), np.log(probe).view(np.int64)))
+
+
+@nb.njit(cache=True, nogil=True)
+def _pairwise_block(a: np.ndarray, start: int, n: int) -> float:
+    """numpy's pairwise sum of ``a[start:start + n]`` for ``n <= 128``, a leaf of
+    :func:`_pairwise_sum`: below 8 entries one by one from -0.0, else eight accumulators
+    combined as a tree, then the rest one by one."""
+    if n < 8:
+        res = -0.0
+        for i in range(start, start + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
+    i = start + 8
+    stop = start + n - n % 8
+    while i < stop:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < start + n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@nb.njit(cache=True, nogil=True)
+def _pairwise_sum(a: np.ndarray, start: int, n: int, frames: np.ndarray, partial: np.ndarray) -> float:
+    """numpy's pairwise summation of ``a[start:start + n]`` (contiguous float64; numpy's
+    ``loops_utils.h.src``): up to 128 entries :func:`_pairwise_block`, above that the sum of
+    the two halves' sums, split at a multiple of 8. A reduction ``x.sum(axis=...)`` over a
+    contiguous run is ``0.0 + _pairwise_sum(...)`` (numpy starts it at the identity).
+
+    numpy's recursion, run with an explicit stack (``frames`` int64 ``(64, 3)``: start,
+    length, state; ``partial`` float64 ``(64,)``: a left half's sum; 64 levels halve any
+    array to 128): numba's cache loads a recursive function's callers broken (a segfault)."""
+    if n <= 128:
+        return _pairwise_block(a, start, n)
+    depth = 0
+    frames[0, 0] = start
+    frames[0, 1] = n
+    frames[0, 2] = 0
+    while True:
+        s, k = frames[depth, 0], frames[depth, 1]
+        if k > 128:                                   # split: the left half first
+            k2 = k // 2
+            k2 -= k2 % 8
+            frames[depth, 2] = 1
+            depth += 1
+            frames[depth, 0] = s
+            frames[depth, 1] = k2
+            frames[depth, 2] = 0
+            continue
+        value = _pairwise_block(a, s, k)
+        while True:                                   # hand the sum up
+            if depth == 0:
+                return value
+            depth -= 1
+            if frames[depth, 2] == 1:                 # a left half: keep it, sum the right one
+                partial[depth] = value
+                frames[depth, 2] = 2
+                k2 = frames[depth, 1] // 2
+                k2 -= k2 % 8
+                frames[depth + 1, 0] = frames[depth, 0] + k2
+                frames[depth + 1, 1] = frames[depth, 1] - k2
+                frames[depth + 1, 2] = 0
+                depth += 1
+                break
+            value = partial[depth] + value            # a right half: left + right
+
+
+@nb.njit(cache=True, nogil=True)
+def _score_kernel(rows: np.ndarray, h: int, w: int, cells: np.ndarray, ks: np.ndarray, floor: float,
+                  rtol: float, logs: bool, with_entropy: bool, work: np.ndarray, out: np.ndarray) -> int:
+    """The scores of :func:`_score_in_place` for ``rows`` ``(n, h * w)``, normalized in place,
+    into ``out``: row 0 cell error, 1 log-likelihood, 2 entropy, ``3 + j`` top-``ks[j]``
+    (``work``: at least ``h * w`` float64 when ``with_entropy``).
+    Returns 1 (a bad belief) or 2 (a true cell outside the map) before touching ``rows``, else 0.
+
+    Each score is computed in the order numpy evaluates the expression it replaces
+    (``_score_in_place_numpy``), so to the same bits:
+
+    * check: :func:`_bad_beliefs`; sum: ``b.sum(axis=(-2, -1))``, a pairwise sum of the row;
+      where any row's sum is not finite or below ``tiny``, every row is divided by its peak
+      first, as :func:`divided_by_sum` does the whole batch;
+    * ``b.sum(axis=-1)``: a pairwise sum per map row; ``b.sum(axis=-2)``: each column
+      summed down the rows one by one, from 0.0 (one column, W = 1: numpy iterates it as a
+      row, a pairwise sum); ``(sums * (arange + 0.5)).sum(axis=-1)``: pairwise;
+    * top-k: :func:`_rank_kernel`, then ``clip((k - greater) / equal, 0, 1)``;
+    * with ``logs`` (:func:`compiled_log_is_numpys`), else rows 1 and 2 are left unset:
+      log-likelihood ``log(max(p, floor))``; entropy ``-(p * log(max(p, tiny))).sum(-1)``,
+      the products summed pairwise.
+    """
+    n, m = rows.shape
+    tiny = np.finfo(np.float64).tiny
+    if _bad_beliefs(rows).any():
+        return 1
+    for i in range(n):
+        if not (0 <= cells[i, 0] < h and 0 <= cells[i, 1] < w):
+            return 2
+    frames = np.empty((64, 3), dtype=np.int64)
+    partial = np.empty(64)
+    totals = np.empty(n)
+    peak_first = False
+    for i in range(n):
+        t = 0.0 + _pairwise_sum(rows[i], 0, m, frames, partial)
+        totals[i] = t
+        if not (np.isfinite(t) and t >= tiny):
+            peak_first = True
+    for i in range(n):
+        row = rows[i]
+        if peak_first:
+            peak = row.max()
+            for j in range(m):
+                row[j] = row[j] / peak
+            totals[i] = 0.0 + _pairwise_sum(row, 0, m, frames, partial)
+        t = totals[i]
+        for j in range(m):
+            row[j] = row[j] / t
+
+    index = np.empty(1, dtype=np.int64)
+    row_sums = np.empty(h)
+    col_sums = np.empty(w)
+    weighted = np.empty(max(h, w))
+    log_tiny = np.log(tiny)
+    for i in range(n):
+        p = rows[i]
+        # cell error: (b.sum(-1) * (arange(h) + .5)).sum(-1), (b.sum(-2) * (arange(w) + .5)).sum(-1)
+        for r in range(h):
+            row_sums[r] = 0.0 + _pairwise_sum(p, r * w, w, frames, partial)
+        if w == 1:
+            col_sums[0] = 0.0 + _pairwise_sum(p, 0, h, frames, partial)
+        else:
+            col_sums[:] = 0.0
+            for r in range(h):
+                for c in range(w):
+                    col_sums[c] = col_sums[c] + p[r * w + c]
+        for r in range(h):
+            weighted[r] = row_sums[r] * (r + 0.5)
+        er = 0.0 + _pairwise_sum(weighted, 0, h, frames, partial)
+        for c in range(w):
+            weighted[c] = col_sums[c] * (c + 0.5)
+        ec = 0.0 + _pairwise_sum(weighted, 0, w, frames, partial)
+        dr = np.int64(np.floor(er)) - cells[i, 0]
+        dc = np.int64(np.floor(ec)) - cells[i, 1]
+        out[0, i] = np.sqrt(np.float64(dr * dr + dc * dc))
+        # top-k (one belief's rank, as _rank_of takes it) and log-likelihood
+        t = cells[i, 0] * w + cells[i, 1]
+        index[0] = t
+        greater, equal = _rank_kernel(rows[i:i + 1], index, rtol)
+        for q in range(ks.size):
+            out[3 + q, i] = min(max(np.float64(ks[q] - greater[0]) / np.float64(equal[0]), 0.0), 1.0)
+        p_true = p[t]
+        if not logs:
+            continue
+        out[1, i] = np.log(max(p_true, floor))
+        if not with_entropy:
+            continue
+        # p log(max(p, tiny)) per cell, then numpy's pairwise sum; the log of a value equal
+        # to the previous cell's is that log (a belief's background is often one value over
+        # long runs), and of p < tiny (zeros) log(tiny): the same function of the same value.
+        # (Written as one if/elif/else: with the log in a nested if, LLVM computed it for
+        # every cell and selected, 22 instead of 11 us for a uniform 56x56 belief.)
+        prev = 0.0
+        prev_log = log_tiny
+        for j in range(m):
+            v = p[j]
+            if v < tiny:
+                work[j] = v * log_tiny
+            elif v == prev:
+                work[j] = v * prev_log
+            else:
+                prev = v
+                prev_log = np.log(v)
+                work[j] = v * prev_log
+        out[2, i] = -(0.0 + _pairwise_sum(work, 0, m, frames, partial))
+    return 0
+
+
+def _score_in_place_numpy(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.0, *,
+                          top: tuple[int, ...] = (1,), with_entropy: bool = False,
+                          scratch: np.ndarray | None = None) -> dict[str, np.ndarray | float]:
+    """:func:`_score_in_place` in numpy, the reference its kernel is checked against (and
+    the path of what the kernel does not take): checked, normalized in place with
+    :func:`divided_by_sum`, scored by :func:`_scores`."""
     floor = check_real("floor", floor, 0.0, 1.0)
     b = divided_by_sum(_checked(belief), out=belief)
     cells = _true_cells(b, true_cell)
@@ -294,9 +556,13 @@ def _entropy_of(b: np.ndarray, scratch: np.ndarray | None = None) -> np.ndarray 
             raise ValueError(f"scratch must be float64 with at least {flat.size} entries, "
                              f"got {scratch.dtype} with {scratch.size}")
         work = scratch.reshape(-1)[: flat.size].reshape(flat.shape)
-    log_b = np.maximum(flat, np.finfo(np.float64).tiny, out=work)
-    np.log(log_b, out=log_b)
-    h = -np.einsum("...i,...i->...", flat, log_b)
+    terms = np.maximum(flat, np.finfo(np.float64).tiny, out=work)
+    np.log(terms, out=terms)
+    np.multiply(flat, terms, out=terms)
+    # numpy's pairwise sum along each belief, the same whatever the batch: einsum summed a
+    # batch of one belief of more than 8192 cells in blocks of 8192, and in SIMD lanes that
+    # depend on numpy's build
+    h = -terms.sum(axis=-1)
     return float(h) if np.ndim(h) == 0 else h
 
 

@@ -427,3 +427,115 @@ def test_a_transposed_layout_scores_to_the_bit(seed):
     got = metrics.score(transposed, cells, top=(1, 5), with_entropy=True)
     for key in want:
         np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+
+
+def test_pairwise_sum_is_numpys_to_the_bit(rng):
+    """The compiled pairwise sum the scoring kernel takes numpy's sums with, against numpy:
+    lengths around the 8-entry unroll and the 128-entry block, long ones (recursion),
+    signed zeros (numpy's reduction starts at 0.0, its block sum below 8 at -0.0)."""
+    frames, partial = np.empty((64, 3), dtype=np.int64), np.empty(64)
+    # (up to metrics.KERNEL_MAX_CELLS: numpy sums longer runs in pieces of its buffer size,
+    # differently in 1.24 and 2.4)
+    for n in [0, 1, 2, 7, 8, 9, 15, 16, 17, 127, 128, 129, 130, 255, 256, 257, 1000, 3136, 8191, 8192]:
+        x = rng.random(n) ** 8 * 10.0 ** rng.integers(-5, 5, n)
+        got = 0.0 + metrics._pairwise_sum(x, 0, n, frames, partial)
+        assert got.hex() == np.sum(x).hex(), n
+        y = np.concatenate([rng.random(3), x])
+        assert (0.0 + metrics._pairwise_sum(y, 3, n, frames, partial)).hex() == np.sum(x).hex(), n
+    for zeros in (np.full(5, -0.0), np.full(20, -0.0)):
+        assert (0.0 + metrics._pairwise_sum(zeros, 0, zeros.size, frames, partial)).hex() == np.sum(zeros).hex()
+
+
+@pytest.mark.parametrize("logs", ["compiled", "numpy"])
+@pytest.mark.parametrize("seed", range(4))
+def test_score_kernel_equals_the_numpy_reference_to_the_bit(seed, logs, monkeypatch):
+    """The harness' compiled scoring (:func:`metrics._score_in_place`) against the numpy
+    expressions it replaces (``_score_in_place_numpy``, the former implementation), every
+    score and the normalized buffer to the bit: map shapes with one row or column, beliefs
+    with zeros and -0.0, runs of one value (the log the kernel reuses), ties, one-hot, a
+    zero-mass true cell, sums that overflow or are subnormal (the whole batch divided by its
+    peak first), floors 0, 1e-12 and 0.5, k past the number of cells. With compiled logs
+    where they are numpy's, and with numpy's logs (the path of CPUs where they are not)."""
+    if logs == "compiled" and not metrics.compiled_log_is_numpys():
+        pytest.skip("numpy's float64 log is not libm's on this CPU: the harness takes numpy's logs")
+    if logs == "numpy":
+        monkeypatch.setattr(metrics, "compiled_log_is_numpys", lambda: False)
+    rng = np.random.default_rng(seed)
+    for trial in range(150):
+        h, w = (int(v) for v in rng.integers(1, 30 if trial % 10 else 90, 2))
+        n = int(rng.integers(1, 6))
+        b = rng.random((n, h, w)) ** rng.integers(1, 12)
+        b[rng.random(b.shape) < rng.random()] = 0.0
+        if trial % 5 == 0:
+            b[rng.random(b.shape) < 0.3] = -0.0
+        if trial % 9 == 0:
+            b[:, : max(1, h // 2)] = 0.3
+        b[:, 0, 0] += 1e-3
+        if trial % 11 == 0:
+            b[0] = 0.0
+            b[0, h // 2, w // 2] = 2.0
+        if trial % 13 == 0:
+            b[0] = b[0] / b[0].max() * 1.5e308
+        if trial % 17 == 0:
+            b[-1] *= 1e-310
+        cells = np.column_stack([rng.integers(0, h, n), rng.integers(0, w, n)])
+        floor = (0.0, 1e-12, 0.5)[trial % 3]
+        ref_buf, buf = b.copy(), b.copy()
+        want = metrics._score_in_place_numpy(ref_buf, cells, floor, top=(1, 2, 5, 200), with_entropy=True)
+        got = metrics._score_in_place(buf, cells, floor, top=(1, 2, 5, 200), with_entropy=True,
+                                      scratch=np.full(b.size, np.nan))
+        assert list(got) == list(want)
+        for key in want:
+            np.testing.assert_array_equal(got[key].view(np.int64), want[key].view(np.int64),
+                                          err_msg=f"{key} (trial {trial}, {n}x{h}x{w})")
+        np.testing.assert_array_equal(buf.view(np.int64), ref_buf.view(np.int64))
+        without = metrics._score_in_place(b.copy(), cells, floor, top=(3,))
+        assert list(without) == ["cell_error", "top3", "log_likelihood"]
+        np.testing.assert_array_equal(without["cell_error"], want["cell_error"])
+
+
+def test_score_kernel_against_plain_loops(rng):
+    """The kernel's scores read straight off their definitions, cell by cell (within a few
+    ulps: the loops sum in another order)."""
+    b = rng.random((5, 7, 9)) ** 4
+    b[rng.random(b.shape) < 0.3] = 0.0
+    b[:, 3, 4] += 0.01
+    b[2] = 0.0
+    b[2, 1, 1] = b[2, 5, 7] = 1.0                  # a tie of two
+    cells = np.array([[3, 4], [0, 0], [1, 1], [6, 8], [2, 5]])
+    got = metrics._score_in_place(b.copy(), cells, 1e-12, top=(1, 5), with_entropy=True)
+    for i in range(len(b)):
+        p = b[i] / sum(float(v) for v in b[i].flat)
+        er = sum(p[r, c] * (r + 0.5) for r in range(7) for c in range(9))
+        ec = sum(p[r, c] * (c + 0.5) for r in range(7) for c in range(9))
+        assert got["cell_error"][i] == pytest.approx(math.hypot(math.floor(er) - cells[i, 0],
+                                                                math.floor(ec) - cells[i, 1]))
+        pt = p[tuple(cells[i])]
+        greater = sum(v > pt * (1 + metrics.TIE_RTOL) for v in p.flat)
+        tied = sum(v >= pt * (1 - metrics.TIE_RTOL) for v in p.flat) - greater
+        for k in (1, 5):
+            assert got[f"top{k}"][i] == min(max((k - greater) / tied, 0.0), 1.0)
+        assert got["log_likelihood"][i] == pytest.approx(math.log(max(pt, 1e-12)), rel=1e-14)
+        assert got["entropy"][i] == pytest.approx(-sum(v * math.log(v) for v in p.flat if v > 0),
+                                                  rel=1e-12, abs=1e-15)
+    assert got["top1"][2] == 0.5
+
+
+def test_harness_scores_of_a_large_map_do_not_depend_on_the_chunk(rng):
+    """More than 8192 cells (beyond the compiled kernel): numpy's einsum summed a batch of one
+    belief in blocks of 8192, so the entropy of the step alone in its chunk (the last one,
+    chunk=1) differed in the last bits from its value in a larger chunk; the entropy is now a
+    sum along each belief, the same whatever the batch."""
+    assert 100 * 97 > metrics.KERNEL_MAX_CELLS
+    beliefs = rng.random((6, 100, 97)) ** 6
+    cells = np.column_stack([rng.integers(0, 100, 6), rng.integers(0, 97, 6)])
+    whole = metrics._score_in_place(beliefs.copy(), cells, 1e-12, top=(1, 5), with_entropy=True)
+    for size in (1, 2, 4):
+        for start in range(0, 6, size):
+            part = metrics._score_in_place(beliefs[start:start + size].copy(), cells[start:start + size], 1e-12,
+                                           top=(1, 5), with_entropy=True)
+            alone = metrics.score(beliefs[start:start + size], cells[start:start + size], 1e-12, top=(1, 5),
+                                  with_entropy=True)
+            for key in whole:
+                np.testing.assert_array_equal(part[key], whole[key][start:start + size], err_msg=f"{key} {size}")
+                np.testing.assert_array_equal(alone[key], whole[key][start:start + size], err_msg=f"{key} {size}")
