@@ -590,6 +590,11 @@ def _set(*keys, value):
     # trained at other sample points: the features were silently computed at this version's
     ("general", _set("config", "features", "offsets", value=[[0.0, 0.0]]), r"trained on map features sampled at"),
     ("general", _set("config", "features", "offsets", value="x"), r"trained on map features sampled at 'x'"),
+    # a config that disagrees with its own network: torch's / numpy's shape errors at reset or update
+    ("paper-10x10", _set("config", "lidar", "bins", value=360), r"takes 720-bin scans.*'lidar' has 360 bins"),
+    ("general", _set("config", "lidar", "bins", value=360), r"takes 180 values per scan sector.*360 bins give 90"),
+    ("general", _set("config", "lidar", "bins", value=724), r"724 bins give no whole number"),
+    ("general", _set("config", "features", "sub", value=3), r"90 map features.*'sub' 3 gives 30"),
 ])
 def test_malformed_checkpoint_configs_are_value_errors_naming_the_file(tmp_path, name, change, match):
     from localizers.neural.checkpoint import resolve_checkpoint

@@ -9,7 +9,8 @@
 Shipped checkpoints live in ``localizers/neural/weights/<name>.pt`` and are addressed by
 name (``"paper-10x10"``, ``"general"``, ...). Every problem — a missing, truncated or
 foreign file, a config that does not parse or holds a value of the wrong type, weights that
-are not tensors or do not fit the architecture — is a ``ValueError`` (``FileNotFoundError``
+are not tensors or do not fit the architecture, an architecture whose inputs disagree with the
+config's LidarSpec or map-feature settings — is a ``ValueError`` (``FileNotFoundError``
 for a path that does not exist) naming the file and saying what was expected; a checkpoint
 that is neither a name nor a path is a ``TypeError``.
 """
@@ -30,8 +31,8 @@ from beliefloc_gym.atomic import atomic_write
 from beliefloc_gym.checks import check_int, check_real, real_array
 from beliefloc_gym.lidar import LidarSpec
 
-from .features import POLAR_OFFSETS, check_scan_norm
-from .models import build_model
+from .features import POLAR_OFFSETS, check_scan_norm, polar_feature_size
+from .models import PaperNet, PolarNet, build_model
 
 __all__ = ["FORMAT", "VERSION", "save_checkpoint", "load_checkpoint", "load_model", "shipped_names",
            "resolve_checkpoint", "git_version"]
@@ -229,6 +230,31 @@ def load_model(checkpoint: str | os.PathLike | Mapping[str, Any]) -> tuple[torch
             if wrong else "") if x)
         raise ValueError(f"{where}: weights do not fit the {cfg['architecture'].get('kind')} architecture "
                          f"in its config ({detail})")
+    _check_inputs(where, model, cfg)
     model.load_state_dict(sd)
     model.eval()
     return model, cfg
+
+
+def _check_inputs(where: Any, model: torch.nn.Module, cfg: Mapping[str, Any]) -> None:
+    """The network's input sizes against what the localizer will feed it: the config's
+    LidarSpec bins (both networks) and, for a polar network, its map features' ``sub``. A
+    config that disagrees with its own architecture failed only at ``reset`` or the first
+    update, with torch's shape error or numpy's reshape error and no file name."""
+    bins = LidarSpec.from_dict(cfg["lidar"]).bins
+    arch = cfg["architecture"]
+    if isinstance(model, PaperNet):
+        if model.bins != bins:
+            raise ValueError(f"{where}: the network takes {model.bins}-bin scans (config 'architecture' 'bins') "
+                             f"but its config 'lidar' has {bins} bins; expected the same number")
+    elif isinstance(model, PolarNet):
+        a, sub = model.sectors, cfg["features"]["sub"]
+        want = 2 * bins // a if bins % a == 0 else None
+        if arch.get("scan_features") != want:
+            raise ValueError(f"{where}: the network takes {arch.get('scan_features')!r} values per scan sector "
+                             f"(config 'architecture' 'scan_features'); {a} sectors of its config 'lidar' "
+                             f"{bins} bins give " + (f"{want}" if want else "no whole number of bins a sector"))
+        if arch.get("map_features") != polar_feature_size(sub):
+            raise ValueError(f"{where}: the network takes {arch.get('map_features')!r} map features per cell and "
+                             f"sector (config 'architecture' 'map_features'); its config 'features' 'sub' {sub} "
+                             f"gives {polar_feature_size(sub)} (features.polar_feature_size)")
