@@ -747,6 +747,16 @@ def test_cli_train(tmp_path, p10):
     assert cfg["training"]["command"] == (f"beliefloc train --data {tmp_path / 'd.npz'} --out {out} --epochs 2 "
                                           "--no-progress --loss kl --half")
     assert main(["train", "--data", str(tmp_path / "missing.npz"), "--out", str(out)]) == 2
+    # --resume without the resumable state started a new run (here with another seed) that
+    # replaced the checkpoint at --out
+    last_path(out).unlink()
+    before = out.read_bytes()
+    args = ["train", "--data", str(tmp_path / "d.npz"), "--out", str(out), "--epochs", "1", "--no-progress",
+            "--seed", "7", "--resume"]
+    assert main(args) == 2
+    assert out.read_bytes() == before and not last_path(out).exists()
+    assert main(args + ["--overwrite"]) == 0
+    assert load_checkpoint(out)["config"]["training"]["seed"] == 7 and last_path(out).is_file()
 
 
 def test_evaluation_helpers_paper_maps_and_heldout_maps():

@@ -102,6 +102,11 @@ def _check_out(args: argparse.Namespace) -> None:
     if not (args.resume or args.overwrite) and (out.exists() or last_path(out).exists()):
         raise ValueError(f"{args.out} (or its resumable state {last_path(args.out)}) already exists; pass --resume "
                          "to continue that run or --overwrite to start a new one in its place")
+    # --resume with nothing to resume from starts a new run, whose first best epoch would
+    # replace a checkpoint already at --out (of any settings: there is no state to compare)
+    if args.resume and not args.overwrite and out.exists() and not last_path(out).exists():
+        raise ValueError(f"--resume: {args.out} exists but its resumable state {last_path(args.out)} does not, so "
+                         "there is no run to continue; pass --overwrite to start a new one in its place")
 
 
 def run(args: argparse.Namespace) -> int:
