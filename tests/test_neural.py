@@ -861,6 +861,31 @@ def test_train_schedule_time_limit_and_seed_are_checked(field, bad):
         opts.check()
 
 
+@pytest.mark.parametrize("field, bad", [("lr", "1e-3"), ("lr", True), ("lr", 0.0), ("lr", float("inf")),
+                                        ("val_fraction", "0.1"), ("val_fraction", None), ("val_fraction", 1.0),
+                                        ("val_fraction", float("nan"))])
+def test_train_options_lr_and_val_fraction_are_checked_by_name(field, bad):
+    # "1e-3" and None were TypeErrors naming no field ("'>' not supported between instances of
+    # 'str' and 'int'"); True trained with lr 1.0
+    with pytest.raises(ValueError, match=f"{field} must be a"):
+        TrainOptions(**{field: bad})
+
+
+@pytest.mark.parametrize("option, bad, match", [
+    ("dropout", float("nan"), "dropout must be a finite number in [0.0, 1.0), got nan"),  # torch: at the 1st step
+    ("dropout", 1.0, "dropout must be a finite number in [0.0, 1.0), got 1.0"),
+    ("dropout", "0.1", "dropout must be a number, got str '0.1'"),
+    ("label_smoothing", "0.05", "label_smoothing must be a number, got str"),
+    ("mask_occupied", "no", "mask_occupied must be True or False, got str 'no'"),           # was True
+    ("augment_rotations", 1, "augment_rotations must be True or False, got int 1"),
+])
+def test_paper_training_options_are_checked_before_training(tmp_path, p10_data, option, bad, match):
+    out = tmp_path / "x.pt"
+    with pytest.raises(ValueError, match=re.escape(match)):
+        train_paper(p10_data, out, opts=TrainOptions(epochs=1, progress=False), **{option: bad})
+    assert not out.exists() and not last_path(out).exists()
+
+
 def test_train_options_accept_the_edges_of_their_ranges():
     TrainOptions(min_lr=0.0, lr_factor=0.99, max_minutes=None, seed=0, weight_decay=0.0)
     TrainOptions(max_minutes=1e-3, seed=2**64 - 1, lr_factor=1e-3)

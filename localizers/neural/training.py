@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from beliefloc_gym.checks import check_int, check_real
+from beliefloc_gym.checks import check_bool, check_int, check_real
 from beliefloc_gym.data.format import Dataset
 from beliefloc_gym.metrics import cell_error
 from beliefloc_gym.progress import progress_bar
@@ -98,12 +98,12 @@ class TrainOptions:
             check_real("weight_decay", self.weight_decay, 0.0)
             if self.max_minutes is not None:
                 check_real("max_minutes", self.max_minutes, 0.0, low_open=True, unit="minutes")
+            # compared with bare operators, "0.1" and None were TypeErrors naming neither field
+            # ("'<=' not supported between instances of 'float' and 'str'") and lr=True was 1.0
+            check_real("val_fraction", self.val_fraction, 0.0, 1.0, high_open=True)
+            check_real("lr", self.lr, 0.0, low_open=True)
         except TypeError as exc:        # options come from the CLI too: one kind of error
             raise ValueError(str(exc)) from None
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be positive, got {self.lr}")
 
 
 @dataclass
@@ -348,8 +348,14 @@ def train_paper(ds: Dataset, out: str | Path, *, loss: str = "mse", activation: 
     opts.check()
     if loss not in ("mse", "kl", "ce"):
         raise ValueError(f"loss must be 'mse', 'kl' or 'ce', got {loss!r}")
-    if not 0.0 <= label_smoothing < 1.0:
-        raise ValueError(f"label_smoothing must be in [0, 1), got {label_smoothing}")
+    try:
+        label_smoothing = check_real("label_smoothing", label_smoothing, 0.0, 1.0, high_open=True)
+        # torch's Dropout takes NaN and fails at the first training step; 1 drops the whole layer
+        dropout = check_real("dropout", dropout, 0.0, 1.0, high_open=True)
+        mask_occupied = check_bool("mask_occupied", mask_occupied)          # "no" was True
+        augment_rotations = check_bool("augment_rotations", augment_rotations)
+    except TypeError as exc:            # as TrainOptions: one kind of error
+        raise ValueError(str(exc)) from None
     _threads(opts)
     m = ds.map  # ValueError for a map family
     h, w = m.shape
