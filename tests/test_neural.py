@@ -579,6 +579,9 @@ def _set(*keys, value):
     ("paper-10x10", _set("config", "cell_size", value="ten"), r"'cell_size' is 'ten'; expected a number"),
     ("paper-10x10", _set("config", "cell_size", value=0.0), r"'cell_size' is 0.0; expected a number"),
     ("paper-10x10", _set("version", value="1"), r"version is '1'; expected an integer"),
+    ("paper-10x10", lambda obj: obj.pop("version"), r"version is None; expected an integer"),   # were loaded
+    ("paper-10x10", _set("version", value=0), r"version 0 was never written by this program; expected 1 to"),
+    ("paper-10x10", _set("version", value=-3), r"version -3 was never written"),
     # these failed only at reset, with numpy's "invalid literal for int()" and no file name
     ("paper-10x10", _set("config", "map", "grid", value="x"), r"'map' 'grid' is str 'x'; expected"),
     ("paper-10x10", _set("config", "map", "grid", value=[["x"] * 12] * 12), r"'map' 'grid' is list \[\['x'"),

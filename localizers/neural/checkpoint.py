@@ -117,11 +117,14 @@ def load_checkpoint(checkpoint: str | os.PathLike) -> dict[str, Any]:
                          f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     if not isinstance(obj, dict) or obj.get("format") != FORMAT:
         raise ValueError(f"{path}: not a {FORMAT} checkpoint (a bare state dict or another program's file?)")
-    version = obj.get("version", 0)
+    version = obj.get("version")
     if isinstance(version, bool) or not isinstance(version, int):
         raise ValueError(f"{path}: checkpoint version is {version!r}; expected an integer")
     if version > VERSION:
         raise ValueError(f"{path}: checkpoint version {version} is newer than this code ({VERSION})")
+    if version < 1:     # every checkpoint this code wrote says 1 or more: none or 0 was read as current
+        raise ValueError(f"{path}: checkpoint version {version} was never written by this program; "
+                         f"expected 1 to {VERSION}")
     cfg, sd = obj.get("config"), obj.get("state_dict")
     if not isinstance(cfg, dict) or not isinstance(sd, dict):
         raise ValueError(f"{path}: checkpoint lacks its config or state_dict")
