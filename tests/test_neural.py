@@ -805,6 +805,18 @@ def test_heldout_cli_rejects_counts_below_one(capsys, flag):
         evaluate_heldout(["uniform"], n_maps=0, progress=False)
 
 
+def test_heldout_cli_threads_apply_to_its_run_only(tmp_path, monkeypatch):
+    # main() set torch's thread count for the rest of the calling process
+    import localizers.neural.evaluate as ev
+
+    seen = []
+    monkeypatch.setattr(ev, "evaluate_heldout", lambda *a, **k: seen.append(torch.get_num_threads()) or
+                        {"meta": {}, "summary": {}})
+    torch.set_num_threads(2)
+    assert ev.main(["-l", "uniform", "--maps", "1", "--threads", "1"]) == 0
+    assert seen == [1] and torch.get_num_threads() == 2
+
+
 def test_update_batch_refuses_non_finite_beliefs(paper_ckpt, p10):
     loc = NeuralLocalizer(paper_ckpt, batch_size=4, batch_threads=2)
     loc.reset(p10, LidarSpec())

@@ -146,9 +146,15 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(a: argparse.Namespace) -> int:
     if a.threads:
-        import torch
+        # for this run only: main() called from Python left the caller's torch on --threads
+        from .localizer import torch_threads
 
-        torch.set_num_threads(a.threads)
+        with torch_threads(a.threads):
+            return _run_all(a)
+    return _run_all(a)
+
+
+def _run_all(a: argparse.Namespace) -> int:
     if a.paper:
         specs = None if a.localizer is None else {name: list(a.localizer) for name in PAPER_SPECS}
         res = paper_tables(specs, n=2000 if a.n is None else a.n, seed=2024 if a.seed is None else a.seed)
