@@ -290,6 +290,11 @@ def test_a_run_that_never_improves_leaves_the_old_checkpoint(tmp_path, tiny_data
     assert main([*base, "--overwrite", "--lr", "1e30", "--activation", "relu"]) == 2
     assert "improved" in capsys.readouterr().err
     assert out.read_bytes() == first
+    # and it left its diverged state as m.last.pt, beside the old run's checkpoint: --resume
+    # with the old run's settings was refused, with the new ones it continued the NaN network
+    from localizers.neural.training import last_path
+
+    assert not last_path(out).exists()
 
 
 # ---------------------------------------------------------------------------- README

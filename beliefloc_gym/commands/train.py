@@ -143,9 +143,13 @@ def run(args: argparse.Namespace) -> int:
         res = train_polar(ds, args.out, arch={k: v for k, v in given.items() if v is not None},
                           opts=opts, maps_per_batch=args.maps_per_batch, resume=args.resume, extra_config=extra)
     if not res.best_epoch:
-        # Nothing was saved: an old checkpoint at --out must not pass for this run's result.
+        # Nothing was saved: an old checkpoint at --out must not pass for this run's result. Its
+        # resumable state goes too: it holds a diverged network, and beside an earlier run's
+        # checkpoint (--overwrite) it passed for that run's state.
+        last_path(args.out).unlink(missing_ok=True)
         raise ValueError(f"no epoch of {res.epochs_run} improved the validation loss (it was NaN or inf: a "
-                         f"learning rate too high?); {args.out} was not written")
+                         f"learning rate too high?); {args.out} was not written and the run's state "
+                         f"{last_path(args.out)} removed")
     model, cfg = load_model(args.out)
     cfg["training"]["command"] = command
     save_checkpoint(args.out, model, {k: v for k, v in cfg.items() if k != "weights_dtype"}, half=args.half)
