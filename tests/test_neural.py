@@ -389,6 +389,35 @@ def test_training_resumes_exactly(tmp_path, p10_data):
     assert last_path(tmp_path / "b.pt").is_file()
 
 
+def _same_weights(a, b):
+    sa, sb = (load_checkpoint(last_path(p))["state_dict"] for p in (a, b))
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_resumed_runs_end_with_the_uninterrupted_runs_weights(tmp_path, p10_data):
+    """Bit for bit, for both networks: the paper network with dropout (torch's global RNG),
+    rotation augmentation (the loop's generator) and a learning rate the plateau schedule
+    halves every epoch (its state), the polar network (numpy's generator orders its blocks).
+    The test above compares the loss history to 1e-5 and the paper network only: it passed
+    with the polar run's generator or the schedule's state left out of the resume."""
+    kw = dict(loss="mse", augment_rotations=True)
+    opts = lambda epochs: TrainOptions(epochs=epochs, batch_size=64, lr=0.05, lr_patience=0,  # noqa: E731
+                                       progress=False, seed=3)
+    straight = train_paper(p10_data, tmp_path / "a.pt", opts=opts(4), **kw)
+    train_paper(p10_data, tmp_path / "b.pt", opts=opts(2), **kw)
+    resumed = train_paper(p10_data, tmp_path / "b.pt", opts=opts(4), resume=True, **kw)
+    assert [h["lr"] for h in straight.history] == [h["lr"] for h in resumed.history] == [0.05, 0.025, 0.0125,
+                                                                                         0.00625]
+    assert _same_weights(tmp_path / "a.pt", tmp_path / "b.pt")
+    fam, arch = _family_data(n_maps=5, per=16), {"channels": 4, "hidden": 16}
+    popts = lambda epochs: TrainOptions(epochs=epochs, batch_size=8, lr=2e-3, val_fraction=0.2,  # noqa: E731
+                                        progress=False, seed=1)
+    train_polar(fam, tmp_path / "pa.pt", arch=arch, opts=popts(3))
+    train_polar(fam, tmp_path / "pb.pt", arch=arch, opts=popts(1))
+    train_polar(fam, tmp_path / "pb.pt", arch=arch, opts=popts(3), resume=True)
+    assert _same_weights(tmp_path / "pa.pt", tmp_path / "pb.pt")
+
+
 # ---------------------------------------------------------------------------- generalizing network
 def test_polar_features_and_rotation_equivariance(polar_ckpt):
     m = builtin_map("paper-50x50")
