@@ -834,6 +834,21 @@ def test_heldout_cli_rejects_counts_below_one(capsys, flag):
         evaluate_heldout(["uniform"], n_maps=0, progress=False)
 
 
+@pytest.mark.parametrize("seed", [-1, 1.5, True, "3"])
+def test_evaluation_seeds_are_checked_by_name(seed, capsys):
+    # --paper --seed -1 was numpy's "expected non-negative integer", 1.5 and "3" numpy's
+    # SeedSequence TypeError, True ran as seed 1
+    from localizers.neural.evaluate import evaluate_heldout, main, paper_tables
+
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        evaluate_heldout(["uniform"], n_maps=1, poses=1, seed=seed, progress=False)
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        paper_tables({"paper-10x10": ["uniform"]}, n=1, seed=seed, progress=False)
+    if seed == -1:
+        assert main(["--paper", "-l", "uniform", "--n", "1", "--seed", "-1"]) == 2
+        assert "error: seed must be an integer >= 0, got -1" in capsys.readouterr().err
+
+
 def test_heldout_cli_threads_apply_to_its_run_only(tmp_path, monkeypatch):
     # main() set torch's thread count for the rest of the calling process
     import localizers.neural.evaluate as ev

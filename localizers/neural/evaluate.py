@@ -35,6 +35,7 @@ def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, se
     for name, v in (("n_maps", n_maps), ("poses", poses)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name} must be an integer >= 1 (a mean over no scores is NaN), got {v!r}")
+    seed = _check_seed(seed)
     fam = MapFamily.from_dict(family) if family else MapFamily(size=(16, 44), cell_size=2.0)
     # Build every localizer before reading a (large) training dataset: a typo fails at once.
     locs = [build_localizer(s) for s in specs]
@@ -65,6 +66,17 @@ def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, se
             "summary": summary}
 
 
+def _check_seed(seed: object) -> int:
+    """numpy's own errors named no argument (``--paper --seed -1``: "expected non-negative
+    integer"), and True was seed 1 (recorded as ``true`` in the results' meta)."""
+    from beliefloc_gym.checks import check_int
+
+    try:
+        return check_int("seed", seed, 0)
+    except TypeError as exc:
+        raise ValueError(str(exc)) from None
+
+
 PAPER_SPECS = {
     "paper-10x10": ["uniform", "markov[mode=beam]", "markov[mode=beam,headings=16]", "neural",
                     "neural[checkpoint=general]", "neural[checkpoint=general-wide]"],
@@ -80,6 +92,7 @@ def paper_tables(specs: dict[str, list[str]] | None = None, n: int = 2000, seed:
     n=2000, seed=2024)``, the Markov issue's protocol); returns summaries per map."""
     from beliefloc_gym.evaluation.studies import oneshot_study
 
+    seed = _check_seed(seed)
     keys = ("n", "mean_cell_error", "top1", "mean_log_likelihood", "ms_per_update")
     out = {}
     for map_name, sp in (specs or PAPER_SPECS).items():
