@@ -274,6 +274,10 @@ def _score_in_place(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.
     n, h, w = belief.shape
     tc = np.asarray(true_cell)
     try:
+        top = tuple(top)    # read once: an iterator read by the checks below reached the reference empty
+    except TypeError:
+        pass                # not iterable: the reference's error
+    try:
         floor = check_real("floor", floor, 0.0, 1.0)
         ks = np.array([_checked_k(k) for k in top], dtype=np.int64)
     except (TypeError, ValueError):

@@ -539,3 +539,19 @@ def test_harness_scores_of_a_large_map_do_not_depend_on_the_chunk(rng):
             for key in whole:
                 np.testing.assert_array_equal(part[key], whole[key][start:start + size], err_msg=f"{key} {size}")
                 np.testing.assert_array_equal(alone[key], whole[key][start:start + size], err_msg=f"{key} {size}")
+
+
+@pytest.mark.parametrize("cells_shape", [(8, 10), (91, 91)])      # the kernel's map, and one beyond it
+def test_harness_scoring_reads_a_one_shot_top_once(rng, cells_shape):
+    """``top`` read once: the kernel's checks consumed an iterator, so the reference (a
+    map of more than 8192 cells, or a bad k) got it empty: no top-k scores, and k = 0 passed."""
+    h, w = cells_shape
+    b = rng.random((3, h, w))
+    cells = np.column_stack([rng.integers(0, h, 3), rng.integers(0, w, 3)])
+    want = metrics._score_in_place(b.copy(), cells, 1e-12, top=(1, 5))
+    got = metrics._score_in_place(b.copy(), cells, 1e-12, top=iter((1, 5)))
+    assert list(got) == list(want) == ["cell_error", "top1", "top5", "log_likelihood"]
+    for key in want:
+        np.testing.assert_array_equal(got[key], want[key])
+    with pytest.raises(ValueError, match="k must be an integer >= 1"):
+        metrics._score_in_place(b.copy(), cells, top=iter((1, 0)))
