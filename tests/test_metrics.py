@@ -555,3 +555,25 @@ def test_harness_scoring_reads_a_one_shot_top_once(rng, cells_shape):
         np.testing.assert_array_equal(got[key], want[key])
     with pytest.raises(ValueError, match="k must be an integer >= 1"):
         metrics._score_in_place(b.copy(), cells, top=iter((1, 0)))
+
+
+def test_harness_scoring_runs_the_kernel_up_to_its_limit_and_numpy_beyond(rng, monkeypatch):
+    """The tests above compare ``_score_in_place`` with the numpy reference: they passed too
+    with the kernel never run (every call sent to the reference). Valid input up to
+    KERNEL_MAX_CELLS cells goes to the kernel alone, a larger map or a bad belief to numpy."""
+    calls = []
+    kernel, reference = metrics._score_kernel, metrics._score_in_place_numpy
+    monkeypatch.setattr(metrics, "_score_kernel", lambda *a: calls.append("kernel") or kernel(*a))
+    monkeypatch.setattr(metrics, "_score_in_place_numpy", lambda *a, **k: calls.append("numpy") or reference(*a, **k))
+    for h, w, want in ((1, metrics.KERNEL_MAX_CELLS, ["kernel"]), (12, 12, ["kernel"]),
+                       (1, metrics.KERNEL_MAX_CELLS + 1, ["numpy"])):
+        calls.clear()
+        b = rng.random((2, h, w))
+        metrics._score_in_place(b, np.zeros((2, 2), dtype=np.int64), 1e-12, top=(1, 5), with_entropy=True,
+                                scratch=np.empty(b.size))
+        assert calls == want, (h, w)
+    calls.clear()
+    b[1, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        metrics._score_in_place(b[:, :, :100].copy(), np.zeros((2, 2), dtype=np.int64))
+    assert calls == ["kernel", "numpy"]                 # found by the kernel, said by the reference
