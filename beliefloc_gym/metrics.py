@@ -320,24 +320,29 @@ def _score_in_place(belief: np.ndarray, true_cell: np.ndarray, floor: float = 0.
 KERNEL_MAX_CELLS = 8192
 
 
-@nb.njit(cache=True, nogil=True)
-def _compiled_logs(x: np.ndarray) -> np.ndarray:
-    out = np.empty_like(x)
-    for i in range(x.size):
-        out[i] = np.log(x[i])
-    return out
-
-
 @functools.lru_cache(maxsize=None)
 def compiled_log_is_numpys() -> bool:
-    """Whether a compiled ``np.log`` (libm's ``log``, which numba calls) gives numpy's float64
-    log to the bit on this machine, on 20,000 probes spread over every binade from the
-    smallest subnormal to 1e300. Numpy calls libm's too, except where it has its own SIMD
-    code (AVX-512 CPUs), whose last bits differ; there the harness takes numpy's logs."""
+    """Whether :func:`_score_kernel`'s compiled logs (numba calls libm's ``log``) give the
+    log-likelihood and entropy of numpy's expressions to the bit on this machine. Numpy
+    calls libm's too, except where it has its own SIMD code (AVX-512 CPUs), whose last bits
+    differ; there the harness takes numpy's logs.
+
+    Probed through the kernel itself, so through the very code that scores (a separate loop
+    could be vectorized with another log): 20,003 beliefs of two cells, ``(v, 1)`` for ``v``
+    spread over every binade from the smallest subnormal to 1 (normalized beliefs lie in
+    [0, 1]), their log-likelihoods and entropies against the numpy reference's."""
     rng = np.random.default_rng(0)
-    probe = np.concatenate([10.0 ** rng.uniform(-323.0, 300.0, 10_000), rng.random(10_000),
-                            [np.finfo(np.float64).tiny, 0.5, 1.0, 2.0, 1e-12]])
-    return bool(np.array_equal(_compiled_logs(probe).view(np.int64), np.log(probe).view(np.int64)))
+    v = np.concatenate([10.0 ** rng.uniform(-323.0, 0.0, 10_000), rng.random(10_000),
+                        [np.finfo(np.float64).tiny, 0.5, 1e-12]])
+    beliefs = np.stack([v, np.ones_like(v)], axis=1)              # (n, 2): one map row of two cells
+    cells = np.zeros((v.size, 2), dtype=np.int64)
+    out = np.empty((4, v.size))
+    if _score_kernel(beliefs.copy(), 1, 2, cells, np.ones(1, dtype=np.int64), 0.0, TIE_RTOL, True, True,
+                     np.empty(2), out):
+        return False
+    ref = _score_in_place_numpy(beliefs.reshape(-1, 1, 2).copy(), cells, 0.0, with_entropy=True)
+    return bool(np.array_equal(out[1].view(np.int64), ref["log_likelihood"].view(np.int64))
+                and np.array_equal(out[2].view(np.int64), ref["entropy"].view(np.int64)))
 
 
 @nb.njit(cache=True, nogil=True)

@@ -577,3 +577,22 @@ def test_harness_scoring_runs_the_kernel_up_to_its_limit_and_numpy_beyond(rng, m
     with pytest.raises(ValueError, match="NaN"):
         metrics._score_in_place(b[:, :, :100].copy(), np.zeros((2, 2), dtype=np.int64))
     assert calls == ["kernel", "numpy"]                 # found by the kernel, said by the reference
+
+
+def test_the_compiled_log_probe_compares_the_kernel_with_numpy_to_the_bit(monkeypatch):
+    """compiled_log_is_numpys() says False when numpy's log-likelihood or entropy differs
+    from the kernel's in one last bit (as numpy's AVX-512 log does from libm's), and the
+    harness then takes numpy's logs."""
+    reference = metrics._score_in_place_numpy
+
+    def off_by_one_ulp(key):
+        def fake(*args, **kwargs):
+            out = reference(*args, **kwargs)
+            out[key] = np.nextafter(out[key], np.inf)
+            return out
+        return fake
+
+    assert metrics.compiled_log_is_numpys.__wrapped__() is metrics.compiled_log_is_numpys()
+    for key in ("log_likelihood", "entropy"):
+        monkeypatch.setattr(metrics, "_score_in_place_numpy", off_by_one_ulp(key))
+        assert metrics.compiled_log_is_numpys.__wrapped__() is False, key
