@@ -156,6 +156,10 @@ def _feasible_cells(grid, x0, y0, s, radius, fractions):
 _MAX_POSE_ROUNDS = 2_000
 _TRIES_PER_CELL = 64
 
+#: Most physics substeps one drive or move may take (each a tenth of the robot radius):
+#: 100,000 radii of travel, a few seconds of physics.
+MAX_SUBSTEPS = 1_000_000
+
 
 def default_robot_radius(cell_size: float) -> float:
     """The default robot radius (m): 0.2 cell (2 m on paper-10x10, DESIGN §6)."""
@@ -349,16 +353,27 @@ class World:
         check_real("v", v)                      # NaN would end up in the robot's pose
         check_real("omega", omega)
         check_real("duration", duration, 0.0, unit="seconds")
-        substeps = check_int("substeps", substeps, low=1)   # 0 divided the duration by zero
+        substeps = self._substeps(v, duration, check_int("substeps", substeps, low=1))   # 0 divided by zero
         start = self.pose
         self._integrate(v, omega, duration, substeps)
         end = self.pose
         return end, self.noisy_odometry(start, end, rng)
 
+    def _substeps(self, v: float, duration: float, substeps: int) -> int:
+        """Physics substeps of a motion at ``v`` m/s for ``duration`` s: at least ``substeps``,
+        and enough that each moves at most a tenth of the radius (no tunnelling, shallow
+        impacts); a ValueError beyond :data:`MAX_SUBSTEPS` (1e9 m asked for 5e9 substeps, an
+        hours-long hang), raised before anything moves."""
+        need = abs(v) * duration / (0.1 * self.robot_radius)
+        if need > MAX_SUBSTEPS:
+            raise ValueError(f"a motion of {abs(v) * duration:.6g} m needs {need:.3g} physics substeps of a tenth "
+                             f"of the robot radius ({0.1 * self.robot_radius:.3g} m), more than {MAX_SUBSTEPS:,}; "
+                             "move in shorter steps")
+        return max(substeps, math.ceil(need))
+
     def _integrate(self, v: float, omega: float, duration: float, substeps: int) -> None:
-        """Run the physics for ``duration`` s under a constant (v, omega) command."""
-        # A substep moves at most a tenth of the radius: no tunnelling, shallow impacts.
-        substeps = max(substeps, math.ceil(abs(v) * duration / (0.1 * self.robot_radius)))
+        """Run the physics for ``duration`` s under a constant (v, omega) command
+        (``substeps`` from :meth:`_substeps`)."""
         dt = duration / substeps
         if self._teleported:
             self._new_robot()
@@ -401,7 +416,8 @@ class World:
         physics (stopping at or sliding along walls). Returns the noisy odometry."""
         check_real("turn", turn)                # NaN would end up in the robot's pose
         check_real("distance", distance)
-        substeps = check_int("substeps", substeps, low=1)   # before the turn: a refused move moves nothing
+        # before the turn: a refused move moves nothing
+        substeps = self._substeps(distance, 1.0, check_int("substeps", substeps, low=1))
         start = self.pose
         self.body.angle = wrap_angle(start[2] + turn)  # a disc turning in place cannot collide
         self._integrate(distance, 0.0, 1.0, substeps)

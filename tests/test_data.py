@@ -51,6 +51,21 @@ def test_collect_samples_names_a_bad_argument(kw, error, match):
         collect_samples(builtin_map("paper-10x10"), **{"n": 3, **kw})
 
 
+def test_collect_samples_takes_every_seed_numpy_takes():
+    m = builtin_map("paper-10x10")
+    want = collect_samples(m, 3, seed=7)
+    for seed in (np.random.SeedSequence(7), np.random.PCG64(7), np.random.default_rng(7)):
+        np.testing.assert_array_equal(collect_samples(m, 3, seed=seed).poses, want.poses)
+
+
+def test_a_map_family_dict_without_its_keys_is_a_value_error():
+    # was a bare KeyError, e.g. from localizers.neural.evaluate.evaluate_heldout(family=...)
+    with pytest.raises(ValueError, match=r"lacks size, cell_size"):
+        MapFamily.from_dict({"kinds": ["rooms"]})
+    with pytest.raises(ValueError, match=r"lacks kinds, size, cell_size"):
+        MapFamily.from_dict("rooms")
+
+
 def test_poses_follow_the_paper_rule_on_paper_10x10():
     m = builtin_map("paper-10x10")
     ds = collect_samples(m, 400, seed=0)

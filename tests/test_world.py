@@ -169,7 +169,10 @@ def test_world_argument_errors():
                         # substeps=0 divided the duration by zero (after turning the robot)
                         (lambda: w.move(1.0, 1.0, rng, substeps=0), "substeps must be an integer >= 1"),
                         (lambda: w.drive(0.0, 1.0, 1.0, rng, substeps=-3), "substeps must be an integer >= 1"),
-                        (lambda: w.drive(1.0, 0.0, 1.0, rng, substeps=2.5), "substeps must be an integer")):
+                        (lambda: w.drive(1.0, 0.0, 1.0, rng, substeps=2.5), "substeps must be an integer"),
+                        # 5e9 physics substeps: an hours-long hang (after turning the robot)
+                        (lambda: w.move(1.0, 1e9, rng), r"needs 5e\+09 physics substeps .* move in shorter steps"),
+                        (lambda: w.drive(1e6, 0.0, 1e3, rng), r"a motion of 1e\+09 m needs")):
         with pytest.raises((ValueError, TypeError), match=match):
             call()
     assert w.pose == before                          # a refused command moves nothing

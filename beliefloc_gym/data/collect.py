@@ -117,6 +117,10 @@ class MapFamily:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "MapFamily":
+        missing = [k for k in ("kinds", "size", "cell_size") if not isinstance(d, Mapping) or k not in d]
+        if missing:      # was a bare KeyError (evaluate_heldout(family=...))
+            raise ValueError(f"a map family is a mapping with the keys kinds, size and cell_size; "
+                             f"{d!r:.200} lacks {', '.join(missing)}")
         return cls(kinds=tuple(d["kinds"]), size=tuple(d["size"]), cell_size=d["cell_size"])
 
 
@@ -150,12 +154,13 @@ def collect_samples(occupancy_map: OccupancyMap, n: int, spec: LidarSpec | None 
                     seed: int | np.random.Generator | None = 0, robot_radius: float | None = None,
                     pose_density: str = "cell") -> Dataset:
     """Collect ``n`` samples in memory (no files); handy for tests and quick experiments.
-    ``seed``: a non-negative int, a Generator or None; ``robot_radius`` in metres (> 0)."""
+    ``seed``: a non-negative int, a Generator, SeedSequence or BitGenerator, or None;
+    ``robot_radius`` in metres (> 0)."""
     # numpy's own errors named no argument ("negative dimensions are not allowed" for n=-5),
     # and seed=True or robot_radius="2" passed
     n = check_int("n (number of samples)", n, 0)
     spec = LidarSpec.coerce(spec)
-    if not (seed is None or isinstance(seed, np.random.Generator)):
+    if not (seed is None or isinstance(seed, (np.random.Generator, np.random.SeedSequence, np.random.BitGenerator))):
         check_int("seed", seed, 0)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     rr = (default_robot_radius(occupancy_map.cell_size) if robot_radius is None
