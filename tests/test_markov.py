@@ -743,15 +743,16 @@ def test_translate_layers_handles_fractional_shifts():
     assert out.sum() == pytest.approx(1.0)
 
 
-def _noise_points(axis_sds):
+def _noise_points(axis_sds, wide=1.0):
     """The quadrature of the motion noise from its definition: standard-normal points on a
     grid over [-4, 4] per axis of the noise ellipse (``axis_sds``: each axis' widest sd, in
     lattice units), of step 0.5 / max(1, widest sd of all) while that is below 2, else
-    min(0.5, 1 / the axis' own sd); weights exp(-|z|^2 / 2), normalized."""
+    min(0.5, wide / the axis' own sd) (points ``wide`` lattice units apart: half a unit in
+    the 2-D translation, one on the heading circle); weights exp(-|z|^2 / 2), normalized."""
     widest = max(axis_sds)
     axes = []
     for sd in axis_sds:
-        step = 0.5 / max(1.0, widest) if widest < 2.0 else min(0.5, 1.0 / sd) if sd > 0 else 0.5
+        step = 0.5 / max(1.0, widest) if widest < 2.0 else min(0.5, wide / sd) if sd > 0 else 0.5
         n = math.ceil(4.0 / step)
         axes.append([i * step for i in range(-n, n + 1)])
     pts = [p for p in itertools.product(*axes)]
@@ -772,7 +773,7 @@ def _translate_reference(bel, valid, shift_rc, covs):
     K, H, W = bel.shape
     out = np.zeros_like(bel)
     per_layer = [[math.sqrt(max(v, 0.0)) for v in np.linalg.eigh(covs[k])[0]] for k in range(K)]
-    pts, wts = _noise_points([max(sd[i] for sd in per_layer) for i in range(2)])
+    pts, wts = _noise_points([max(sd[i] for sd in per_layer) for i in range(2)], wide=0.5)
     for k in range(K):
         vals, vecs = np.linalg.eigh(covs[k])
         sd = np.sqrt(np.maximum(vals, 0.0))
@@ -850,6 +851,40 @@ def test_motion_moves_the_mean_by_exactly_the_shift(frac, var):
     m, v = _moments(moved, offsets)
     assert m == pytest.approx(2.0 + frac, abs=1e-12)
     assert 0.998 * var - 1e-12 <= v <= var + 0.25 + 1e-12
+
+
+@pytest.mark.parametrize("sd", [2.0, 3.0, 6.0])
+@pytest.mark.parametrize("angle", [0.0, 0.3, math.pi / 4])
+def test_a_wide_turned_blur_is_the_gaussian_it_stands_for(sd, angle):
+    """A blur two lattice units wide or more, its ellipse turned against the lattice (the
+    heading layers between the axes): the kernel against its definition, the expected
+    bilinear interpolation of frac + e, e ~ N(0, cov), from a quadrature 0.05 lattice units
+    fine on the lattice's own axes. Noise points one lattice unit apart along the turned
+    axes left a moire: off by 22 % of the peak at sd 3 and 45 degrees, 27 % at sd 6."""
+    from localizers.markov.motion import translate_plan
+
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    cov = rot @ np.diag([sd ** 2, (0.8 * sd) ** 2]) @ rot.T
+    frac = np.array([0.3, 0.6])
+    _, kernels, half = translate_plan(frac[None], cov[None])
+    h = 0.05
+    g = np.arange(-math.ceil(6 * sd / h), math.ceil(6 * sd / h) + 1) * h
+    er, ec = np.meshgrid(g, g, indexing="ij")
+    inv = np.linalg.inv(cov)
+    w = np.exp(-0.5 * (inv[0, 0] * er ** 2 + 2 * inv[0, 1] * er * ec + inv[1, 1] * ec ** 2)).ravel()
+    w /= w.sum()
+    xr, xc = (frac[0] + er).ravel(), (frac[1] + ec).ravel()
+    want = np.zeros((2 * half + 1, 2 * half + 1))
+    lr, lc = np.floor(xr).astype(int), np.floor(xc).astype(int)
+    tr, tc = xr - lr, xc - lc
+    for dr in (0, 1):
+        for dc in (0, 1):
+            r, cc = lr + dr + half, lc + dc + half
+            inside = (r >= 0) & (r <= 2 * half) & (cc >= 0) & (cc <= 2 * half)
+            wt = w * (tr if dr else 1 - tr) * (tc if dc else 1 - tc)
+            np.add.at(want, (r[inside], cc[inside]), wt[inside])
+    assert np.abs(kernels[0] - want).max() <= 0.05 * want.max()
 
 
 def test_noise_that_leaves_the_lattice_is_left_out_exactly():

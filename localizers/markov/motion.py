@@ -88,26 +88,37 @@ def _roll_sum(bel, shifts, weights, out):
 #: The motion noise is integrated over a symmetric grid of standard-normal points within
 #: +-Z_REACH standard deviations (99.9 % of the variance), spaced at most Z_STEP standard
 #: deviations (a grid that fine has the variance of the Gaussian it samples, to rounding)
-#: and Z_STEP lattice units (so a blur wider than a lattice step stays smooth; one lattice
-#: step along an axis two steps wide or more, see :func:`_axis_grid`).
+#: and Z_STEP lattice units (so a blur wider than a lattice step stays smooth; along an
+#: axis two steps wide or more, WIDE_STEP_2D lattice units in the 2-D translation and one
+#: lattice step for the heading, see :func:`_axis_grid`).
 Z_REACH, Z_STEP = 4.0, 0.5
 
+#: Spacing (lattice units) of the translation's noise points along an axis two lattice
+#: units wide or more. The points lie on the noise ellipse's axes, which a diagonal heading
+#: turns against the lattice, and each is shared among its four lattice neighbours: a
+#: turned grid one lattice unit apart leaves a moire in the kernel (off its definition by
+#: up to 27 % of its peak for sd 3-15 at 45 degrees; 4 % at half a unit). On the heading
+#: circle (1-D) points one layer apart are exact and keep that spacing.
+WIDE_STEP_2D = 0.5
 
-def _axis_grid(sd: float, widest_sd: float, reach: float | None = None) -> tuple[np.ndarray, float, bool]:
+
+def _axis_grid(sd: float, widest_sd: float, reach: float | None = None,
+               wide_step: float = 1.0) -> tuple[np.ndarray, float, bool]:
     """Standard-normal points ``z`` (spacing ``step`` standard deviations) for one axis of
     a blur of ``sd`` lattice units whose widest axis is ``widest_sd``, the sum of their
     weights ``exp(-z^2 / 2)`` over the whole +-Z_REACH grid, and whether some were left out.
     The spacing: while the widest axis is under two lattice units, one spacing serves both
     axes, Z_STEP standard deviations and at most Z_STEP lattice units along the widest
     axis; from two lattice units on, each axis is spaced on its own, Z_STEP standard
-    deviations and at most one lattice unit apart (so a narrow axis beside a wide one, or a
-    blur of 50 units, does not get millions of points per layer). ``reach``: points that
+    deviations and at most ``wide_step`` lattice units apart (one for the heading, the
+    translation's :data:`WIDE_STEP_2D`; so a narrow axis beside a wide one, or a blur of 50
+    units, does not get millions of points per layer). ``reach``: points that
     move farther than this (lattice units, along an axis of ``sd``) are left out: they
     leave the lattice anyway."""
     if widest_sd < 2.0:
         step = Z_STEP / max(1.0, widest_sd)
     elif sd > 0:
-        step = min(Z_STEP, 1.0 / sd)
+        step = min(Z_STEP, wide_step / sd)
     else:
         step = Z_STEP
     z = np.arange(-math.ceil(Z_REACH / step), math.ceil(Z_REACH / step) + 1) * step
@@ -163,14 +174,14 @@ def translate_plan(shift_rc: np.ndarray, covs: np.ndarray,
     vals, vecs = np.linalg.eigh(covs)
     sd = np.sqrt(np.maximum(vals, 0.0))                        # a rank-deficient blur is fine
     if reach is not None:
-        # Cut absurd noise at 4 reaches: a blur that wide is flat across the lattice to 3 %
+        # Cut absurd noise at 4 reaches: a blur that wide is flat across the lattice to 4 %
         # (the grid outgrew memory for trans_per_m = 1e3).
         sd = np.minimum(sd, 4.0 * reach)
     # One grid for all layers, per axis of the ellipses (eigh sorts them), as fine as the
     # widest layer needs; each layer maps it onto its own ellipse: e = V diag(sd) z.
     widest = float(sd.max(initial=0.0))
-    (z0, s0, cut0), (z1, s1, cut1) = (_axis_grid(float(sd[:, i].max(initial=0.0)), widest, reach)
-                                      for i in range(2))
+    (z0, s0, cut0), (z1, s1, cut1) = (_axis_grid(float(sd[:, i].max(initial=0.0)), widest, reach,
+                                                 WIDE_STEP_2D) for i in range(2))
     z = np.stack(np.meshgrid(z0, z1, indexing="ij"), axis=-1).reshape(-1, 2)
     w = np.exp(-0.5 * (z ** 2).sum(axis=1))
     # Normalized over the whole grid, the points left out included: the grid is a product,
