@@ -5,8 +5,9 @@ State: lattice points (``subcell`` × ``subcell`` per free cell, see :class:`.mo
 
     p(z | point, k) = mean_j  prod_b  p(z_b | zhat_b(point, theta_kj)) ** beam_weight
 
-over ``J = heading_samples`` headings ``theta_kj = theta_k + (j - J//2) * 2 pi / (K J)``
-spread evenly over the heading bin, so a state stands for its whole heading interval
+over ``J = heading_samples`` headings ``theta_kj = theta_k + (j + 1/2 - J/2) * 2 pi / (K J)``,
+the midpoints of J equal parts of the heading bin (their mean is ``theta_k``), so a state
+stands for its whole heading interval
 (the sub-cell position is covered by the lattice itself, and the remaining offset of at
 most half a lattice spacing by the model's ``sigma``; see :func:`auto_sigma`).
 
@@ -34,7 +35,7 @@ that holds all four cases (hit/hit by range difference, hit/no-return, -1/hit by
 ``zhat``, -1/-1) at disjoint offsets. Rotating the robot by one bin is a circular shift of
 its scan, so one expected scan per lattice point (cast once, at heading 0) serves every
 heading at bin resolution; the numba kernel sums ``table[...]`` over beams for every point ×
-heading sample, in parallel over points. An FFT cross-correlation would give all shifts
+heading sample (serially by default; split over points with ``parallel=True``). An FFT cross-correlation would give all shifts
 at once, but only for kernels that factor into products; the robust (mixture) kernel
 here does not, and at 720 beams the table gather is as fast as the FFT of a low-rank
 approximation while staying exact.
@@ -57,7 +58,7 @@ from .model import Lattice, bin_dropout, check_every_bin_has_a_ray, log_normal_c
 __all__ = ["BeamModel", "auto_sigma", "beam_loglik_kernel", "beam_loglik_kernel_parallel"]
 
 #: Entries the likelihood table may have (float64; building one costs about a microsecond
-#: per range level): 100x the default's.
+#: per range level): about 3,000x the default's (6,746 entries on paper-10x10, 6,467 on paper-50x50).
 MAX_TABLE_ENTRIES = 20_000_000
 
 

@@ -269,8 +269,10 @@ class MotionModel:
     defaults: an overconfident motion model loses the robot, a wide one only blurs).
 
     ``trans_per_m`` (m per m travelled, each axis), ``rot_per_rad`` (rad per rad turned),
-    ``rot_per_m`` (rad per m travelled), ``floor_trans`` (m) and ``floor_rot`` (rad): extra
-    noise on every step that moves.
+    ``rot_per_m`` (rad per m travelled), ``floor_trans`` (m): extra position noise on every
+    step that translates (a turn in place gets none, as the simulator's odometry has no
+    position noise there), ``floor_rot`` (rad): extra heading noise on every step that
+    translates or turns.
     """
 
     trans_per_m: float = 0.1
