@@ -907,6 +907,12 @@ def test_absurd_motion_noise_is_cheap_and_spreads_the_belief(motion):
     loc.reset(m, LidarSpec())
     scan = _scan(m, LidarSpec(), _free_pose(m, np.random.default_rng(1)))
     loc.update(scan)
+    # the prediction is spread: flat over the positions (a position blur far wider than the
+    # map) or over the headings (a heading blur of many turns); 1.067 over the positions with
+    # the moire of noise points a lattice unit apart
+    predicted = loc._predict(loc._bel, np.array([2.0, 0.5, 0.1]))
+    spread = predicted.sum(axis=1) if "rot_per_m" in motion else predicted.sum(axis=0)
+    assert spread.max() / spread.min() < 1.03
     after = loc.update(np.full(720, -1.0), (2.0, 0.5, 0.1))
     assert after.shape == m.shape and np.isfinite(after).all()
 
