@@ -210,3 +210,33 @@ def test_steering_only_removes_twins():
     plain = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec, w)}
     walk = {tuple(t) for t in find_twins(ep.map, ep.poses, ep.spec, w, steering=True)}
     assert (0, 0, 0) in walk and walk <= plain
+
+
+def test_a_twin_starts_in_a_cell_of_the_same_clear_area():
+    # The env's "cell" pose density draws a cell, then a clear point in it: density
+    # 1 / (the cell's clear area). A pillar diagonal to the start cell cuts a quarter disc
+    # (pi r^2 / 4) off that area though it lies beyond the sensor's range and one walk step
+    # from the pose (1.10 m > 1.05 m), so a start cell without one is no exact twin
+    # (review H: it was counted, and on paper-10x10 such twins lowered the bound).
+    from beliefloc_gym.world import clear_points
+
+    g = np.zeros((14, 14), dtype=np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    g[6, 6] = g[3, 9] = 1                    # north-east diagonals of cells (5, 5) and (2, 8)
+    m = OccupancyMap(g, cell_size=1.0)
+    pose = np.array([[5.22, 5.22, 0.4]])    # in cell (5, 5), 1.10 m from the pillar's corner
+    spec = LidarSpec(bins=360, max_range=0.3)
+    got = {tuple(int(v) for v in t) for t in find_twins(m, pose, spec, WALK)}
+    assert (0, -3, 3) in got                  # cell (2, 8): a pillar at the same corner
+    assert (0, -2, -2) not in got             # cell (3, 3): nothing at its corner
+    walk = {tuple(int(v) for v in t) for t in find_twins(m, pose, spec, WALK, steering=True)}
+    assert (0, 0, 0) in walk and walk <= got and (0, -2, -2) not in walk
+
+    def clear_share(i, j, k=200):
+        f = (np.arange(k) + 0.5) / k
+        x, y = np.meshgrid(j + f, i + f)
+        out = np.empty(x.size, dtype=bool)
+        return clear_points(np.ascontiguousarray(g), 0.0, 0.0, 1.0, x.ravel(), y.ravel(), WALK[1], out).mean()
+
+    assert clear_share(5, 5) == pytest.approx(1 - math.pi * 0.2 ** 2 / 4, abs=1e-4)
+    assert clear_share(3, 3) == 1.0 and clear_share(2, 8) == pytest.approx(clear_share(5, 5), abs=1e-9)

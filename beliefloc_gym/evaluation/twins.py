@@ -16,9 +16,11 @@ maps cells onto cells. Call ``g`` a *twin* of a random-walk trajectory ``p_1 .. 
 * the map reads the same (occupied / free, outside = occupied as for the ray caster) on
   every cell within one step of the walk (:func:`beliefloc_gym.envs.passive.walk_reach`:
   the longest step plus the clearance a blocked step keeps) of some ``p_i`` and on its image:
-  the collision-resolved motion, the feasibility of the pose and so the env's pose density
-  (a uniformly drawn feasible cell, then a uniform collision-free point in it) only look
-  there.
+  the collision-resolved motion and the feasibility of the pose only look there; and
+* the first pose's cell has the same clear area as its image: the env's pose density (a
+  uniformly drawn feasible cell, then a uniform collision-free point in it, so density
+  1 / clear area) depends on every cell within a robot radius of the whole cell, and a
+  diagonal neighbour's corner can lie beyond one step of the pose and the sensor's range.
 
 Then the scans have the same distribution from ``g(p_1 .. p_n)`` as from ``p_1 .. p_n``,
 and so does the odometry (motion in the robot frame) under every rule of the walk that looks
@@ -95,6 +97,36 @@ def patch_cells(occupancy_map: OccupancyMap, xy: np.ndarray, radius: float) -> n
     if not cells:
         return np.zeros((0, 2), dtype=np.int64)
     return np.unique(np.concatenate(cells), axis=0).astype(np.int64)
+
+
+def _cell_neighbourhood(occupancy_map: OccupancyMap, cell: "tuple[int, int]", robot_radius: float) -> np.ndarray:
+    """``(M, 2)`` (row, col) of the cells, inside the map or not, that come within
+    ``robot_radius`` (m) of some point of ``cell``: all that its clear area depends on."""
+    reach = float(robot_radius) / occupancy_map.cell_size + 1e-9
+    k = int(math.ceil(reach)) + 1
+    d = np.arange(-k, k + 1)
+    gap = np.maximum(np.abs(d) - 1, 0).astype(np.float64)
+    rr, cc = np.nonzero(gap[:, None] ** 2 + gap[None, :] ** 2 <= reach ** 2)
+    return np.stack([cell[0] + d[rr], cell[1] + d[cc]], axis=1).astype(np.int64)
+
+
+def _clear_areas(grid: np.ndarray, robot_radius_cells: float) -> "np.ndarray | None":
+    """``(H, W)`` float: per cell, the share of it where a robot of radius
+    ``robot_radius_cells`` (cell units) clears every occupied or outside cell
+    (:meth:`beliefloc_gym.world.World.collides`), exact for a radius below half a cell
+    (strips along occupied sides, quarter discs at occupied diagonal corners between free
+    sides); None for a wider robot."""
+    rho = float(robot_radius_cells)
+    if not rho < 0.5:
+        return None
+    g = np.pad(np.asarray(grid, dtype=np.int64) != 0, 1, constant_values=True).astype(np.int64)
+    c = g[1:-1, 1:-1]
+    n, so = g[2:, 1:-1], g[:-2, 1:-1]          # row + 1 is north (higher y)
+    e, w = g[1:-1, 2:], g[1:-1, :-2]
+    corners = ((g[2:, 2:] & (1 - n) & (1 - e)) + (g[2:, :-2] & (1 - n) & (1 - w))
+               + (g[:-2, 2:] & (1 - so) & (1 - e)) + (g[:-2, :-2] & (1 - so) & (1 - w)))
+    area = (1.0 - rho * (e + w)) * (1.0 - rho * (n + so)) - corners * (math.pi * rho * rho / 4.0)
+    return np.where(c == 0, area, 0.0)
 
 
 #: (cos, sin) of r quarter turns, r = 0..3: exact, so rotated coordinates stay exact.
@@ -198,9 +230,26 @@ class _Twins:
         self.keep = np.ones(self.rots.size, dtype=np.bool_)
         self._seen: set[tuple[int, int]] = set()
         self._last: np.ndarray | None = None
+        # The pose density of the first pose depends on its whole cell, not only on the
+        # cells near the pose: "cell" draws a uniform collision-free point of the cell, so
+        # its density is 1 / (the cell's clear area), which an occupied diagonal neighbour
+        # far from the pose sets too (a quarter disc pi r^2 / 4 at the corner): a twin must
+        # start in a cell of the same clear area (review H: on paper-10x10, whose 10 m
+        # LiDAR need not see a diagonal neighbour's corner 10-14 m away, 9 of the 80 phases
+        # of the first 40 tracking episodes had such twins). A robot of half a cell or
+        # more: every cell within a radius of the cell must match.
+        areas = _clear_areas(self.grid, self.robot_radius / occupancy_map.cell_size)
+        if areas is None:
+            self._match(_cell_neighbourhood(occupancy_map, first_cell, self.robot_radius))
+        else:
+            self.keep &= areas[tuple(np.tile(free, (4, 1)).T)] == areas[first_cell]
 
     def _match_cells(self, pose: np.ndarray, radius: float) -> None:
-        cells = patch_cells(self.map, pose[None, :2], radius)
+        self._match(patch_cells(self.map, pose[None, :2], radius))
+
+    def _match(self, cells: np.ndarray) -> None:
+        """Keep the twins under which the map reads the same on ``cells`` (row, col) and on
+        their images (cells matched before are skipped)."""
         new = np.array([c for c in map(tuple, cells) if c not in self._seen], dtype=np.int64).reshape(-1, 2)
         self._seen.update(map(tuple, new))
         if new.size:
