@@ -588,3 +588,15 @@ def test_cli_collect_pose_density(tmp_path, capsys):
         main(["collect", "--map", "paper-10x10", "-n", "20", "--out", str(tmp_path / "b.npz"),
               "--pose-density", "volume"])
     assert "invalid choice: 'volume'" in capsys.readouterr().err
+
+
+def test_a_refused_part_leaves_no_temporary_manifest(tmp_path, monkeypatch):
+    collect_module = importlib.import_module("beliefloc_gym.data.collect")   # the name is also a function
+    load_dataset_parts = collect_module.load_dataset_parts
+
+    def refuse(folder):
+        raise ValueError("a damaged part")
+    monkeypatch.setattr(collect_module, "load_dataset", refuse)
+    with pytest.raises(ValueError, match="a damaged part"):
+        load_dataset_parts(tmp_path, ["part_000000.npz"])
+    assert not (tmp_path / MANIFEST).exists()           # stayed behind, with counts of 0

@@ -547,6 +547,9 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
 def load_dataset_parts(folder: Path, names: Sequence[str]) -> Dataset:
     """Concatenate the part files of a single-file collection (validating each)."""
     write_manifest(folder, names, [0] * len(names), {})  # temporary, lets load_dataset read them
-    ds = load_dataset(folder)
-    (folder / MANIFEST).unlink()
-    return ds
+    try:
+        return load_dataset(folder)
+    finally:
+        # also when a part is refused: the temporary manifest (zero counts) stayed beside
+        # the parts, a folder that then loaded as a dataset its manifest misdescribes
+        (folder / MANIFEST).unlink()
