@@ -23,7 +23,6 @@ at the end); any other path is a folder of shards with a ``manifest.json``.
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import os
 import re
@@ -77,12 +76,8 @@ class MapFamily:
         lo, hi = (check_int(f"map family size[{i}]", v) for i, v in enumerate(size))  # 12.7 was 12
         if lo < 12 or hi < lo:
             raise ValueError(f"map family size must be (lo, hi) with 12 <= lo <= hi, got {self.size}")
-        try:
-            cs = check_real("cell_size", self.cell_size)    # "2" was 2.0, True 1.0
-        except (TypeError, ValueError):
-            cs = math.nan
-        if not cs > 0:
-            raise ValueError(f"map family cell_size must be a positive number (metres), got {self.cell_size!r}")
+        # "2" was 2.0, True 1.0
+        cs = check_real("map family cell_size", self.cell_size, 0.0, low_open=True, unit="metres")
         object.__setattr__(self, "kinds", kinds)
         object.__setattr__(self, "size", (lo, hi))
         object.__setattr__(self, "cell_size", cs)

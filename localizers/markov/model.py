@@ -92,7 +92,7 @@ def bin_dropout(spec: LidarSpec) -> float:
         p_in = np.zeros(rel.shape)
         for t in range(-turns, turns + 1):                               # the wrapped Gaussian
             a = (rel + 2.0 * math.pi * t) / spec.angle_jitter
-            p_in += normal_cdf(a + spec.bin_width / spec.angle_jitter) - normal_cdf(a)
+            p_in += normal_interval(a, a + spec.bin_width / spec.angle_jitter)
     with np.errstate(divide="ignore"):
         log_empty = np.log1p(-(1.0 - spec.dropout) * np.minimum(p_in, 1.0)).sum(axis=0)
     return float(np.mean(np.exp(log_empty)))
