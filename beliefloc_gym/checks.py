@@ -4,6 +4,7 @@
     check_bool("parallel", flag)                          -> bool (not a truthy "no")
     check_real("sigma", s, low=0, low_open=True, unit="m") -> float
     real_array(scan, "scan must be a numeric array of shape (720,)") -> float64 array
+    check_rng(seed)                                       -> np.random.Generator
 
 Wrong types raise ``TypeError`` and out-of-range values ``ValueError``; both messages name
 the argument, what was expected and what was given. ``bool`` is refused for numbers:
@@ -134,3 +135,13 @@ def real_array(value: object, expected: str) -> np.ndarray:
     else:
         raise TypeError(f"{expected}, got {type(value).__name__} of dtype {raw.dtype}")
     raise TypeError(f"{expected}, got {type(value).__name__}") from None
+
+
+def check_rng(seed: object, name: str = "seed") -> np.random.Generator:
+    """``seed`` as a Generator, as ``np.random.default_rng`` takes it (an int >= 0, a
+    SeedSequence, a BitGenerator, a Generator, returned as it is, or None), with numpy's
+    own errors ("expected non-negative integer" for -1) named, and ``True`` refused."""
+    if seed is not None and not isinstance(seed, (np.random.Generator, np.random.SeedSequence,
+                                                  np.random.BitGenerator)):
+        check_int(name, seed, 0)
+    return np.random.default_rng(seed)

@@ -35,7 +35,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..checks import check_int, check_real
+from ..checks import check_int, check_real, check_rng
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..lidar.grid_cast import bin_ranges
 from ..maps import OccupancyMap, generate_map
@@ -155,9 +155,7 @@ def collect_samples(occupancy_map: OccupancyMap, n: int, spec: LidarSpec | None 
     # and seed=True or robot_radius="2" passed
     n = check_int("n (number of samples)", n, 0)
     spec = LidarSpec.coerce(spec)
-    if not (seed is None or isinstance(seed, (np.random.Generator, np.random.SeedSequence, np.random.BitGenerator))):
-        check_int("seed", seed, 0)
-    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    rng = check_rng(seed)
     rr = (default_robot_radius(occupancy_map.cell_size) if robot_radius is None
           else check_real("robot_radius", robot_radius, 0.0, low_open=True, unit="metres"))
     world = World(occupancy_map, rr, pose_density=pose_density)

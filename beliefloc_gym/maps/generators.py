@@ -11,19 +11,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ..checks import check_int, check_real
+from ..checks import check_int, check_real, check_rng
 from .occupancy import OccupancyMap
 
 __all__ = ["random_rooms", "random_clutter", "kruskal_maze", "generate_map", "GENERATORS"]
 
 Seed = "int | np.random.Generator | None"
-
-
-def _rng(seed: "int | np.random.Generator | None") -> np.random.Generator:
-    if seed is not None and not isinstance(seed, (np.random.Generator, np.random.SeedSequence,
-                                                  np.random.BitGenerator)):
-        check_int("seed", seed, 0)
-    return np.random.default_rng(seed)  # a Generator is returned as it is
 
 
 def _check_shape(shape: object, minimum: int, name: str = "shape") -> tuple[int, int]:
@@ -79,7 +72,7 @@ def random_rooms(shape: tuple[int, int] = (24, 24), *, min_room: int = 4, door: 
             f"got {door}"
         )
     h, w = _check_shape(shape, 2 * min_room + 3)
-    rng = _rng(seed)
+    rng = check_rng(seed)
     grid = _bordered(h, w)
     stack = [(1, h - 1, 1, w - 1)]  # free interior, half-open rows/cols
     while stack:
@@ -115,7 +108,7 @@ def random_clutter(shape: tuple[int, int] = (24, 24), *, density: float = 0.15,
     h, w = _check_shape(shape, 4)
     density = check_real("density", density, 0.0, 0.9, high_open=True)
     max_box = check_int("max_box", max_box, 1)
-    rng = _rng(seed)
+    rng = check_rng(seed)
     grid = _bordered(h, w)
     inner = grid[1:-1, 1:-1]
     target = density * inner.size
@@ -143,7 +136,7 @@ def kruskal_maze(cells: tuple[int, int] = (8, 8), *, corridor: int = 1, loops: f
     ch, cw = _check_shape(cells, 1, name="cells")
     corridor = check_int("corridor", corridor, 1)
     loops = check_real("loops", loops, 0.0, 1.0)
-    rng = _rng(seed)
+    rng = check_rng(seed)
     parent = np.arange(ch * cw)
 
     def find(i: int) -> int:
