@@ -33,6 +33,8 @@ class PymunkRaycaster:
 
     def cast(self, x: float, y: float, angles: np.ndarray, max_range: float) -> np.ndarray:
         """Ranges (m) from (x, y) along world-frame ``angles``; ``inf`` = no hit within range."""
+        x, y = float(x), float(y)
+        max_range = check_cast(max_range, x, y)
         angles = np.asarray(angles, dtype=np.float64)
         return self._cast_dirs(x, y, np.cos(angles), np.sin(angles), max_range)
 
@@ -40,13 +42,14 @@ class PymunkRaycaster:
                  max_range: float) -> np.ndarray:
         """Ranges for a robot at (x, y, theta) and rays with robot-relative direction
         cosines/sines (same directions, to the last bit, as the grid backend's)."""
-        check_cast(max_range, float(theta))
+        x, y = float(x), float(y)
+        max_range = check_cast(max_range, x, y, float(theta))
         ct, st = math.cos(theta), math.sin(theta)
         return self._cast_dirs(x, y, ct * cos_rel - st * sin_rel, st * cos_rel + ct * sin_rel, max_range)
 
     def _cast_dirs(self, x: float, y: float, dx: np.ndarray, dy: np.ndarray, max_range: float) -> np.ndarray:
-        x, y = float(x), float(y)
-        max_range = check_cast(max_range, x, y)
+        """Ranges along directions (dx, dy) from (x, y), arguments checked by the caller
+        (:func:`check_cast`)."""
         reach = self._beyond_every_shape(x, y) if math.isinf(max_range) else max_range
         # A segment that ends exactly on a face may miss it; the grid caster counts a face
         # at exactly max_range as a hit, so query a little farther and clip.
@@ -77,8 +80,9 @@ class PymunkRaycaster:
         poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
         if poses.ndim != 2 or poses.shape[1] != 3:
             raise ValueError(f"poses must have shape (N, 3), got {poses.shape}")
-        check_cast(max_range)
+        max_range = check_cast(max_range)
         if not np.isfinite(poses).all():
             raise ValueError("poses must be finite (x, y, theta)")
         rel = np.asarray(rel_angles, dtype=np.float64)
-        return np.stack([self.cast(px, py, th + rel, max_range) for px, py, th in poses])
+        return np.stack([self._cast_dirs(px, py, np.cos(th + rel), np.sin(th + rel), max_range)
+                         for px, py, th in poses.tolist()])
