@@ -150,9 +150,28 @@ def _feasible_cells(grid, x0, y0, s, radius, fractions):
     return out
 
 
-# sample_pose gives up after this many drawn cells x _TRIES_PER_CELL positions each (128,000
-# draws, 0.3 s measured): the robot then fits only in slivers of its cells. The "area" density
-# draws a cell per position, within the same budget of positions.
+def _clear_box(grid: np.ndarray, r: int, c: int, radius_cells: float) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``((u0, u1), (v0, v1))``: a box within cell (r, c), in fractions of the cell along x
+    and y, that holds every clear position of a robot of radius ``radius_cells`` (cell
+    units). A clear disc's horizontal diameter lies in row r and its vertical one in column
+    c, so each must stay within the free run of cells around (r, c) in its row / column
+    (the grid's edge counts as occupied)."""
+    def free_run(line: np.ndarray, i: int) -> tuple[int, int]:
+        occupied = np.flatnonzero(line != 0)
+        lo = occupied[occupied < i]
+        hi = occupied[occupied > i]
+        return (int(lo[-1]) + 1 if lo.size else 0), (int(hi[0]) if hi.size else line.shape[0])
+
+    def side(line: np.ndarray, i: int) -> tuple[float, float]:
+        a, b = free_run(line, i)
+        lo, hi = max(a + radius_cells - i, 0.0), min(b - radius_cells - i, 1.0)
+        return (lo, hi) if lo <= hi else (0.0, 1.0)   # empty: the caller runs out of draws
+    return side(grid[r, :], c), side(grid[:, c], r)
+
+
+# sample_pose gives up after _MAX_POSE_ROUNDS x _TRIES_PER_CELL positions (128,000 draws,
+# 0.3 s measured): the robot then fits only in slivers of its cells. The "cell" density tries
+# _TRIES_PER_CELL positions in the whole cell before it narrows them to the cell's _clear_box.
 _MAX_POSE_ROUNDS = 2_000
 _TRIES_PER_CELL = 64
 
@@ -319,23 +338,36 @@ class World:
         drawn feasible free cell, or uniform over the clear area."""
         s, x0, y0 = self._s, self._x0, self._y0
         w = self._grid.shape[1]
-        # "area": a point uniform over the feasible cells, drawn again, cell and all, until
-        # it is clear, is uniform over the clear area; keeping the cell ("cell") makes each
-        # cell equally likely instead.
-        tries = 1 if self.pose_density == "area" else _TRIES_PER_CELL
-        for _ in range(_MAX_POSE_ROUNDS * _TRIES_PER_CELL // tries):
-            flat = int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])])
-            r, c = divmod(flat, w)
-            for _ in range(tries):
-                x = x0 + (c + rng.random()) * s
-                y = y0 + (r + rng.random()) * s
+        if self.pose_density == "area":
+            # A point uniform over the feasible cells, drawn again, cell and all, until it
+            # is clear, is uniform over the clear area.
+            for _ in range(_MAX_POSE_ROUNDS * _TRIES_PER_CELL):
+                r, c = divmod(int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])]), w)
+                x, y = x0 + (c + rng.random()) * s, y0 + (r + rng.random()) * s
                 if not self.collides(x, y):
-                    theta = math.pi - 2.0 * math.pi * rng.random()  # (-pi, pi]
-                    return (x, y, theta)
-        raise ValueError(
-            f"no collision-free pose for a robot of radius {self.robot_radius} m in "
-            f"{_TRIES_PER_CELL * _MAX_POSE_ROUNDS} random draws on {self.map.name!r} (cell size {s} m): it "
-            "barely fits its free cells; use a smaller robot"
+                    return (x, y, math.pi - 2.0 * math.pi * rng.random())   # (-pi, pi]
+            raise self._barely_fits(f"{_TRIES_PER_CELL * _MAX_POSE_ROUNDS} random draws")
+        # "cell": the cell is kept until a clear point in it is found, so each feasible cell
+        # is equally likely. Points uniform in the cell, then (in a cell with little room)
+        # uniform in a box holding all of its clear points: either way, the first clear
+        # one is uniform over the cell's clear area.
+        r, c = divmod(int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])]), w)
+        (u0, u1), (v0, v1) = (0.0, 1.0), (0.0, 1.0)
+        for k in range(_MAX_POSE_ROUNDS * _TRIES_PER_CELL):
+            if k == _TRIES_PER_CELL:
+                (u0, u1), (v0, v1) = _clear_box(self._grid, r, c, self.robot_radius / s)
+            x = x0 + (c + u0 + (u1 - u0) * rng.random()) * s
+            y = y0 + (r + v0 + (v1 - v0) * rng.random()) * s
+            if not self.collides(x, y):
+                return (x, y, math.pi - 2.0 * math.pi * rng.random())
+        raise self._barely_fits(f"{_TRIES_PER_CELL * _MAX_POSE_ROUNDS} random draws in its "
+                                f"feasible cell (row {r}, column {c})")
+
+    def _barely_fits(self, where: str) -> ValueError:
+        return ValueError(
+            f"no collision-free pose for a robot of radius {self.robot_radius} m in {where} "
+            f"on {self.map.name!r} (cell size {self._s} m): it barely fits its free cells; "
+            "use a smaller robot"
         )
 
     def kidnap(self, rng: np.random.Generator) -> Pose:

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from beliefloc_gym import OccupancyMap, OdometryNoise, World, builtin_map, generate_map
-from beliefloc_gym.world import merge_rectangles, relative_motion, wrap_angle, wrap_angles
+from beliefloc_gym.world import _clear_box, merge_rectangles, relative_motion, wrap_angle, wrap_angles
 
 
 def clearance(m: OccupancyMap, x: float, y: float) -> float:
@@ -121,10 +121,62 @@ def test_feasible_cells_exclude_cells_too_tight_for_the_robot():
     # set random poses never hit (reset hung forever)
     with pytest.raises(ValueError, match="fits in no free cell"):
         World(m, robot_radius=0.5)
-    # a hair narrower: poses exist but are a sliver; sample_pose gives up with a clear error
+    # a hair narrower: poses exist but are a sliver 2e-7 m wide. "cell" finds them, each cell
+    # equally often; "area" draws over whole cells and gives up with a clear error
+    w = World(m, robot_radius=0.5 - 1e-7)
+    rng = np.random.default_rng(0)
+    poses = np.array([w.sample_pose(rng) for _ in range(2000)])
+    assert not any(w.collides(x, y) for x, y, _ in poses)
+    assert np.abs(poses[:, 1] - 2.5).max() <= 1e-7
+    per_cell = np.bincount(np.floor(poses[:, 0]).astype(int), minlength=6)[1:]
+    assert np.abs(per_cell - 400).max() < 80                     # 4 sigma
+    end = poses[poses[:, 0] < 2.0, 0]                             # the end cell's sliver: x in [1.5, 2]
+    assert end.min() > 1.5 - 1e-9 and abs(np.mean(end) - 1.75) < 0.02
     with pytest.raises(ValueError, match="barely fits"):
-        World(m, robot_radius=0.5 - 1e-7).sample_pose(np.random.default_rng(0))
+        World(m, robot_radius=0.5 - 1e-7, pose_density="area").sample_pose(np.random.default_rng(0))
     assert World(m, robot_radius=0.4999).sample_pose(np.random.default_rng(0)) is not None
+
+
+def test_cell_density_draws_cells_with_little_room_as_often_as_the_others():
+    # A one-cell pocket off a 4 x 4 room: a robot of radius 0.49 cell fits in a 0.51 x 0.02
+    # strip of it, so 64 uniform tries in the cell all miss about half the time. Giving up on
+    # the cell then drew the pocket about half as often as the room's cells.
+    g = np.ones((7, 8), np.uint8)
+    g[1:5, 1:5] = 0
+    g[2, 5] = 0
+    m = OccupancyMap(g, 1.0)
+    w = World(m, 0.49)
+    assert w.feasible.sum() == 17
+    rng = np.random.default_rng(1)
+    poses = np.array([w.sample_pose(rng) for _ in range(34_000)])      # 2,000 per cell
+    assert not any(w.collides(x, y) for x, y, _ in poses)
+    cells = m.cells_of(poses[:, :2])
+    counts = np.zeros(m.shape)
+    np.add.at(counts, (cells[:, 0], cells[:, 1]), 1)
+    assert np.abs(counts[w.feasible] - 2000).max() < 4 * np.sqrt(2000)
+    # and uniform over the pocket's clear strip, x in [5, 5.51], y in [2.49, 2.51]
+    pocket = poses[(cells[:, 0] == 2) & (cells[:, 1] == 5)]
+    assert pocket[:, 0].max() <= 5.51 + 1e-12 and np.abs(pocket[:, 1] - 2.5).max() <= 0.01 + 1e-12
+    assert abs(np.mean(pocket[:, 0]) - 5.255) < 0.015 and abs(np.mean(pocket[:, 1]) - 2.5) < 0.0006
+
+
+@pytest.mark.parametrize("radius", [0.2, 0.45, 0.7, 1.4])
+def test_clear_box_holds_every_clear_point_of_its_cell(radius):
+    m = generate_map("clutter", seed=3, shape=(12, 12), density=0.3)
+    w = World(m, radius)
+    t = (np.arange(60) + 0.5) / 60
+    for r, c in zip(*np.nonzero(w.feasible)):
+        (u0, u1), (v0, v1) = _clear_box(m.grid, r, c, radius / m.cell_size)
+        u, v = np.meshgrid(t, t)
+        clear = np.array([not w.collides(m.origin[0] + (c + a) * m.cell_size, m.origin[1] + (r + b) * m.cell_size)
+                          for a, b in zip(u.ravel(), v.ravel())])
+        inside = (u.ravel() >= u0) & (u.ravel() <= u1) & (v.ravel() >= v0) & (v.ravel() <= v1)
+        assert not (clear & ~inside).any(), (r, c)
+        if radius < 0.5:            # narrower than a cell: the cell less a strip per occupied side
+            g = np.pad(m.grid != 0, 1, constant_values=True)
+            rho = radius / m.cell_size
+            want = (rho * g[r + 1, c], 1 - rho * g[r + 1, c + 2]), (rho * g[r, c + 1], 1 - rho * g[r + 2, c + 1])
+            np.testing.assert_allclose([[u0, u1], [v0, v1]], want, atol=1e-12, err_msg=str((r, c)))
 
 
 def test_a_robot_as_wide_as_a_room_fits_at_its_centre():
