@@ -19,7 +19,7 @@ import numpy as np
 from .checks import check_int, check_real, real_array
 
 __all__ = ["TIE_RTOL", "as_belief", "divided_by_sum", "expected_cell", "cell_error", "top_k", "log_likelihood",
-           "entropy", "score"]
+           "entropy", "score", "scored_belief"]
 
 #: Probabilities ``p`` and ``q`` with ``|p - q| <= TIE_RTOL * p`` are tied (top-k, argmax).
 #: Two cells a map's symmetry makes equally likely come out of a filter a few rounding
@@ -43,6 +43,23 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
     if arr.max() == 0.0:
         raise ValueError(f"{name} has no mass (all zero); expected a distribution over cells")
     return divided_by_sum(arr)
+
+
+def scored_belief(belief: object, shape: tuple[int, int], true_cell: tuple[int, int], *,
+                  name: str = "belief") -> tuple[np.ndarray, dict[str, float]]:
+    """:func:`as_belief` and then :func:`score` (``cell_error``, ``top1``,
+    ``log_likelihood``) against ``true_cell``, a cell known to be in the map, in one
+    compiled pass (:func:`_score_in_place`): the env's step. The same normalized belief and
+    the same numbers to the bit, for a quarter of the time (56 x 56: ~110 -> ~30 us)."""
+    arr = real_array(belief, f"{name} must be a numeric array of shape {tuple(shape)}")
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
+    # a C-order copy, as divided_by_sum would have made, in the batch layout the kernel takes
+    buf = np.array(arr, dtype=np.float64, order="C").reshape((1,) + arr.shape)
+    if _bad_beliefs(buf.reshape(1, -1))[0]:
+        as_belief(arr, shape, name=name)                 # raises the error that names the fault
+    scores = _score_in_place(buf, np.array([true_cell], dtype=np.int64))
+    return buf[0], {k: float(v[0]) for k, v in scores.items()}
 
 
 def _checked(belief: np.ndarray) -> np.ndarray:

@@ -596,3 +596,61 @@ def test_the_compiled_log_probe_compares_the_kernel_with_numpy_to_the_bit(monkey
     for key in ("log_likelihood", "entropy"):
         monkeypatch.setattr(metrics, "_score_in_place_numpy", off_by_one_ulp(key))
         assert metrics.compiled_log_is_numpys.__wrapped__() is False, key
+
+
+@pytest.mark.parametrize("logs", ["compiled", "numpy"])
+@pytest.mark.parametrize("seed", range(3))
+def test_scored_belief_is_as_belief_then_score_to_the_bit(seed, logs, monkeypatch):
+    """The env's step scores with :func:`metrics.scored_belief`, one compiled pass, where it
+    called ``as_belief`` and then ``score(checked=True)``: the same normalized belief and
+    scores, bit for bit, of the same types, for inputs of any dtype; a belief in another
+    memory layout gives the scores of its C-order copy (``as_belief`` had summed it in
+    memory order, so its last bits depended on the layout)."""
+    if logs == "compiled" and not metrics.compiled_log_is_numpys():
+        pytest.skip("numpy's float64 log is not libm's on this CPU: the harness takes numpy's logs")
+    if logs == "numpy":
+        monkeypatch.setattr(metrics, "compiled_log_is_numpys", lambda: False)
+    rng = np.random.default_rng(seed)
+    for trial in range(200):
+        h, w = (int(v) for v in rng.integers(1, 30 if trial % 10 else 90, 2))
+        b = rng.random((h, w)) ** rng.integers(1, 12)
+        b[rng.random(b.shape) < rng.random()] = 0.0
+        b[0, 0] += 1e-3
+        if trial % 9 == 0:
+            b[: max(1, h // 2)] = 0.3                            # ties
+        if trial % 13 == 0:
+            b = b / b.max() * 1.5e308                            # the sum overflows
+        if trial % 17 == 0:
+            b *= 1e-310                                          # subnormal sum
+        # float32 or int64 would not hold the overflowing or subnormal values
+        kind = 0 if trial % 13 == 0 or trial % 17 == 0 else trial % 4
+        action = (lambda: b, lambda: b.astype(np.float32), lambda: (b * 1e6).astype(np.int64) + 1,
+                  b.tolist)[kind]()
+        cell = (int(rng.integers(h)), int(rng.integers(w)))
+        got_b, got = metrics.scored_belief(action, (h, w), cell)
+        want_b = as_belief(action, (h, w))
+        want = metrics.score(want_b, cell, checked=True)
+        assert list(got) == list(want) == ["cell_error", "top1", "log_likelihood"]
+        for key in want:
+            assert type(got[key]) is type(want[key]) is float
+            assert got[key].hex() == want[key].hex(), (key, trial, h, w)
+        np.testing.assert_array_equal(got_b.view(np.int64), want_b.view(np.int64))
+        fortran = metrics.scored_belief(np.asfortranarray(b), (h, w), cell)
+        c_order = metrics.scored_belief(b, (h, w), cell)
+        assert fortran[1] == c_order[1]
+        np.testing.assert_array_equal(fortran[0], c_order[0])
+
+
+@pytest.mark.parametrize("bad, error, message", [
+    (np.full((4, 5), np.nan), ValueError, "action contains NaN or inf"),
+    (-np.ones((4, 5)), ValueError, "action has negative entries"),
+    (np.zeros((4, 5)), ValueError, "action has no mass"),
+    (np.ones((5, 4)), ValueError, r"action must have the map's shape \(4, 5\)"),
+    (np.ones((4, 5), complex), TypeError, r"action must be a numeric array of shape \(4, 5\)"),
+    ("uniform", TypeError, "action must be a numeric array"),
+])
+def test_scored_belief_refuses_what_as_belief_refuses_with_its_message(bad, error, message):
+    with pytest.raises(error, match=message):
+        metrics.scored_belief(bad, (4, 5), (1, 1), name="action")
+    with pytest.raises(error, match=message):
+        as_belief(bad, (4, 5), name="action")

@@ -68,7 +68,7 @@ from gymnasium.error import ResetNeeded
 from ..checks import check_real
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec, PymunkRaycaster
 from ..maps import OccupancyMap, load_map
-from ..metrics import as_belief, score
+from ..metrics import scored_belief
 from ..world import OdometryNoise, World, as_pose, check_pose_density, default_robot_radius, wrap_angle
 
 __all__ = ["GridLidarLocEnv", "GridLidarLocConfig", "walk_escape", "walk_max_step", "walk_reach",
@@ -269,10 +269,9 @@ class GridLidarLocEnv(gym.Env):
             # Gymnasium's order wrapper says so for gym.make; the bare env scored the
             # belief against the pose (0, 0, 0) it starts with.
             raise ResetNeeded("GridLidarLocEnv.step() before reset(): call reset() first")
-        belief = as_belief(action, self.occupancy_map.shape, name="action (belief)")
         scored_pose, scored_cell = self._pose, self._cell
-        info: dict[str, Any] = {**score(belief, scored_cell, checked=True), "scored_pose": scored_pose,
-                                "scored_cell": scored_cell}
+        belief, scores = scored_belief(action, self.occupancy_map.shape, scored_cell, name="action (belief)")
+        info: dict[str, Any] = {**scores, "scored_pose": scored_pose, "scored_cell": scored_cell}
         ll = info["log_likelihood"]
         reward = max(ll, self._log_floor)
         self._belief, self._belief_pose = belief, scored_pose
