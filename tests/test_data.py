@@ -153,6 +153,53 @@ def test_a_shard_of_wrong_dtypes_is_a_clear_error_and_resume_recollects_it(tmp_p
     np.testing.assert_array_equal(again.scans, good.scans)
 
 
+def _two_shard_folder(tmp_path):
+    m = builtin_map("paper-10x10")
+    cfg = CollectConfig(n=40, lidar=LidarSpec(bins=16).to_dict(), seed=1, chunk_size=20,
+                        map={"name": m.name, "grid": m.grid.tolist(), "cell_size": m.cell_size,
+                             "origin": list(m.origin)})
+    out = collect(tmp_path / "d", cfg, workers=1, progress=False)
+    return cfg, out, load_dataset(out)
+
+
+def test_a_shard_of_another_size_than_the_manifest_states_is_refused_and_resume_recollects_it(tmp_path):
+    # a valid shard of 15 samples where the manifest states 20 loaded as a 35-sample dataset
+    cfg, out, good = _two_shard_folder(tmp_path)
+    shard = out / "shard_000001.npz"
+    with np.load(shard) as z:
+        arrays = {k: z[k][:15] if k in ("scans", "poses", "cells", "map_index") else z[k] for k in z.files}
+    np.savez(shard, **arrays)
+    with pytest.raises(ValueError, match=rf"{MANIFEST}: states 20 samples for shard_000001.npz, which holds 15"):
+        load_dataset(out)
+    collect(out, cfg, workers=1, resume=True, progress=False)   # the manifest is still there
+    again = load_dataset(out)
+    np.testing.assert_array_equal(again.poses, good.poses)
+    np.testing.assert_array_equal(again.scans, good.scans)
+
+
+@pytest.mark.parametrize("edit, match", [
+    ({"counts": [20, 25], "n": 45}, r"states 25 samples for shard_000001.npz, which holds 20"),
+    ({"n": 50}, r"n is 50 but the shards' counts add up to 40"),
+    ({"counts": [20], "n": 20}, r"counts must be a list of one sample count per shard \(2 shards\), got \[20\]"),
+    ({"counts": None}, r"counts must be a list of one sample count per shard \(2 shards\), got None"),
+    ({"counts": ["20", 20]}, r"counts\[0\] \(samples in shard_000000.npz\) must be an integer, got str"),
+    ({"counts": [-1, 41]}, r"counts\[0\] \(samples in shard_000000.npz\) must be an integer >= 0, got -1"),
+    ({"n": 40.0}, r"n \(total samples\) must be an integer, got float"),
+    ({"shards": [0, 1]}, r"shards must be a list of file names, got \[0, 1\]"),            # was TypeError
+    ({"version": 2}, r"format version 2 is newer than this reader \(1\)"),
+    ({"version": "1"}, r"manifest version must be an integer, got str"),
+])
+def test_a_manifest_that_misstates_its_shards_is_refused_and_resume_rewrites_it(tmp_path, edit, match):
+    cfg, out, good = _two_shard_folder(tmp_path)
+    man = json.loads((out / MANIFEST).read_text())
+    (out / MANIFEST).write_text(json.dumps({**man, **edit}))
+    with pytest.raises(ValueError, match=rf"{MANIFEST}: {match}"):
+        load_dataset(out)
+    collect(out, cfg, workers=1, resume=True, progress=False)
+    assert json.loads((out / MANIFEST).read_text()) == man
+    np.testing.assert_array_equal(load_dataset(out).scans, good.scans)
+
+
 def test_resume_after_interruption(tmp_path):
     m = builtin_map("paper-50x50")
     cfg = _map_cfg(m, n=500, chunk=100)
@@ -598,5 +645,16 @@ def test_a_refused_part_leaves_no_temporary_manifest(tmp_path, monkeypatch):
         raise ValueError("a damaged part")
     monkeypatch.setattr(collect_module, "load_dataset", refuse)
     with pytest.raises(ValueError, match="a damaged part"):
-        load_dataset_parts(tmp_path, ["part_000000.npz"])
+        load_dataset_parts(tmp_path, ["part_000000.npz"], [10])
     assert not (tmp_path / MANIFEST).exists()           # stayed behind, with counts of 0
+
+
+def test_the_parts_of_a_single_file_collection_are_checked_against_their_counts(tmp_path):
+    # the temporary manifest stated 0 samples for every part, so no count could be checked
+    collect_module = importlib.import_module("beliefloc_gym.data.collect")   # the name is also a function
+    cfg = _map_cfg(builtin_map("paper-10x10"), n=20, chunk=10)
+    collect_module._run_chunk(cfg.to_json(), 0, str(tmp_path / "part_000000.npz"), False)
+    assert len(collect_module.load_dataset_parts(tmp_path, ["part_000000.npz"], [10])) == 10
+    with pytest.raises(ValueError, match=r"states 12 samples for part_000000.npz, which holds 10"):
+        collect_module.load_dataset_parts(tmp_path, ["part_000000.npz"], [12])
+    assert not (tmp_path / MANIFEST).exists()

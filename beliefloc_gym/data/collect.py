@@ -526,23 +526,26 @@ def collect(out: str | Path, cfg: CollectConfig, *, workers: int | None = None,
     say(f"collected {cfg.n - done_n} samples in {dt:.1f} s ({(cfg.n - done_n) / max(dt, 1e-9):.0f} samples/s)")
 
     meta = {"seed": cfg.seed, "config": json.loads(cfg_json)}
+    counts = [cfg.chunk_len(k) for k in range(cfg.n_chunks)]
     if single:
-        ds = load_dataset_parts(work, names)
+        ds = load_dataset_parts(work, names, counts)
         ds.meta = {**ds.meta, **meta}
         ds.meta.pop("chunk", None)
         ds.save(out, compress=compress)
         _remove_collection(work, single)
         return out
-    write_manifest(work, names, [cfg.chunk_len(k) for k in range(cfg.n_chunks)], meta)
+    write_manifest(work, names, counts, meta)
     return work
 
 
-def load_dataset_parts(folder: Path, names: Sequence[str]) -> Dataset:
-    """Concatenate the part files of a single-file collection (validating each)."""
-    write_manifest(folder, names, [0] * len(names), {})  # temporary, lets load_dataset read them
+def load_dataset_parts(folder: Path, names: Sequence[str], counts: Sequence[int]) -> Dataset:
+    """Concatenate the part files of a single-file collection (validating each, and that
+    part ``k`` holds ``counts[k]`` samples)."""
+    # temporary, lets load_dataset read them (with the true counts: it checks them)
+    write_manifest(folder, names, counts, {})
     try:
         return load_dataset(folder)
     finally:
-        # also when a part is refused: the temporary manifest (zero counts) stayed beside
-        # the parts, a folder that then loaded as a dataset its manifest misdescribes
+        # also when a part is refused: the temporary manifest stayed beside the parts, a
+        # folder that then loaded as a dataset (one without the collection's config)
         (folder / MANIFEST).unlink()

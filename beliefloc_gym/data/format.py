@@ -14,9 +14,10 @@ A **shard** is one ``.npz`` file (written atomically, :mod:`beliefloc_gym.atomic
 | `meta`      | () str               | JSON: format, version, LidarSpec, map names, seed, ...    |
 
 A **dataset** is either one shard file (``data.npz``) or a folder of shards with a
-``manifest.json`` naming them (the manifest is written last, so a folder without one is an
-interrupted collection: resume it). :func:`load_dataset` validates everything and raises a
-``ValueError`` that names the file and the problem.
+``manifest.json`` naming them and their sample counts (the manifest is written last, so a
+folder without one is an interrupted collection: resume it). :func:`load_dataset` validates
+everything, the manifest's counts against the shards too, and raises a ``ValueError`` that
+names the file and the problem.
 
 This module needs only numpy (no torch).
 """
@@ -28,11 +29,12 @@ import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from ..atomic import atomic_write, atomic_write_text  # atomic_write_text: re-exported
+from ..checks import check_int
 from ..lidar import LidarSpec
 from ..maps import OccupancyMap
 
@@ -89,6 +91,33 @@ def write_manifest(folder: str | Path, shards: Sequence[str], counts: Sequence[i
 
 
 # ---------------------------------------------------------------------------- validation
+def _check_version(where: str, name: str, version: object) -> None:
+    """A shard's or manifest's format version: an integer this reader knows."""
+    try:
+        version = check_int(name, version)
+    except TypeError as exc:                    # one kind of error for a bad file
+        raise ValueError(f"{where}: {exc}") from None
+    if version > FORMAT_VERSION:
+        raise ValueError(f"{where}: format version {version} is newer than this reader ({FORMAT_VERSION})")
+
+
+def _manifest_counts(man_path: Path, man: dict[str, Any]) -> list[int]:
+    """The per-shard sample counts a manifest states, checked against its shard list and
+    its total ``n``."""
+    shards, counts = man["shards"], man.get("counts")
+    if not isinstance(counts, list) or len(counts) != len(shards):
+        raise ValueError(f"{man_path}: counts must be a list of one sample count per shard "
+                         f"({len(shards)} shards), got {counts!r:.200}")
+    try:
+        counts = [check_int(f"counts[{k}] (samples in {shards[k]})", c, 0) for k, c in enumerate(counts)]
+        n = check_int("n (total samples)", man.get("n"), 0)
+    except (TypeError, ValueError) as exc:     # one kind of error for a bad file, naming it
+        raise ValueError(f"{man_path}: {exc}") from None
+    if n != sum(counts):
+        raise ValueError(f"{man_path}: n is {n} but the shards' counts add up to {sum(counts)}")
+    return counts
+
+
 def validate_arrays(a: dict[str, np.ndarray], spec: LidarSpec | None = None, *,
                     where: str = "dataset", check_cells: bool = True) -> LidarSpec:
     """Check one shard's arrays; returns its LidarSpec. Raises ``ValueError`` naming
@@ -105,11 +134,7 @@ def validate_arrays(a: dict[str, np.ndarray], spec: LidarSpec | None = None, *,
         raise bad(f"metadata is not valid JSON ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise bad(f"metadata does not declare format {FORMAT!r}")
-    version = meta.get("version", -1)
-    if isinstance(version, bool) or not isinstance(version, int):
-        raise bad(f"metadata version must be an integer, got {version!r}")
-    if version > FORMAT_VERSION:
-        raise bad(f"format version {meta.get('version')} is newer than this reader ({FORMAT_VERSION})")
+    _check_version(where, "metadata version", meta.get("version", -1))
     try:
         file_spec = LidarSpec.from_dict(meta["lidar"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -273,14 +298,26 @@ def load_dataset(path: str | Path, spec: LidarSpec | None = None) -> Dataset:
             raise ValueError(f"{man_path}: not valid JSON ({exc})") from None
         if not isinstance(man, dict) or man.get("format") != FORMAT or not isinstance(man.get("shards"), list):
             raise ValueError(f"{man_path}: not a {FORMAT} manifest")
-        files: Iterable[Path] = [path / s for s in man["shards"]]
+        if not all(isinstance(s, str) for s in man["shards"]):
+            raise ValueError(f"{man_path}: shards must be a list of file names, got {man['shards']!r:.200}")
+        _check_version(str(man_path), "manifest version", man.get("version", -1))
+        counts: list[int] | None = _manifest_counts(man_path, man)
+        files: Sequence[Path] = [path / s for s in man["shards"]]
     elif path.is_file():
-        files = [path]
+        counts, files = None, [path]
     else:
         raise FileNotFoundError(f"dataset {path} does not exist")
     parts = [read_shard(f, spec) for f in files]
     if not parts:
         raise ValueError(f"{path}: the dataset has no shards")
+    if counts is not None:
+        # A shard replaced after the manifest was written (or a manifest edited) loaded as a
+        # dataset of another size than the one the manifest states.
+        for name, p, c in zip(man["shards"], parts, counts):
+            if p["scans"].shape[0] != c:
+                raise ValueError(f"{man_path}: states {c} samples for {name}, which holds "
+                                 f"{p['scans'].shape[0]}; rerun the same `beliefloc collect` command "
+                                 "with --resume to repair it")
     spec0 = parts[0]["spec"]
     cs0 = float(parts[0]["cell_size"])
     for f, p in zip(files, parts):
