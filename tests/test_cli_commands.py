@@ -328,3 +328,43 @@ def test_train_refuses_options_of_the_other_architecture(tmp_path, tiny_dataset,
     err = capsys.readouterr().err
     assert says in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def _train(tiny_dataset, out, *extra):
+    """Train with ``extra``; the checkpoint's weights_dtype and state dict."""
+    from localizers.neural import load_checkpoint
+
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(out), "--no-progress", *extra]) == 0
+    obj = load_checkpoint(out)
+    return obj["config"]["weights_dtype"], obj["state_dict"]
+
+
+def _same(a, b):
+    import torch
+
+    return a.keys() == b.keys() and all(a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]) for k in a)
+
+
+def test_train_resume_refuses_to_drop_half(tmp_path, tiny_dataset, capsys):
+    """--half rounds the best checkpoint in place: resumed without it (here a finished run, no
+    epoch to train), the rounded weights were re-saved as float32 weights."""
+    out = tmp_path / "m.pt"
+    _, halved = _train(tiny_dataset, out, "--epochs", "1", "--half")
+    before = out.read_bytes()
+    assert main(["train", "--data", str(tiny_dataset), "--out", str(out), "--epochs", "1", "--no-progress",
+                 "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "stored with --half (float16 weights" in err and "this run is without --half" in err
+    assert err.count("\n") == 1 and out.read_bytes() == before
+    dtype, again = _train(tiny_dataset, out, "--epochs", "1", "--resume", "--half")     # with it: as it was
+    assert dtype == "float16" and _same(again, halved)
+
+
+@pytest.mark.parametrize("first", [(), ("--half",)])
+def test_train_resume_with_half_ends_as_the_uninterrupted_half_run(tmp_path, tiny_dataset, first):
+    """Training and its resumable state are float32 whatever --half says: a run resumed with
+    --half ships the uninterrupted --half run's weights, bit for bit."""
+    straight = _train(tiny_dataset, tmp_path / "a.pt", "--epochs", "3", "--half")
+    _train(tiny_dataset, tmp_path / "b.pt", "--epochs", "1", *first)
+    resumed = _train(tiny_dataset, tmp_path / "b.pt", "--epochs", "3", "--resume", "--half")
+    assert straight[0] == resumed[0] == "float16" and _same(straight[1], resumed[1])

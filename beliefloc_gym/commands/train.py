@@ -82,7 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from <out>.last.pt")
     p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint at --out")
-    p.add_argument("--half", action="store_true", help="store the best checkpoint's weights as float16 (shipping)")
+    p.add_argument("--half", action="store_true",
+                   help="store the best checkpoint's weights as float16 (shipping); training and its resumable "
+                        "state stay float32. A run stored with it resumes only with it")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -109,10 +111,28 @@ def _check_out(args: argparse.Namespace) -> None:
                          "there is no run to continue; pass --overwrite to start a new one in its place")
 
 
+def _check_half(args: argparse.Namespace) -> None:
+    """Refuse to resume without --half a run whose best checkpoint --half left as float16: its
+    float32 weights are gone, and a resumed run that kept that epoch re-saved the rounded ones
+    as float32. --half on resume is harmless: training reads only the float32 resumable state,
+    and rounding twice is rounding once."""
+    from localizers.neural.checkpoint import load_checkpoint
+    from localizers.neural.training import last_path
+
+    out = Path(args.out)
+    if not args.resume or args.half or not (out.is_file() and last_path(out).is_file()):
+        return
+    if load_checkpoint(out)["config"].get("weights_dtype") == "float16":
+        raise ValueError(f"cannot resume {last_path(out)}: its best checkpoint {out} was stored with --half "
+                         "(float16 weights; their float32 values are gone) and this run is without --half; "
+                         "pass --half, or --overwrite without --resume to start the run again")
+
+
 def run(args: argparse.Namespace) -> int:
     from ..data.format import load_dataset
 
     _check_out(args)
+    _check_half(args)
     ds = load_dataset(args.data)
     arch = args.arch or ("paper" if ds.single_map else "polar")
     _check_arch_options(args, arch)
