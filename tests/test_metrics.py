@@ -446,9 +446,19 @@ def test_pairwise_sum_is_numpys_to_the_bit(rng):
         assert (0.0 + metrics._pairwise_sum(zeros, 0, zeros.size, frames, partial)).hex() == np.sum(zeros).hex()
 
 
-@pytest.mark.parametrize("logs", ["compiled", "numpy"])
+@pytest.fixture(params=["compiled", "numpy"])
+def logs(request, monkeypatch) -> str:
+    """The scoring kernel's two ways to take logs: compiled (where
+    :func:`metrics.compiled_log_is_numpys`), and numpy's (the path of CPUs where they are not)."""
+    if request.param == "compiled" and not metrics.compiled_log_is_numpys():
+        pytest.skip("numpy's float64 log is not libm's on this CPU: the harness takes numpy's logs")
+    if request.param == "numpy":
+        monkeypatch.setattr(metrics, "compiled_log_is_numpys", lambda: False)
+    return request.param
+
+
 @pytest.mark.parametrize("seed", range(4))
-def test_score_kernel_equals_the_numpy_reference_to_the_bit(seed, logs, monkeypatch):
+def test_score_kernel_equals_the_numpy_reference_to_the_bit(seed, logs):
     """The harness' compiled scoring (:func:`metrics._score_in_place`) against the numpy
     expressions it replaces (``_score_in_place_numpy``, the former implementation), every
     score and the normalized buffer to the bit: map shapes with one row or column, beliefs
@@ -456,10 +466,6 @@ def test_score_kernel_equals_the_numpy_reference_to_the_bit(seed, logs, monkeypa
     zero-mass true cell, sums that overflow or are subnormal (the whole batch divided by its
     peak first), floors 0, 1e-12 and 0.5, k past the number of cells. With compiled logs
     where they are numpy's, and with numpy's logs (the path of CPUs where they are not)."""
-    if logs == "compiled" and not metrics.compiled_log_is_numpys():
-        pytest.skip("numpy's float64 log is not libm's on this CPU: the harness takes numpy's logs")
-    if logs == "numpy":
-        monkeypatch.setattr(metrics, "compiled_log_is_numpys", lambda: False)
     rng = np.random.default_rng(seed)
     for trial in range(150):
         h, w = (int(v) for v in rng.integers(1, 30 if trial % 10 else 90, 2))
@@ -598,18 +604,13 @@ def test_the_compiled_log_probe_compares_the_kernel_with_numpy_to_the_bit(monkey
         assert metrics.compiled_log_is_numpys.__wrapped__() is False, key
 
 
-@pytest.mark.parametrize("logs", ["compiled", "numpy"])
 @pytest.mark.parametrize("seed", range(3))
-def test_scored_belief_is_as_belief_then_score_to_the_bit(seed, logs, monkeypatch):
+def test_scored_belief_is_as_belief_then_score_to_the_bit(seed, logs):
     """The env's step scores with :func:`metrics.scored_belief`, one compiled pass, where it
     called ``as_belief`` and then ``score(checked=True)``: the same normalized belief and
     scores, bit for bit, of the same types, for inputs of any dtype; a belief in another
     memory layout gives the scores of its C-order copy (``as_belief`` had summed it in
     memory order, so its last bits depended on the layout)."""
-    if logs == "compiled" and not metrics.compiled_log_is_numpys():
-        pytest.skip("numpy's float64 log is not libm's on this CPU: the harness takes numpy's logs")
-    if logs == "numpy":
-        monkeypatch.setattr(metrics, "compiled_log_is_numpys", lambda: False)
     rng = np.random.default_rng(seed)
     for trial in range(200):
         h, w = (int(v) for v in rng.integers(1, 30 if trial % 10 else 90, 2))
