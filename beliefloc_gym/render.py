@@ -83,7 +83,8 @@ class Renderer:
         draw.ellipse([u - rp, v - rp, u + rp, v + rp], fill=(40, 160, 70), outline=(0, 60, 20), width=2)
         draw.line([(u, v), (u + 1.6 * rp * math.cos(pose[2]), v - 1.6 * rp * math.sin(pose[2]))],
                   fill=(0, 40, 10), width=3)
-        return np.asarray(pil, dtype=np.uint8)
+        # np.array, not asarray: that is a read-only view of the image's bytes, and callers draw on frames
+        return np.array(pil, dtype=np.uint8)
 
     def show(self, frame: np.ndarray, pause: float) -> None:
         import matplotlib.pyplot as plt

@@ -556,6 +556,18 @@ class TestRender:
         assert env.render() is None
         env.close()
 
+    def test_rgb_array_frame_is_a_writable_array_of_its_own(self):
+        # It was np.asarray of the Pillow image, a read-only view: drawing on a frame
+        # (frame[...] = ..., cv2.putText) raised "assignment destination is read-only".
+        env = gym.make(PASSIVE, render_mode="rgb_array")
+        env.reset(seed=0)
+        frame = env.render()
+        assert frame.flags.writeable
+        before = frame.copy()
+        frame[:10] = 0
+        np.testing.assert_array_equal(env.render(), before)
+        env.close()
+
 
 # ---------------------------------------------------------------------- options
 class TestOptions:
