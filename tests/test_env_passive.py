@@ -235,6 +235,22 @@ class TestResetAndKidnap:
             env.reset(options={"teleport": True})
         env.close()
 
+    @pytest.mark.parametrize("options", [{"pose": (5.0, 5.0, 0.0)}, {"teleport": True}], ids=["wall", "unknown"])
+    def test_a_refused_reset_changes_nothing(self, options):
+        # The seed was applied before the options were checked: after the ValueError the
+        # episode went on (kidnapping pending and all) with the refused reset's random stream.
+        runs = []
+        for refused in (False, True):
+            env = GridLidarLocEnv()
+            env.reset(seed=0)
+            env.step(_uniform((12, 12)))
+            env.kidnap()
+            if refused:
+                with pytest.raises(ValueError):
+                    env.reset(seed=1, options=options)
+            runs.append([env.step(_uniform((12, 12)))[4]["pose"] for _ in range(3)])
+        assert runs[0] == runs[1]
+
     def test_kidnap_teleports_with_zero_odometry(self):
         env = gym.make(PASSIVE, motion="random_walk")
         base = env.unwrapped

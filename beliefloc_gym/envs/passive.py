@@ -245,13 +245,15 @@ class GridLidarLocEnv(gym.Env):
               options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Kidnap the robot to a random collision-free pose (or ``options["pose"]`` =
         (x, y, θ), world frame, m and rad) and return the first observation and info."""
-        super().reset(seed=seed)
         options = options or {}
         unknown = set(options) - {"pose"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; supported: ['pose']")
-        if options.get("pose") is not None:
-            self.world.set_pose(self._check_pose(options["pose"]))
+        pose = None if options.get("pose") is None else self._check_pose(options["pose"])
+        # seeded once the options are known to be good: a refused reset leaves the episode as it was
+        super().reset(seed=seed)
+        if pose is not None:
+            self.world.set_pose(pose)
         else:
             self.world.kidnap(self.np_random)
         self._belief = self._belief_pose = None
