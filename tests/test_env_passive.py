@@ -674,6 +674,19 @@ def test_step_before_reset_is_refused_on_the_bare_env():
     assert env.step(belief)[0]["scan"].shape == (env.lidar.bins,)
 
 
+def test_render_before_reset_is_refused_on_the_bare_env():
+    # gym.make's order wrapper refuses it; the bare env drew the robot at the pose (0, 0, 0)
+    # it is built with, in the corner of the border wall, with an empty scan.
+    from gymnasium.error import ResetNeeded
+
+    env = GridLidarLocEnv(render_mode="rgb_array")
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.render()
+    env.reset(seed=0)
+    assert env.render().shape == (480, 480, 3)
+    env.close()
+
+
 def test_pose_density_area_env_passes_check_env_and_draws_other_poses():
     env = gym.make(PASSIVE, pose_density="area")
     gym_check_env(env.unwrapped)

@@ -302,6 +302,9 @@ class GridLidarLocEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
             return None
+        if not self._has_reset:
+            # as for step(): the bare env drew the robot at the pose (0, 0, 0) it starts with
+            raise ResetNeeded("GridLidarLocEnv.render() before reset(): call reset() first")
         from ..render import Renderer
 
         if self._renderer is None:
