@@ -29,7 +29,8 @@ def _heat(v: np.ndarray) -> np.ndarray:
 
 
 class Renderer:
-    """Draws frames for one map at ``pixels_per_cell`` (default: ~480 px on the long side)."""
+    """Draws frames for one map at ``pixels_per_cell`` (default: ~480 px on the long side, and
+    at least 2 per cell: wider on maps of more than 240 cells a side)."""
 
     def __init__(self, occupancy_map: OccupancyMap, pixels_per_cell: int | None = None) -> None:
         self.map = occupancy_map

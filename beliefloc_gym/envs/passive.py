@@ -296,7 +296,8 @@ class GridLidarLocEnv(gym.Env):
         return obs, float(reward), False, False, info
 
     def render(self) -> np.ndarray | None:
-        """``rgb_array``: the frame (H, W, 3) uint8 of map, robot and scan returns, and after a
+        """``rgb_array``: the frame ``(H·k, W·k, 3)`` uint8 (k >= 2 pixels per map cell, see
+        :class:`~beliefloc_gym.render.Renderer`) of map, robot and scan returns, and after a
         step the belief it scored with a ring at the pose that belief was about (the step has
         moved the robot since); ``human``: shows it and returns None."""
         if self.render_mode is None:
