@@ -233,6 +233,10 @@ class TestResetAndKidnap:
         env = gym.make(PASSIVE)
         with pytest.raises(ValueError, match="unknown reset option"):
             env.reset(options={"teleport": True})
+        # not a mapping: read as its letters, it was "unknown reset option(s) ['e', 'o', 'p', 's']"
+        for options in ("pose", [("pose", (15.0, 16.0, 0.5))]):
+            with pytest.raises(TypeError, match="reset options must be a dict"):
+                env.reset(options=options)
         env.close()
 
     @pytest.mark.parametrize("options", [{"pose": (5.0, 5.0, 0.0)}, {"teleport": True}], ids=["wall", "unknown"])

@@ -16,7 +16,7 @@ walk with noisy odometry (``motion="random_walk"``, tracking).
 |------------|----------|---------|---------------------------------------------------------------|
 | `scan`     | (bins,)  | float32 | mean range (m) per angular bin, -1 = no return (DESIGN §3)    |
 | `map`      | (H, W)   | uint8   | the occupancy grid, 1 = occupied, row 0 = lowest y            |
-| `odometry` | (3,)     | float32 | (dx, dy, dθ) since the last step in the previous robot frame; zeros after reset, in teleport mode and after a kidnapping |
+| `odometry` | (3,)     | float32 | (dx, dy, dθ) since the last step in the previous robot frame; zeros after reset, in teleport mode and after a kidnapping; clipped to ±2 map diagonals and ±π (only absurd odometry noise reaches that) |
 
 ## Action space
 ``Box(0, 1, (H, W), float32)``: the belief for the *current* observation. Any finite,
@@ -245,6 +245,10 @@ class GridLidarLocEnv(gym.Env):
               options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """Kidnap the robot to a random collision-free pose (or ``options["pose"]`` =
         (x, y, θ), world frame, m and rad) and return the first observation and info."""
+        if options is not None and not isinstance(options, Mapping):
+            # a string was read as its letters: "unknown reset option(s) ['e', 'o', 'p', 's']"
+            raise TypeError(f"reset options must be a dict such as {{'pose': (x, y, theta)}} or None, "
+                            f"got {type(options).__name__}")
         options = options or {}
         unknown = set(options) - {"pose"}
         if unknown:
