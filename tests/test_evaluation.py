@@ -365,3 +365,15 @@ def test_cli_evaluate_does_not_replace_an_earlier_run_without_a_word(tmp_path, c
     assert "give one" in capsys.readouterr().err
     assert main(args + ["--resume"]) == 0
 
+
+
+def test_run_all_refuses_two_localizers_of_one_label():
+    # both were run and the second's result replaced the first's: two localizers, one row
+    from beliefloc_gym.evaluation import run_all
+
+    ep = oneshot_episode("paper-10x10", n=3, seed=0)
+    for locs in (["uniform", "uniform"], [localizers.make("uniform"), localizers.make("uniform")]):
+        with pytest.raises(ValueError, match="more than one localizer labelled 'uniform'.*mapping"):
+            run_all(locs, ep, progress=False)
+    assert list(run_all({"a": localizers.make("uniform"), "b": localizers.make("uniform")}, ep,
+                        progress=False)) == ["a", "b"]

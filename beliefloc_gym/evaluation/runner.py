@@ -234,6 +234,13 @@ def run_all(localizers: "Mapping[str, Any] | Iterable[Any]", episode: Episode, *
     ``on_done`` is called after each one (e.g. to save partial results)."""
     items = (list(localizers.items()) if isinstance(localizers, Mapping)
              else [build_localizer(s) for s in localizers])
+    # Results are keyed by label: a second localizer of one label (two "uniform" specs, two
+    # markov of other headings, both named "markov-beam") replaced the first one's result.
+    labels = [label for label, _ in items]
+    twice = sorted({label for label in labels if labels.count(label) > 1})
+    if twice:
+        raise ValueError(f"more than one localizer labelled {', '.join(map(repr, twice))}; pass a "
+                         "label -> localizer mapping to tell them apart")
     runs: dict[str, LocalizerRun] = {}
     keep = list(keep)
     for label, loc in items:
