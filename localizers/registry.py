@@ -8,6 +8,7 @@ first asked for by name, and an import failure names the plugin.
 from __future__ import annotations
 
 import importlib
+import inspect
 from importlib.metadata import entry_points
 from typing import Any, Callable
 
@@ -104,9 +105,28 @@ def resolve(name: str) -> Factory:
     return factory
 
 
+def _check_options(name: str, factory: Factory, kwargs: dict[str, Any]) -> None:
+    """A TypeError naming the localizer and its options for keywords ``factory`` does not
+    take: Python's own names the ``__init__`` (``Localizer.__init__()`` for a class without
+    one of its own), not the localizer."""
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):     # no signature to read: the call's own error
+        return
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return                          # it checks its own (markov lists the options of its mode)
+    valid = sorted(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
+    unknown = sorted(set(kwargs) - set(valid))
+    if unknown:
+        what = "an unexpected keyword argument" if len(unknown) == 1 else "unexpected keyword arguments"
+        raise TypeError(f"localizer {name!r} got {what} {', '.join(map(repr, unknown))}; valid: {valid or 'none'}")
+
+
 def make(name: str, **kwargs: Any) -> Localizer:
     """Build a localizer by name: ``make("markov", mode="beam", headings=8)``."""
-    loc = resolve(name)(**kwargs)
+    factory = resolve(name)
+    _check_options(name, factory, kwargs)
+    loc = factory(**kwargs)
     if not isinstance(loc, Localizer):
         raise TypeError(f"localizer {name!r} built a {type(loc).__name__}, not a localizers.Localizer")
     if loc.name == Localizer.name:      # a class that names itself nothing: its registry name

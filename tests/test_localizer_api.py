@@ -298,3 +298,20 @@ def test_check_scan_turns_readings_below_the_min_range_into_no_return():
     assert got.shape == (2, 6) and np.all(got[:, :2] == -1.0)
     plain = np.array([0.0, 0.3, 1.0, 2.0, 4.0, -1.0])
     np.testing.assert_array_equal(localizers.check_scan(plain, LidarSpec(bins=6, max_range=5.0)), plain)
+
+
+def test_an_unknown_option_names_the_localizer_and_its_options():
+    # it was Python's "Localizer.__init__() got an unexpected keyword argument 'sigma'"
+    with pytest.raises(TypeError, match=r"localizer 'uniform' got an unexpected keyword argument 'sigma'; "
+                                        r"valid: none"):
+        localizers.make("uniform", sigma=1.0)
+    localizers.register("test-peaked-opts", Peaked, overwrite=True)
+    try:
+        with pytest.raises(TypeError, match=r"'test-peaked-opts' got unexpected keyword arguments 'a', 'b'; "
+                                            r"valid: \['cell'\]"):
+            localizers.make("test-peaked-opts", b=1, a=2)
+        assert localizers.make("test-peaked-opts", cell=(2, 2)).cell == (2, 2)
+    finally:
+        localizers.registry._REGISTERED.pop("test-peaked-opts", None)
+    with pytest.raises(TypeError, match="unexpected option 'foo'; valid:.*headings"):   # markov's own check
+        localizers.make("markov", foo=1)
