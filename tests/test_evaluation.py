@@ -377,3 +377,13 @@ def test_run_all_refuses_two_localizers_of_one_label():
             run_all(locs, ep, progress=False)
     assert list(run_all({"a": localizers.make("uniform"), "b": localizers.make("uniform")}, ep,
                         progress=False)) == ["a", "b"]
+
+
+def test_markdown_table_keeps_a_label_with_backticks_in_its_code_span():
+    # "`a`b`" closed the code span after "a" (CommonMark: the span ends at the next run of as
+    # many backticks as opened it); a longer fence keeps the whole label in it
+    from beliefloc_gym.evaluation import markdown_table
+
+    rows = markdown_table({"uniform": {"top1": 0.5}, "a`b": {"top1": 0.5}, "``x": {"top1": 0.5},
+                           "p|q": {"top1": 0.5}}).splitlines()[2:]
+    assert [r.split(" | ")[0] for r in rows] == ["| `uniform`", "| ``a`b``", "| ``` ``x ```", "| `p\\|q`"]

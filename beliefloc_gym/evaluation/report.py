@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -35,9 +36,18 @@ def markdown_table(rows: Mapping[str, Mapping[str, Any]], columns: Sequence[tupl
              "|" + "---|" * (len(cols) + 1)]
     for label, r in rows.items():
         cells = [fmt.format(r[k]) if isinstance(r.get(k), (int, float)) else str(r.get(k, "")) for k, _, fmt in cols]
-        # A "|" in a label (a -l spec may hold one) would end the cell: escaped, as GFM asks.
-        lines.append("| " + " | ".join([f"`{label}`".replace("|", "\\|")] + cells) + " |")
+        lines.append("| " + " | ".join([_code_span(str(label))] + cells) + " |")
     return "\n".join(lines)
+
+
+def _code_span(label: str) -> str:
+    """``label`` as a Markdown code span in a table cell."""
+    # A run of as many backticks as the fence ends the span (CommonMark): the fence is one
+    # longer than the label's longest run, padded off a backtick at either end.
+    fence = "`" * (1 + max(map(len, re.findall("`+", label)), default=0))
+    pad = " " if label[:1] == "`" or label[-1:] == "`" else ""
+    # A "|" in a label (a -l spec may hold one) would end the cell: escaped, as GFM asks.
+    return f"{fence}{pad}{label}{pad}{fence}".replace("|", "\\|")
 
 
 def write_results(out_dir: "str | Path", name: str, runs: Mapping[str, LocalizerRun],
