@@ -387,3 +387,20 @@ def test_markdown_table_keeps_a_label_with_backticks_in_its_code_span():
     rows = markdown_table({"uniform": {"top1": 0.5}, "a`b": {"top1": 0.5}, "``x": {"top1": 0.5},
                            "p|q": {"top1": 0.5}}).splitlines()[2:]
     assert [r.split(" | ")[0] for r in rows] == ["| `uniform`", "| ``a`b``", "| ``` ``x ```", "| `p\\|q`"]
+
+
+def test_metric_vs_parameter_draws_a_parameter_of_zero(tmp_path, monkeypatch):
+    # the axis was always logarithmic: p_rand = 0 fell off it and the figure drew the other
+    # points on top of each other at its right edge
+    from beliefloc_gym.evaluation import figures
+
+    drawn = []
+    monkeypatch.setattr(figures, "save_figure", lambda fig, path: drawn.append(fig) or path)
+    for values in ([0.0, 0.05, 0.1], [8, 16, 36, 72]):
+        figures.metric_vs_parameter(values, {"top1": [0.1, 0.2, 0.3, 0.4][:len(values)]}, tmp_path / "f.png", "x")
+        ax = drawn[-1].axes[0]
+        x = ax.transData.transform(np.column_stack([values, np.zeros(len(values))]))[:, 0]
+        x0, x1 = ax.transAxes.transform([(0, 0), (1, 0)])[:, 0]
+        assert np.all(np.isfinite(x)) and np.all(np.diff(x) > 1) and x0 - 1 <= x[0] and x[-1] <= x1 + 1, values
+    assert ax.get_xscale() == "log"                       # positive values keep the log axis
+    figures.pyplot().close("all")

@@ -115,8 +115,9 @@ def error_over_time(runs: Mapping[str, LocalizerRun], path: "str | Path", title:
 def metric_vs_parameter(values: Sequence[float], series: Mapping[str, Sequence[float]], path: "str | Path",
                         xlabel: str, title: str = "",
                         reference: Mapping[str, Mapping[str, float]] | None = None) -> Path:
-    """One panel per metric in ``series`` against a parameter (e.g. headings K);
-    ``reference[metric]`` maps labels to values drawn as dashed lines (e.g. uniform)."""
+    """One panel per metric in ``series`` against a parameter (e.g. headings K), on a log axis
+    when every value is positive; ``reference[metric]`` maps labels to values drawn as
+    dashed lines (e.g. uniform)."""
     plt = pyplot()
     fig, axes = plt.subplots(1, len(series), figsize=(4.2 * len(series), 3.4), squeeze=False)
     for ax, (name, ys) in zip(axes[0], series.items()):
@@ -124,7 +125,8 @@ def metric_vs_parameter(values: Sequence[float], series: Mapping[str, Sequence[f
         for rlabel, rv in (reference or {}).get(name, {}).items():
             ax.axhline(rv, ls="--", lw=1, color="gray")
             ax.annotate(rlabel, (values[0], rv), fontsize=7, color="gray")
-        ax.set_xscale("log")
+        if min(values) > 0:     # a log axis has no 0 (p_rand = 0): the other points were drawn as one
+            ax.set_xscale("log")
         ax.set_xticks(list(values))
         ax.set_xticklabels([str(v) for v in values])
         ax.set_xlabel(xlabel)
