@@ -404,3 +404,12 @@ def test_metric_vs_parameter_draws_a_parameter_of_zero(tmp_path, monkeypatch):
         assert np.all(np.isfinite(x)) and np.all(np.diff(x) > 1) and x0 - 1 <= x[0] and x[-1] <= x1 + 1, values
     assert ax.get_xscale() == "log"                       # positive values keep the log axis
     figures.pyplot().close("all")
+
+
+@pytest.mark.parametrize("n, err", [(True, TypeError), (2.5, TypeError), ("5", TypeError), (0, ValueError)])
+def test_episode_length_must_be_an_integer_of_at_least_one(n, err):
+    # True made a 1-scan episode whose meta said n: true; 2.5 and "5" failed deep in gymnasium
+    # or on a comparison, naming neither n nor what it must be
+    for make in (oneshot_episode, trajectory_episode):
+        with pytest.raises(err, match=r"^n must be an integer"):
+            make("paper-10x10", n=n, seed=0)

@@ -89,8 +89,7 @@ def _make_env(map: "OccupancyMap | str", lidar: "LidarSpec | dict | None", motio
 def oneshot_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 2000, seed: int = 2024,
                     lidar: "LidarSpec | dict | None" = None, **env_kwargs: Any) -> Episode:
     """``n`` independent teleport poses of ``GridLidarLoc-v0`` (reset with ``seed``)."""
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+    n = check_int("n", n, 1)
     env = _make_env(map, lidar, "teleport", n, **env_kwargs)
     data = _record(env, n, seed)
     base = env.unwrapped
@@ -109,8 +108,7 @@ def trajectory_episode(map: "OccupancyMap | str" = "paper-10x10", n: int = 200, 
                        **env_kwargs: Any) -> Episode:
     """One seeded ``random_walk`` path of ``n`` scans; ``kidnap_at`` teleports the robot
     silently before that step (the localizer is not told)."""
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+    n = check_int("n", n, 1)
     kidnap_at = check_kidnap_at(kidnap_at, n)
     env = _make_env(map, lidar, "random_walk", n, **env_kwargs)
     data = _record(env, n, seed, kidnap_at=kidnap_at)
