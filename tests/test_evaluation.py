@@ -413,3 +413,14 @@ def test_episode_length_must_be_an_integer_of_at_least_one(n, err):
     for make in (oneshot_episode, trajectory_episode):
         with pytest.raises(err, match=r"^n must be an integer"):
             make("paper-10x10", n=n, seed=0)
+
+
+def test_an_episode_without_scans_is_refused():
+    # it scored to a summary of NaN means and infinite updates/s, written to results.json as
+    # NaN and Infinity (not JSON) and to the table as "nan" and "inf", with numpy warnings
+    from beliefloc_gym.evaluation import Episode
+
+    m = builtin_map("paper-10x10")
+    with pytest.raises(ValueError, match="at least one scan"):
+        Episode(m, LidarSpec(), np.zeros((0, 720), np.float32), np.zeros((0, 3)), np.zeros((0, 2), np.int64),
+                np.zeros((0, 3)), "oneshot")

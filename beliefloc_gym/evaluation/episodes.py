@@ -42,6 +42,8 @@ class Episode:
         n = self.scans.shape[0]
         if self.scans.ndim != 2 or self.scans.shape[1] != self.spec.bins:
             raise ValueError(f"scans must have shape (N, {self.spec.bins}), got {self.scans.shape}")
+        if n == 0:      # its scores would be means of nothing: NaN, saved as non-JSON NaN
+            raise ValueError("an episode needs at least one scan, got none")
         for name, arr, width in (("poses", self.poses, 3), ("cells", self.cells, 2),
                                  ("odometry", self.odometry, 3)):
             if arr.shape != (n, width):
