@@ -424,3 +424,13 @@ def test_an_episode_without_scans_is_refused():
     with pytest.raises(ValueError, match="at least one scan"):
         Episode(m, LidarSpec(), np.zeros((0, 720), np.float32), np.zeros((0, 3)), np.zeros((0, 2), np.int64),
                 np.zeros((0, 3)), "oneshot")
+
+
+def test_markdown_table_formats_numpy_numbers_like_python_ones():
+    # a float32 mean (0.21666665) and an int64 count (123456) were written unformatted
+    from beliefloc_gym.evaluation import markdown_table
+
+    rows = [{"top1": np.float32([0.1, 0.2, 0.35]).mean(), "updates_per_second": np.int64(123456)},
+            {"top1": 0.21666665, "updates_per_second": 123456}]
+    a, b = (markdown_table({"x": r}).splitlines()[2] for r in rows)
+    assert a == b == "| `x` | 0.217 | 123,456 |"

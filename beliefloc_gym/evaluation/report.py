@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import re
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -35,7 +36,8 @@ def markdown_table(rows: Mapping[str, Mapping[str, Any]], columns: Sequence[tupl
     lines = ["| " + " | ".join([first] + [h for _, h, _ in cols]) + " |",
              "|" + "---|" * (len(cols) + 1)]
     for label, r in rows.items():
-        cells = [fmt.format(r[k]) if isinstance(r.get(k), (int, float)) else str(r.get(k, "")) for k, _, fmt in cols]
+        # numbers.Real: numpy's float32 and int64 too (a float32 mean was written 0.21666665)
+        cells = [fmt.format(r[k]) if isinstance(r.get(k), numbers.Real) else str(r.get(k, "")) for k, _, fmt in cols]
         lines.append("| " + " | ".join([_code_span(str(label))] + cells) + " |")
     return "\n".join(lines)
 
