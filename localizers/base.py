@@ -123,16 +123,17 @@ class Localizer(ABC):
     # ------------------------------------------------------------------ public API
     def reset(self, occupancy_map: OccupancyMap, lidar_spec: LidarSpec | dict | None = None) -> np.ndarray:
         """Bind to ``occupancy_map`` and ``lidar_spec``; returns the ``(H, W)`` prior."""
-        if not isinstance(occupancy_map, OccupancyMap):
-            raise TypeError(f"reset needs an OccupancyMap, got {type(occupancy_map).__name__}")
-        spec = LidarSpec.coerce(lidar_spec)
-        self.map, self.spec = occupancy_map, spec
         try:
+            if not isinstance(occupancy_map, OccupancyMap):
+                raise TypeError(f"reset needs an OccupancyMap, got {type(occupancy_map).__name__}")
+            spec = LidarSpec.coerce(lidar_spec)
+            self.map, self.spec = occupancy_map, spec
             prior = self._reset(occupancy_map, spec)
             self.belief = self._check_output(prior, "prior")
         except BaseException:
             # _reset may have rebuilt part of its state: a half-bound localizer must not
-            # answer scans of the new sensor with the old model.
+            # answer scans of the new sensor with the old model; nor, when the arguments were
+            # refused, with the map and sensor of the reset before, which the caller replaced.
             self.map = self.spec = self.belief = None
             raise
         return self.belief

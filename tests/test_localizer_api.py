@@ -315,3 +315,16 @@ def test_an_unknown_option_names_the_localizer_and_its_options():
         localizers.registry._REGISTERED.pop("test-peaked-opts", None)
     with pytest.raises(TypeError, match="unexpected option 'foo'; valid:.*headings"):   # markov's own check
         localizers.make("markov", foo=1)
+
+
+@pytest.mark.parametrize("args", [(np.zeros((3, 3)), None), (None, {"bins": 0}), (None, {"no_such_field": 1})])
+def test_a_reset_refused_for_its_arguments_unbinds_the_localizer_too(m, args):
+    # as one that fails in _reset does (NotResetError: "or after a reset that failed"); it kept
+    # answering scans with the map and sensor of the reset before
+    loc = localizers.make("uniform")
+    loc.reset(m, LidarSpec())
+    with pytest.raises((TypeError, ValueError)):
+        loc.reset(m if args[0] is None else args[0], args[1])
+    with pytest.raises(localizers.NotResetError, match="after a reset that failed"):
+        loc.update(np.full(720, -1.0))
+    assert loc.map is None and loc.spec is None and loc.belief is None
