@@ -379,6 +379,21 @@ def test_run_all_refuses_two_localizers_of_one_label():
                         progress=False)) == ["a", "b"]
 
 
+def test_studies_and_evaluate_refuse_two_localizers_of_one_label(tmp_path, capsys):
+    # oneshot_study built a dict of the specs (one entry left), and `evaluate -l uniform -l
+    # uniform` scored one and reported the other as kept from a previous run
+    from beliefloc_gym.evaluation.studies import oneshot_study
+
+    ep = oneshot_episode("paper-10x10", n=3, seed=0)
+    with pytest.raises(ValueError, match="more than one localizer labelled 'uniform'"):
+        oneshot_study(["uniform", "markov[mode=paper]", "uniform"], episode=ep, progress=False)
+    out = tmp_path / "ev"
+    assert main(["evaluate", "-l", "uniform", "-l", "uniform", "--n", "3", "--quiet", "--figures", "0",
+                 "--out", str(out)]) == 2
+    assert "more than one localizer labelled 'uniform'" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_markdown_table_keeps_a_label_with_backticks_in_its_code_span():
     # "`a`b`" closed the code span after "a" (CommonMark: the span ends at the next run of as
     # many backticks as opened it); a longer fence keeps the whole label in it

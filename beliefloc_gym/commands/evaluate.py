@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..evaluation import (LocalizerRun, build_localizer, markdown_table, oneshot_episode,
+    from ..evaluation import (LocalizerRun, build_localizers, markdown_table, oneshot_episode,
                               run_localizer, summaries, trajectory_episode)
     from ..evaluation.figures import belief_panels, error_over_time
     from ..lidar import LidarSpec
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     _check(args)
     out = Path(args.out)
     # Build every localizer first: a typo fails before any time is spent.
-    locs = [build_localizer(s) for s in args.localizer]
+    locs = list(build_localizers(args.localizer).items())
     spec = LidarSpec(bins=args.bins, max_range=args.max_range)
     env_kwargs = {} if args.robot_radius is None else {"robot_radius": args.robot_radius}
     m = load_map(args.map, args.cell_size, threshold=0.0 if args.threshold is None else args.threshold)

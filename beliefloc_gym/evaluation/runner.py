@@ -21,7 +21,8 @@ from ..metrics import _score_in_place
 from ..progress import progress_bar
 from .episodes import Episode
 
-__all__ = ["LocalizerRun", "run_localizer", "parse_localizer_spec", "build_localizer", "LL_FLOOR"]
+__all__ = ["LocalizerRun", "run_localizer", "parse_localizer_spec", "build_localizer", "build_localizers",
+           "LL_FLOOR"]
 
 CHUNK_BYTES = 1 << 20
 """Bytes of beliefs scored at once by default: a chunk and the scoring's temporaries stay in
@@ -227,20 +228,26 @@ def build_localizer(spec: "str | Any", make: Callable[..., Any] | None = None) -
     return spec, make(name, **kwargs)
 
 
+def build_localizers(specs: Iterable[Any], make: Callable[..., Any] | None = None) -> dict[str, Any]:
+    """``label -> localizer`` for spec strings or built localizers (:func:`build_localizer`),
+    or a ValueError when two share a label: results are keyed by it, so the second one's
+    replaced the first one's (two "uniform" specs; two markov of other headings, both named
+    "markov-beam")."""
+    items = [build_localizer(s, make) for s in specs]
+    labels = [label for label, _ in items]
+    twice = sorted({label for label in labels if labels.count(label) > 1})
+    if twice:
+        raise ValueError(f"more than one localizer labelled {', '.join(map(repr, twice))}: results are kept "
+                         "by label, so each needs its own (pass a label -> localizer mapping to name them)")
+    return dict(items)
+
+
 def run_all(localizers: "Mapping[str, Any] | Iterable[Any]", episode: Episode, *, tracking: bool = False,
             keep: Iterable[int] = (), progress: bool = True,
             on_done: Callable[[LocalizerRun], None] | None = None) -> dict[str, LocalizerRun]:
     """:func:`run_localizer` for several localizers (a label -> localizer mapping, or specs);
     ``on_done`` is called after each one (e.g. to save partial results)."""
-    items = (list(localizers.items()) if isinstance(localizers, Mapping)
-             else [build_localizer(s) for s in localizers])
-    # Results are keyed by label: a second localizer of one label (two "uniform" specs, two
-    # markov of other headings, both named "markov-beam") replaced the first one's result.
-    labels = [label for label, _ in items]
-    twice = sorted({label for label in labels if labels.count(label) > 1})
-    if twice:
-        raise ValueError(f"more than one localizer labelled {', '.join(map(repr, twice))}; pass a "
-                         "label -> localizer mapping to tell them apart")
+    items = list((localizers if isinstance(localizers, Mapping) else build_localizers(localizers)).items())
     runs: dict[str, LocalizerRun] = {}
     keep = list(keep)
     for label, loc in items:

@@ -39,7 +39,7 @@ import numpy as np
 from ..metrics import TIE_RTOL, as_belief
 from ..progress import progress_bar
 from .episodes import Episode, check_kidnap_at, oneshot_episode, trajectory_episode
-from .runner import build_localizer, run_all
+from .runner import build_localizers, run_all
 from .twins import block_share, tie_keeper_distance, twin_cells, twin_ratio
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
@@ -79,7 +79,7 @@ def oneshot_study(localizers: "Mapping[str, Any] | Iterable[Any]", map: Any = "p
     ``ms_nonempty``, and ``terms`` = table look-ups per update where the localizer tells)."""
     ep = episode if episode is not None else oneshot_episode(map, n=n, seed=seed, lidar=lidar)
     if not isinstance(localizers, Mapping):
-        localizers = dict(build_localizer(s) for s in localizers)
+        localizers = build_localizers(localizers)
     runs = run_all(localizers, ep, progress=progress)
     out: dict[str, dict[str, float]] = {}
     for label, run in runs.items():
