@@ -88,7 +88,12 @@ def normalize_belief(belief: np.ndarray, free_mask: np.ndarray) -> np.ndarray:
     """Zero the occupied cells and normalize; an all-zero result becomes uniform over free
     cells (a localizer that rules out everything has no information left), and so does one
     with NaN, inf or negative values (callers that must refuse those check first)."""
-    b = np.where(free_mask, np.asarray(belief, dtype=np.float64), 0.0)
+    belief, free_mask = np.asarray(belief, dtype=np.float64), np.asarray(free_mask, dtype=bool)
+    if belief.shape != free_mask.shape or belief.ndim != 2:
+        # np.where broadcast a scalar or one row to the whole map
+        raise ValueError(f"belief of shape {belief.shape} for a free mask of shape {free_mask.shape}; "
+                         "expected one (H, W) shape for both")
+    b = np.where(free_mask, belief, 0.0)
     if not (np.all(np.isfinite(b)) and b.min() >= 0.0):
         b = free_mask.astype(np.float64)
     return _normalized_on_free(b, free_mask)

@@ -188,6 +188,8 @@ def test_belief_panels_scale_a_tiny_belief_like_any_other(tmp_path):
         run = run_localizer(_DuckTyped(lambda s, c=scale: free * c), ep, label="duck", keep=[0], progress=False)
         pixels.append(np.asarray(Image.open(belief_panels(ep, {"duck": run}, [0], tmp_path / f"{scale}.png"))))
     np.testing.assert_array_equal(pixels[0], pixels[1])      # 1e-320 was drawn nearly black
+    with pytest.raises(ValueError, match="1 titles for 2 pose indices"):      # an IndexError midway
+        belief_panels(ep, {"duck": run}, [0, 0], tmp_path / "t.png", titles=["only one"])
 
 
 @pytest.mark.parametrize("kidnap_at", [0, -3, 10, 15, 2.5])

@@ -132,6 +132,13 @@ def test_an_overflowing_sum_keeps_the_belief():
     np.testing.assert_array_equal(localizers.normalize_belief(np.zeros((2, 2)), free), 0.25)
 
 
+@pytest.mark.parametrize("belief", [1.0, np.ones(3), np.ones((2, 3)), np.ones((3, 2, 3))])
+def test_normalize_belief_refuses_a_belief_of_another_shape_than_its_mask(belief):
+    # np.where broadcast a scalar or one row over the whole map
+    with pytest.raises(ValueError, match=r"expected one \(H, W\) shape for both"):
+        localizers.normalize_belief(belief, np.ones((2, 3), bool) if np.ndim(belief) != 2 else np.ones((3, 3), bool))
+
+
 @pytest.mark.parametrize("name", ["uniform", "markov"])
 def test_update_batch_of_no_scans_and_independent_of_returned_arrays(m, name):
     loc = localizers.make(name)

@@ -74,6 +74,8 @@ def belief_panels(episode: Episode, runs: Mapping[str, LocalizerRun], indices: S
                   path: "str | Path", titles: Sequence[str] | None = None) -> Path:
     """Grid of beliefs: one row per pose index (kept in the runs), one column per localizer.
     Brighter = more probable; green = true pose, heading and cell; blue = LiDAR returns."""
+    if titles is not None and len(titles) != len(indices):      # an IndexError midway through the figure
+        raise ValueError(f"{len(titles)} titles for {len(indices)} pose indices; give one per index")
     plt = pyplot()
     labels = list(runs)
     nr, nc = len(indices), len(labels)
