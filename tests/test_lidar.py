@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from beliefloc_gym import LidarSpec, OccupancyMap, World, builtin_map, generate_map, scan_from_points
-from beliefloc_gym.lidar import GridRaycaster, LidarSensor, PymunkRaycaster
+from beliefloc_gym.lidar import GridRaycaster, LidarSensor, PymunkRaycaster, bin_scan
 
 TOL = 1e-6  # metres
 
@@ -430,6 +430,25 @@ class TestScanFromPoints:
         # complex lost its imaginary part, text was parsed, ragged/dict gave numpy's messages
         with pytest.raises(TypeError, match=r"points_xy must be a numeric \(n, 2\) array"):
             scan_from_points(bad)
+
+    def test_bin_scan_refuses_unequal_lengths_and_non_finite_angles(self):
+        # The compiled binning trusted its indices: unequal lengths read past the index array
+        # (a segfault for more ranges than angles, stray bins for fewer), and bin_of gave a
+        # NaN or infinite angle the index -2**63, which the kernel wrote out of bounds.
+        spec = LidarSpec(bins=8)
+        with pytest.raises(ValueError, match="same length"):
+            bin_scan(np.ones(1), np.array([0.1, 0.2, 2.0]), spec)
+        with pytest.raises(ValueError, match="same length"):
+            bin_scan(np.ones(3), 0.5, spec)
+        with pytest.raises(ValueError, match="same length"):
+            bin_scan(np.ones((2, 2)), np.zeros((2, 2)), spec)
+        for bad in (math.nan, math.inf, -math.inf):
+            with pytest.raises(ValueError, match="finite"):
+                spec.bin_of(np.array([0.1, bad]))
+            with pytest.raises(ValueError, match="finite"):
+                bin_scan(np.ones(2), np.array([0.1, bad]), spec)
+        np.testing.assert_array_equal(bin_scan([1.0, 2.0, np.nan], [0.1, 0.2, 3.0], spec),
+                                      np.array([-1, -1, -1, -1, 1.5, -1, -1, -1], np.float32))
 
     def test_points_as_a_tensor_that_requires_grad(self):
         torch = pytest.importorskip("torch")

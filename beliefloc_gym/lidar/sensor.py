@@ -34,9 +34,14 @@ class Raycaster(Protocol):
 
 
 def bin_scan(ranges: np.ndarray, rel_angles: np.ndarray, spec: LidarSpec) -> np.ndarray:
-    """Bin ranges (m) measured at robot-relative angles (rad) into a ``(bins,)`` float32 scan."""
+    """Bin ranges (m; non-finite = no return) measured at robot-relative angles (rad, finite),
+    two 1-D arrays of the same length, into a ``(bins,)`` float32 scan."""
     ranges = np.ascontiguousarray(ranges, dtype=np.float64)
     idx = np.ascontiguousarray(spec.bin_of(rel_angles))
+    if ranges.ndim != 1 or idx.shape != ranges.shape:
+        # the compiled kernel reads one index per range, unchecked
+        raise ValueError(f"ranges and rel_angles must be 1-D arrays of the same length, got shapes "
+                         f"{ranges.shape} and {idx.shape}")
     out = np.empty(spec.bins, dtype=np.float32)
     return bin_ranges(ranges, idx, spec.bins, spec.min_range, spec.max_range, out)
 

@@ -135,8 +135,14 @@ class LidarSpec:
         return (2 * k + 1) * self.bins // (2 * self.n_rays)
 
     def bin_of(self, angles: np.ndarray) -> np.ndarray:
-        """Bin index of robot-relative angles (any real value, wrapped)."""
-        k = np.floor((np.asarray(angles, dtype=np.float64) + math.pi) / self.bin_width)
+        """Bin index of robot-relative angles (radians, any finite value, wrapped);
+        ``ValueError`` for NaN or inf, which lie in no bin."""
+        angles = np.asarray(angles, dtype=np.float64)
+        if not np.isfinite(angles).all():
+            # floor/mod give them the index -2**63, which the binning kernel writes out of bounds
+            raise ValueError(f"angles must be finite radians, got {np.count_nonzero(~np.isfinite(angles))} "
+                             f"NaN or infinite value(s)")
+        k = np.floor((angles + math.pi) / self.bin_width)
         return np.mod(k, self.bins).astype(np.int64)
 
     def invalid_values(self, scans: np.ndarray) -> np.ndarray:
