@@ -313,6 +313,21 @@ def test_backends_agree_on_a_face_at_exactly_max_range_and_along_faces():
             assert cs[name].cast_fan(*start, 0.0, *one, 10.0)[0] == pytest.approx(want, abs=TOL), (name, start)
 
 
+def test_a_ray_without_direction_returns_nothing_and_ends():
+    # A zero or NaN direction stepped no cell: with max_range=inf the grid caster looped for
+    # ever (nogil, no Ctrl-C), on a grid line it raised ZeroDivisionError; pymunk: no return.
+    cs, _ = casters(builtin_map("paper-10x10"))
+    # free; on a row line, on a column line; on a wall's face, on a wall's corner
+    for start, touch in (((15.0, 15.0), False), ((15.0, 20.0), False), ((20.0, 15.0), False),
+                         ((10.0, 15.0), True), ((20.0, 20.0), True)):
+        for dx, dy in ((0.0, 0.0), (math.nan, math.nan), (math.nan, 0.0), (0.0, math.nan)):
+            for max_range in (math.inf, 10.0):
+                got = cs["grid"].cast_fan(*start, 0.0, np.array([dx]), np.array([dy]), max_range)[0]
+                assert got == (0.0 if touch else math.inf), (start, dx, dy, max_range)
+                if dx == dy == 0.0:     # pymunk's query along a NaN segment misses even a touch
+                    assert cs["pymunk"].cast_fan(*start, 0.0, np.array([dx]), np.array([dy]), max_range)[0] == got
+
+
 def test_pymunk_caster_with_unlimited_range():
     m = builtin_map("paper-10x10")
     cs, _ = casters(m)

@@ -59,8 +59,9 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
 
     Returns 0 when the start point is in or on an occupied cell or outside the grid,
     ``inf`` when nothing is hit within ``max_range`` (a face at exactly ``max_range`` is a
-    hit). Walls are closed sets, as pymunk's shapes are: a ray that touches a wall (starts
-    on its face, runs along a face, passes exactly through a corner) hits it there.
+    hit) or the direction is zero or NaN. Walls are closed sets, as pymunk's shapes are: a
+    ray that touches a wall (starts on its face, runs along a face, passes exactly through a
+    corner) hits it there.
     """
     c = int(math.floor((px - x0) / s))
     r = int(math.floor((py - y0) / s))
@@ -73,6 +74,11 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
         if ((on_col and _blocked(grid, r, c - 1)) or (on_row and _blocked(grid, r - 1, c))
                 or (on_col and on_row and _blocked(grid, r - 1, c - 1))):
             return 0.0
+    if not (abs(dx) > 0.0 or abs(dy) > 0.0):
+        # No direction (zero or NaN): the walk below would step no cell, for ever at
+        # max_range=inf. Nothing is hit, as pymunk's segment query finds.
+        return math.inf
+    if on_col or on_row:
         if (on_row and dy == 0.0) or (on_col and dx == 0.0):
             return _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row and dy == 0.0)
     # t* = distance to the next vertical / horizontal boundary; d* = distance between them.
