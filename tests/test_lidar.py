@@ -290,6 +290,32 @@ def test_grid_caster_treats_walls_as_closed_squares(seed):
         np.testing.assert_allclose(got, want, atol=1e-9, rtol=0, err_msg=f"start ({px}, {py})")
 
 
+def test_grid_caster_never_returns_a_negative_range():
+    """Starts within an ulp of a wall's face: (px - x0) / s can round to the free cell beside
+    a boundary x0 + c*s that lies past px, and the first step's distance came out negative
+    (-8.9e-16 m here; a scan then read -1 where the robot touches the wall)."""
+    s, x0 = 0.9376232079212775, -28.329282336421898
+    px = 4.487529940822816                       # x0 + 35*s lies 8.9e-16 m to its right
+    grid = np.zeros((3, 40), np.uint8)
+    grid[1, 34] = 1
+    g = GridRaycaster(OccupancyMap(grid, s, origin=(x0, 0.0)))
+    assert g.cast_fan(px, 1.5 * s, 0.0, np.array([-1.0]), np.array([0.0]), 50.0)[0] == 0.0
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        s, x0, y0 = float(rng.uniform(0.01, 3.0)), *rng.uniform(-1e3, 1e3, 2).tolist()
+        grid = (rng.random((6, 6)) < 0.4).astype(np.uint8)
+        g = GridRaycaster(OccupancyMap(grid, s, origin=(x0, y0)))
+        c, r = rng.integers(1, 6, 2).tolist()
+        bx, by = x0 + c * s, y0 + r * s             # the boundaries as the caster computes them
+        xs = (np.nextafter(bx, -math.inf), bx, np.nextafter(bx, math.inf))
+        ys = (np.nextafter(by, -math.inf), by, np.nextafter(by, math.inf))
+        phis = np.concatenate([np.arange(8) * math.pi / 4, rng.uniform(-math.pi, math.pi, 8)])
+        for px in (*xs, x0 + (c + 0.5) * s):
+            for py in (*ys, y0 + (r + 0.5) * s):
+                got = g.cast(float(px), float(py), phis, 10.0 * s)
+                assert (got >= 0.0).all(), (s, x0, y0, px, py, got.min())
+
+
 def test_ray_exactly_through_a_corner_touches_both_side_cells():
     d = math.sqrt(0.5)                                # (d, d): tx == ty to the last bit
     for occupied in ((0, 1), (1, 0), (1, 1)):

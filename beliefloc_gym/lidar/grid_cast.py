@@ -27,6 +27,14 @@ def _blocked(grid, r, c):
 
 
 @nb.njit(cache=True, nogil=True)
+def _hit(t):
+    """A hit at distance ``t`` (m), at least 0: a start within an ulp of a wall's face can
+    lie past the boundary ``x0 + c*s`` of the free cell that ``(px - x0) / s`` rounded it
+    into, and the first step's distance then comes out negative: the start touches the wall."""
+    return t if t >= 0.0 else 0.0
+
+
+@nb.njit(cache=True, nogil=True)
 def _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row):
     """:func:`cast_ray` for a ray that runs exactly along a grid line (``on_row``: the
     horizontal line at the bottom of row ``r``, else the vertical one left of column
@@ -45,11 +53,11 @@ def _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row):
         if on_row:
             c += step
             if _blocked(grid, r, c) or _blocked(grid, r - 1, c):
-                return t
+                return _hit(t)
         else:
             r += step
             if _blocked(grid, r, c) or _blocked(grid, r, c - 1):
-                return t
+                return _hit(t)
         t += d
 
 
@@ -100,7 +108,7 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
             if tx == ty:
                 # Exactly through a corner: the ray touches both side cells there.
                 if t <= max_range and (_blocked(grid, r, c + sc) or _blocked(grid, r + sr, c)):
-                    return t
+                    return _hit(t)
                 r += sr
                 ty += ddy
             c += sc
@@ -112,7 +120,7 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
         if t > max_range:
             return math.inf
         if _blocked(grid, r, c):      # 1-2 % slower than written out (scratch ab_blocked.py)
-            return t
+            return _hit(t)
 
 
 @nb.njit(cache=True, nogil=True)
