@@ -354,6 +354,15 @@ def test_a_ray_without_direction_returns_nothing_and_ends():
                     assert cs["pymunk"].cast_fan(*start, 0.0, np.array([dx]), np.array([dy]), max_range)[0] == got
 
 
+@pytest.mark.parametrize("backend", ["grid", "pymunk"])
+def test_cast_poses_of_no_pose_is_an_empty_batch(backend):
+    # pymunk's np.stack of no scan raised "need at least one array to stack"
+    cs, _ = casters(room_map())
+    for poses in (np.zeros((0, 3)), np.zeros((0, 3), np.float32)):
+        got = cs[backend].cast_poses(poses, np.array([0.0, 1.0]), 5.0)
+        assert got.shape == (0, 2) and got.dtype == np.float64
+
+
 def test_pymunk_caster_with_unlimited_range():
     m = builtin_map("paper-10x10")
     cs, _ = casters(m)

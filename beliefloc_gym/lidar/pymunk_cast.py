@@ -84,5 +84,7 @@ class PymunkRaycaster:
         if not np.isfinite(poses).all():
             raise ValueError("poses must be finite (x, y, theta)")
         rel = np.asarray(rel_angles, dtype=np.float64)
+        if poses.shape[0] == 0:     # np.stack needs one scan at least
+            return np.empty((0, rel.shape[0]))
         return np.stack([self._cast_dirs(px, py, np.cos(th + rel), np.sin(th + rel), max_range)
                          for px, py, th in poses.tolist()])
