@@ -398,6 +398,24 @@ def test_both_casters_refuse_a_nan_or_negative_range_and_a_non_finite_pose(backe
     assert c.cast(15.0, 20.0, np.array([-math.pi / 2]), 10.0)[0] == 10.0             # still casts
 
 
+@pytest.mark.parametrize("backend", ["grid", "pymunk"])
+def test_both_casters_take_the_same_angles(backend):
+    # A scalar angle cast one ray on the grid and raised IndexError in pymunk; 2-D angles gave
+    # a numba TypingError / a TypeError about sequences; NaN and inf angles a silent "no
+    # return" (on the grid, at max_range=inf, a walk that never ended).
+    c = casters(room_map())[0][backend]
+    pose = np.array([[0.3, 2.2, 0.4]])
+    np.testing.assert_array_equal(c.cast(0.3, 2.2, 0.5, 5.0), c.cast(0.3, 2.2, np.array([0.5]), 5.0))
+    np.testing.assert_array_equal(c.cast(0.3, 2.2, [0.5, 1], 5.0), c.cast(0.3, 2.2, np.array([0.5, 1.0]), 5.0))
+    np.testing.assert_array_equal(c.cast_poses(pose, 0.1, 5.0), c.cast_poses(pose, np.array([0.1]), 5.0))
+    for bad in (np.zeros((2, 2)), np.array([0.1, math.nan]), np.array([math.inf]), np.array([-math.inf, 0.0])):
+        for call in (lambda a: c.cast(0.3, 2.2, a, 5.0), lambda a: c.cast_poses(pose, a, math.inf)):
+            with pytest.raises(ValueError, match="angles must be (a 1-D array of|finite) radians"):
+                call(bad)
+    with pytest.raises(TypeError, match="angles must be a numeric"):
+        c.cast(0.3, 2.2, ["0.5"], 5.0)
+
+
 # ---------------------------------------------------------------------- scan_from_points
 class TestScanFromPoints:
     def test_angle_plus_minus_pi_goes_to_bin_zero(self):

@@ -15,6 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
+from ..checks import real_array
 from ..maps.occupancy import OccupancyMap
 
 __all__ = ["GridRaycaster", "cast_ray", "cast_rays", "cast_fan", "cast_poses", "bin_ranges"]
@@ -189,6 +190,19 @@ def check_cast(max_range: float, *pose: float) -> float:
     return max_range
 
 
+def check_angles(angles: object) -> np.ndarray:
+    """Ray angles (radians) as a contiguous 1-D float64 array, a scalar as one angle, with
+    the same errors for both backends: ``TypeError`` for what is not numbers, ``ValueError``
+    for another shape or a NaN / infinite angle (a ray that points nowhere)."""
+    a = np.ascontiguousarray(real_array(angles, "angles must be a numeric 1-D array of radians"))
+    if a.ndim != 1:
+        raise ValueError(f"angles must be a 1-D array of radians, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"angles must be finite radians, got {np.count_nonzero(~np.isfinite(a))} "
+                         f"NaN or infinite value(s)")
+    return a
+
+
 class GridRaycaster:
     """Ray casting on the static occupancy grid of an :class:`OccupancyMap`.
 
@@ -207,7 +221,7 @@ class GridRaycaster:
         """Ranges (m) from (x, y) along world-frame ``angles``; ``inf`` = no hit within range."""
         x, y = float(x), float(y)
         max_range = check_cast(max_range, x, y)
-        angles = np.ascontiguousarray(angles, dtype=np.float64)
+        angles = check_angles(angles)
         out = np.empty(angles.shape[0])
         return cast_rays(self._grid, self._x0, self._y0, self._s, x, y, angles, max_range, out)
 
@@ -230,7 +244,7 @@ class GridRaycaster:
         max_range = check_cast(max_range)
         if not np.isfinite(poses).all():
             raise ValueError("poses must be finite (x, y, theta)")
-        rel = np.ascontiguousarray(rel_angles, dtype=np.float64)
+        rel = check_angles(rel_angles)
         out = np.empty((poses.shape[0], rel.shape[0]))
         return cast_poses(self._grid, self._x0, self._y0, self._s, poses[:, 0].copy(),
                           poses[:, 1].copy(), poses[:, 2].copy(), rel, max_range, out)

@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pymunk
 
-from .grid_cast import check_cast
+from .grid_cast import check_angles, check_cast
 
 __all__ = ["PymunkRaycaster"]
 
@@ -35,7 +35,7 @@ class PymunkRaycaster:
         """Ranges (m) from (x, y) along world-frame ``angles``; ``inf`` = no hit within range."""
         x, y = float(x), float(y)
         max_range = check_cast(max_range, x, y)
-        angles = np.asarray(angles, dtype=np.float64)
+        angles = check_angles(angles)
         return self._cast_dirs(x, y, np.cos(angles), np.sin(angles), max_range)
 
     def cast_fan(self, x: float, y: float, theta: float, cos_rel: np.ndarray, sin_rel: np.ndarray,
@@ -83,7 +83,7 @@ class PymunkRaycaster:
         max_range = check_cast(max_range)
         if not np.isfinite(poses).all():
             raise ValueError("poses must be finite (x, y, theta)")
-        rel = np.asarray(rel_angles, dtype=np.float64)
+        rel = check_angles(rel_angles)
         if poses.shape[0] == 0:     # np.stack needs one scan at least
             return np.empty((0, rel.shape[0]))
         return np.stack([self._cast_dirs(px, py, np.cos(th + rel), np.sin(th + rel), max_range)
