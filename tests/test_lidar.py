@@ -363,6 +363,22 @@ def test_cast_poses_of_no_pose_is_an_empty_batch(backend):
         assert got.shape == (0, 2) and got.dtype == np.float64
 
 
+def test_backends_agree_on_float32_ray_directions():
+    # pymunk rotated float32 cosines/sines in float32 (NumPy 2 keeps a Python float's product
+    # with a float32 array float32), the grid caster in float64: 5e-5 m apart on paper-10x10
+    m = builtin_map("paper-10x10")
+    cs, world = casters(m)
+    rel = LidarSpec().ray_angles()
+    c32, s32 = np.cos(rel).astype(np.float32), np.sin(rel).astype(np.float32)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x, y, th = world.sample_pose(rng)
+        a = cs["grid"].cast_fan(x, y, th, c32, s32, 200.0)
+        b = cs["pymunk"].cast_fan(x, y, th, c32, s32, 200.0)
+        np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))
+        np.testing.assert_allclose(a[np.isfinite(a)], b[np.isfinite(a)], atol=TOL, rtol=0)
+
+
 def test_pymunk_caster_with_unlimited_range():
     m = builtin_map("paper-10x10")
     cs, _ = casters(m)

@@ -44,6 +44,8 @@ class PymunkRaycaster:
         cosines/sines (same directions, to the last bit, as the grid backend's)."""
         x, y = float(x), float(y)
         max_range = check_cast(max_range, x, y, float(theta))
+        # in float64, as the grid kernel rotates them: float32 arrays stayed float32 here
+        cos_rel, sin_rel = np.asarray(cos_rel, dtype=np.float64), np.asarray(sin_rel, dtype=np.float64)
         ct, st = math.cos(theta), math.sin(theta)
         return self._cast_dirs(x, y, ct * cos_rel - st * sin_rel, st * cos_rel + ct * sin_rel, max_range)
 
