@@ -582,6 +582,9 @@ class TestLidarSpec:
         assert spec.is_exact and spec.n_rays == 720
         assert spec.bin_width == pytest.approx(math.pi / 360)
         assert not LidarSpec(noise_std=0.1).is_exact and not LidarSpec(rays=10).is_exact
+        # one ray per bin, given explicitly: the same angles as the bin centres
+        assert LidarSpec(rays=720).is_exact
+        np.testing.assert_array_equal(LidarSpec(rays=720).ray_angles(), spec.bin_centers())
 
     def test_bin_helpers(self):
         spec = LidarSpec(bins=720)
@@ -736,3 +739,18 @@ def test_half_as_many_rays_as_bins_fill_every_other_bin():
     scan = sensor.scan((55.0, 45.0, 0.3))
     filled = np.flatnonzero(scan >= 0)
     np.testing.assert_array_equal(filled, np.arange(1, 720, 2))
+
+
+def test_a_sensor_takes_a_dict_spec_and_refuses_a_seed_for_its_generator():
+    from beliefloc_gym.lidar import GridRaycaster
+    from beliefloc_gym.lidar.sensor import LidarSensor
+
+    m = builtin_map("paper-10x10")
+    sensor = LidarSensor({"bins": 90, "noise_std": 0.1}, GridRaycaster(m))      # was an AttributeError
+    assert sensor.spec == LidarSpec(bins=90, noise_std=0.1)
+    pose = (55.0, 55.0, 0.3)
+    with pytest.raises(TypeError, match="rng must be a numpy Generator.*got int"):
+        sensor.scan(pose, 0)
+    a = sensor.scan(pose, np.random.default_rng(0))
+    np.testing.assert_array_equal(a, sensor.scan(pose, np.random.default_rng(0)))
+    assert sensor.scan(pose, np.random.RandomState(0)).shape == (90,)      # RandomState still works

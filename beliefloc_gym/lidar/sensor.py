@@ -68,8 +68,8 @@ def scan_from_points(points_xy: np.ndarray, spec: LidarSpec | None = None) -> np
 class LidarSensor:
     """A :class:`LidarSpec` attached to a raycaster: pose -> scan, with the spec's noise."""
 
-    def __init__(self, spec: LidarSpec, raycaster: Raycaster) -> None:
-        self.spec = spec
+    def __init__(self, spec: "LidarSpec | dict | None", raycaster: Raycaster) -> None:
+        self.spec = spec = LidarSpec.coerce(spec)      # a dict, as scan_from_points takes (was an AttributeError)
         self.raycaster = raycaster
         self._rel = spec.ray_angles()
         self._cos, self._sin = np.cos(self._rel), np.sin(self._rel)
@@ -109,4 +109,8 @@ class LidarSensor:
 def _rng(rng: np.random.Generator | None) -> np.random.Generator:
     if rng is None:
         raise ValueError("this LidarSpec is noisy (noise/dropout/jitter); pass a seeded rng")
+    if not isinstance(rng, (np.random.Generator, np.random.RandomState)):
+        # a seed passed for the generator was "'int' object has no attribute 'normal'"
+        raise TypeError(f"rng must be a numpy Generator, e.g. np.random.default_rng(seed), "
+                        f"got {type(rng).__name__}")
     return rng

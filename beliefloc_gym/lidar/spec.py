@@ -111,7 +111,7 @@ class LidarSpec:
     def is_exact(self) -> bool:
         """True when the sensor is noiseless and casts one ray per bin centre."""
         return (
-            self.rays is None
+            self.n_rays == self.bins       # rays=bins casts the very angles bin_centers() gives
             and self.noise_std == 0.0
             and self.dropout == 0.0
             and self.angle_jitter == 0.0
