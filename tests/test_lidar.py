@@ -316,6 +316,44 @@ def test_grid_caster_never_returns_a_negative_range():
                 assert (got >= 0.0).all(), (s, x0, y0, px, py, got.min())
 
 
+def test_a_start_on_a_far_grid_line_touches_the_cells_on_both_sides():
+    """floor((px - x0) / s) put a start on the boundary x0 + 3*s (origin 1000.1, 0.1 m cells)
+    in cell 2, so the walk missed the walls the start touches in cell 3: a ray away from it
+    did not hit it at 0, and one along the line missed a wall whose face is that line."""
+    s, x0, y0 = 0.1, 1000.1, -28.33
+    grid = np.zeros((10, 8), np.uint8)
+    grid[5, 3] = 1                               # its left face lies on the line x = x0 + 3*s
+    grid[1, 3] = 1
+    g = GridRaycaster(OccupancyMap(grid, s, origin=(x0, y0)))
+    px = x0 + 3 * s
+    assert math.floor((px - x0) / s) == 2        # the rounding this is about
+    zero, one = np.array([0.0]), np.array([1.0])
+    # exactly along the line (cos = 0; angle pi/2 has cos 6e-17 and drifts into column 3)
+    assert g.cast_fan(px, y0 + 2.5 * s, 0.0, zero, one, 5.0)[0] == pytest.approx(0.25, abs=1e-9)   # was 0.75
+    assert g.cast(px, y0 + 1.5 * s, np.array([math.pi]), 5.0)[0] == 0.0          # touches (1, 3): was 0.3
+
+
+@pytest.mark.parametrize("origin, cell", [((1000.1, -28.33), 0.1), ((0.0, 0.0), 0.05), ((3.3, -1e3), 1.7)])
+def test_backends_agree_from_starts_on_grid_lines_and_corners(origin, cell):
+    # 38,000 of 250,000 such rays disagreed with pymunk (whose boxes have the same float
+    # corners x0 + c*s) before the start cell was made consistent with the walk's boundaries
+    m = OccupancyMap(generate_map("clutter", seed=1, shape=(20, 24), density=0.3).grid, cell, origin=origin)
+    world = World(m, robot_radius=0.2 * cell)
+    grid, pm = GridRaycaster(m), PymunkRaycaster(world.space, world.lidar_filter)
+    rng = np.random.default_rng(3)
+    c, r = rng.integers(0, 25, 150), rng.integers(0, 21, 150)
+    x, y = origin[0] + c * cell, origin[1] + r * cell
+    starts = np.concatenate([np.column_stack([x, origin[1] + rng.random(150) * 20 * cell]),
+                             np.column_stack([origin[0] + rng.random(150) * 24 * cell, y]),
+                             np.column_stack([x, y])])
+    poses = np.column_stack([starts, rng.uniform(-math.pi, math.pi, starts.shape[0])])
+    rel = LidarSpec(bins=90).ray_angles()                     # no ray along a grid line
+    a, b = grid.cast_poses(poses, rel, 50.0 * cell), pm.cast_poses(poses, rel, 50.0 * cell)
+    with np.errstate(invalid="ignore"):
+        same = (np.isinf(a) & np.isinf(b)) | (np.abs(a - b) <= 1e-6)
+    assert same.all(), f"{(~same).sum()} rays differ, e.g. {a[~same][:3]} vs {b[~same][:3]}"
+
+
 def test_ray_exactly_through_a_corner_touches_both_side_cells():
     d = math.sqrt(0.5)                                # (d, d): tx == ty to the last bit
     for occupied in ((0, 1), (1, 0), (1, 1)):

@@ -63,33 +63,40 @@ def _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row):
 
 
 @nb.njit(cache=True, nogil=True)
-def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
-    """Distance (m) from (px, py) along unit direction (dx, dy) to the first occupied cell.
-
-    Returns 0 when the start point is in or on an occupied cell or outside the grid,
-    ``inf`` when nothing is hit within ``max_range`` (a face at exactly ``max_range`` is a
-    hit) or the direction is zero or NaN. Walls are closed sets, as pymunk's shapes are: a
-    ray that touches a wall (starts on its face, runs along a face, passes exactly through a
-    corner) hits it there.
-    """
+def _start(grid, x0, y0, s, px, py):
+    """Where the rays from (px, py) start: ``(r, c, on_col, on_row, touching)``, the cell, whether
+    the point lies on its left / bottom grid line, and whether it is in or on an occupied (or
+    outside) cell, which every ray from it then hits at 0. Computed once per pose."""
     c = int(math.floor((px - x0) / s))
     r = int(math.floor((py - y0) / s))
-    if _blocked(grid, r, c):
-        return 0.0
+    # The cell as the walk's own boundaries x0 + c*s place the start: the floor can round one
+    # cell off within an ulp of a boundary (origin 1000.1, 0.1 m cells: x0 + 3*s fell in
+    # cell 2), and the walk then missed the walls the start touches on that boundary.
+    if px < x0 + c * s:
+        c -= 1
+    elif px >= x0 + (c + 1) * s:
+        c += 1
+    if py < y0 + r * s:
+        r -= 1
+    elif py >= y0 + (r + 1) * s:
+        r += 1
     # On a grid line the point also touches the cells on the line's lower / left side.
     on_col = px == x0 + c * s
     on_row = py == y0 + r * s
-    if on_col or on_row:
-        if ((on_col and _blocked(grid, r, c - 1)) or (on_row and _blocked(grid, r - 1, c))
-                or (on_col and on_row and _blocked(grid, r - 1, c - 1))):
-            return 0.0
+    touching = (_blocked(grid, r, c) or (on_col and _blocked(grid, r, c - 1))
+                or (on_row and _blocked(grid, r - 1, c)) or (on_col and on_row and _blocked(grid, r - 1, c - 1)))
+    return r, c, on_col, on_row, touching
+
+
+@nb.njit(cache=True, nogil=True)
+def _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row, dx, dy, max_range):
+    """:func:`cast_ray` from a start (:func:`_start`) that touches no wall."""
     if not (abs(dx) > 0.0 or abs(dy) > 0.0):
         # No direction (zero or NaN): the walk below would step no cell, for ever at
         # max_range=inf. Nothing is hit, as pymunk's segment query finds.
         return math.inf
-    if on_col or on_row:
-        if (on_row and dy == 0.0) or (on_col and dx == 0.0):
-            return _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row and dy == 0.0)
+    if (on_row and dy == 0.0) or (on_col and dx == 0.0):
+        return _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row and dy == 0.0)
     # t* = distance to the next vertical / horizontal boundary; d* = distance between them.
     if dx > 0.0:
         sc, tx, ddx = 1, (x0 + (c + 1) * s - px) / dx, s / dx
@@ -125,12 +132,30 @@ def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
 
 
 @nb.njit(cache=True, nogil=True)
+def cast_ray(grid, x0, y0, s, px, py, dx, dy, max_range):
+    """Distance (m) from (px, py) along unit direction (dx, dy) to the first occupied cell.
+
+    Returns 0 when the start point is in or on an occupied cell or outside the grid,
+    ``inf`` when nothing is hit within ``max_range`` (a face at exactly ``max_range`` is a
+    hit) or the direction is zero or NaN. Walls are closed sets, as pymunk's shapes are: a
+    ray that touches a wall (starts on its face, runs along a face, passes exactly through a
+    corner) hits it there.
+    """
+    r, c, on_col, on_row, touching = _start(grid, x0, y0, s, px, py)
+    if touching:
+        return 0.0
+    return _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row, dx, dy, max_range)
+
+
+@nb.njit(cache=True, nogil=True)
 def cast_rays(grid, x0, y0, s, px, py, angles, max_range, out):
     """Cast one ray per world-frame angle (radians) from (px, py) (world, m) into ``out``:
     ranges in metres, ``inf`` = no hit within ``max_range``."""
+    r, c, on_col, on_row, touching = _start(grid, x0, y0, s, px, py)
     for j in range(angles.shape[0]):
         a = angles[j]
-        out[j] = cast_ray(grid, x0, y0, s, px, py, math.cos(a), math.sin(a), max_range)
+        out[j] = 0.0 if touching else _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row,
+                                            math.cos(a), math.sin(a), max_range)
     return out
 
 
@@ -139,9 +164,10 @@ def cast_fan(grid, x0, y0, s, px, py, ct, st, ca, sa, max_range, out):
     """Cast a fan of rays with robot-relative directions (ca, sa) = (cos, sin) from a robot
     at (px, py) (world, m) with heading (ct, st) = (cos θ, sin θ) into ``out``: ranges in
     metres, ``inf`` = no hit within ``max_range``."""
+    r, c, on_col, on_row, touching = _start(grid, x0, y0, s, px, py)
     for j in range(ca.shape[0]):
-        out[j] = cast_ray(grid, x0, y0, s, px, py, ct * ca[j] - st * sa[j], st * ca[j] + ct * sa[j],
-                          max_range)
+        out[j] = 0.0 if touching else _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row,
+                                            ct * ca[j] - st * sa[j], st * ca[j] + ct * sa[j], max_range)
     return out
 
 
