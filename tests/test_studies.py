@@ -208,3 +208,15 @@ def test_tracking_study_times_steady_state_updates():
     res = tracking_study(SlowFirst, episodes=2, steps=3, kidnap_at=None, label="s", progress=False, bounds=False)
     assert res.ms_per_step < 50.0         # 0.5 s over 6 timed steps was >= 83 ms a step
     assert len(calls) == 2 + 2 * 3 and res.far.shape == (2, 3)
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(episodes=0), ValueError, "episodes must be an integer >= 1, got 0"),     # was ZeroDivisionError
+    (dict(episodes=True), TypeError, "episodes must be an integer"),
+    (dict(steps=0, kidnap_at=None), ValueError, "steps must be an integer >= 1, got 0"),
+    (dict(steps=0), ValueError, "steps must be"),                       # was "kidnap_at ... in [1, -1]"
+])
+def test_tracking_study_checks_episodes_and_steps(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        tracking_study(lambda: localizers.make("uniform"), **{"episodes": 1, "steps": 3, **kwargs},
+                       progress=False, bounds=False)

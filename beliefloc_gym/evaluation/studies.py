@@ -36,6 +36,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from ..checks import check_int
 from ..metrics import TIE_RTOL, as_belief
 from ..progress import progress_bar
 from .episodes import Episode, check_kidnap_at, oneshot_episode, trajectory_episode
@@ -317,6 +318,9 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
     kidnapping, as the env reports). ``bounds=False`` skips the exact twins (about 0.1-1 s
     per episode on the paper maps, more on large open maps). ``ms_per_step`` times the
     updates only, after two untimed ones on the first episode's localizer (reset again)."""
+    # 0 episodes divided the time by 0; 0 steps was reported as a bad kidnap_at
+    episodes = check_int("episodes", episodes, 1)
+    steps = check_int("steps", steps, 1)
     phases = tracking_phases(steps, kidnap_at)
     far = np.zeros((episodes, steps), dtype=np.int64)
     first: dict[str, list[float]] = {name: [] for name in phases}
