@@ -220,3 +220,17 @@ def test_tracking_study_checks_episodes_and_steps(kwargs, error, match):
     with pytest.raises(error, match=match):
         tracking_study(lambda: localizers.make("uniform"), **{"episodes": 1, "steps": 3, **kwargs},
                        progress=False, bounds=False)
+
+
+@pytest.mark.parametrize("phases", [{"start": (0, 6)},                     # past far's 4 scans
+                                    {"start": (0, 4), "kidnap": (4, 4)},   # empty
+                                    {"start": (3, 1)}])
+def test_tracking_result_refuses_phases_outside_far(phases):
+    # They were taken: a (0, 6) phase over 4 scans had a 6-scan curve, all 1.0.
+    with pytest.raises(ValueError, match="0 <= start < stop <= 4"):
+        TrackingResult.from_far("x", np.zeros((2, 4), int), phases, 1.0)
+    with pytest.raises(ValueError, match="shape"):
+        TrackingResult.from_far("x", np.zeros(4, int), {"start": (0, 4)}, 1.0)
+    with pytest.raises(ValueError, match=r"twins\['twins'\]\['start'\] must have shape \(2, scans of the phase 4\)"):
+        TrackingResult.from_far("x", np.zeros((2, 4), int), {"start": (0, 4)}, 1.0,
+                                twins={"twins": {"start": np.ones((2, 3))}})     # a 3-scan bound

@@ -120,6 +120,14 @@ def localization_steps(far: np.ndarray, start: int, stop: int) -> tuple[float, f
     return conv_steps, strict_steps
 
 
+def _as_far(far: Any) -> np.ndarray:
+    """``far`` as an array of shape (episodes, scans), or a ValueError."""
+    arr = np.asarray(far)
+    if arr.ndim != 2:
+        raise ValueError(f"far must have shape (episodes, scans), got {arr.shape}")
+    return arr
+
+
 @dataclass
 class TrackingResult:
     """Per-episode results of :func:`tracking_study`.
@@ -144,7 +152,13 @@ class TrackingResult:
     twins: dict[str, dict[str, np.ndarray]] | None = None
 
     def __post_init__(self) -> None:
-        n = np.asarray(self.far).shape[0]
+        n, scans = _as_far(self.far).shape
+        # A phase past far's scans gave curves longer than the data, an empty one NaN shares.
+        for name, ph in self.phases.items():
+            a, b = (check_int(f"phase {name!r}'s bounds", v) for v in ph)
+            if not 0 <= a < b <= scans:
+                raise ValueError(f"phase {name!r} must be (start, stop) with 0 <= start < stop <= {scans} "
+                                 f"(far's scans), got {tuple(ph)!r}")
         per_episode = {f"first_return[{ph!r}]": v for ph, v in (self.first_return or {}).items()}
         per_episode.update({f"twins[{k!r}][{ph!r}]": v for k, per in (self.twins or {}).items()
                             for ph, v in per.items()})
@@ -152,16 +166,22 @@ class TrackingResult:
             if np.shape(v)[0] != n:
                 raise ValueError(f"{what} holds {np.shape(v)[0]} episodes, far holds {n}: "
                                  "pass the rows of the same episodes")
+        for k, per in (self.twins or {}).items():
+            for ph, v in per.items():     # a bound of another length than its phase's curve
+                if ph in self.phases and np.shape(v)[1:] != (self.phases[ph][1] - self.phases[ph][0],):
+                    raise ValueError(f"twins[{k!r}][{ph!r}] must have shape ({n}, scans of the phase "
+                                     f"{self.phases[ph][1] - self.phases[ph][0]}), got {np.shape(v)}")
 
     @classmethod
     def from_far(cls, label: str, far: np.ndarray, phases: dict[str, tuple[int, int]], ms_per_step: float,
                  **kwargs: Any) -> "TrackingResult":
         """Derive the per-phase localization steps from ``far``."""
+        far = _as_far(far)
         steps: dict[str, dict[str, np.ndarray]] = {}
         for name, (a, b) in phases.items():
             pairs = np.array([localization_steps(f, a, b) for f in far]).reshape(-1, 2)
             steps[name] = {"converged": pairs[:, 0], "strict": pairs[:, 1]}
-        return cls(label=label, far=np.asarray(far), phases=phases, steps=steps, ms_per_step=ms_per_step, **kwargs)
+        return cls(label=label, far=far, phases=phases, steps=steps, ms_per_step=ms_per_step, **kwargs)
 
     def fraction_within(self, phase: str, n: int, kind: str = "converged") -> float:
         return float(np.mean(self.steps[phase][kind] <= n))
