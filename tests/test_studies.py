@@ -234,3 +234,13 @@ def test_tracking_result_refuses_phases_outside_far(phases):
     with pytest.raises(ValueError, match=r"twins\['twins'\]\['start'\] must have shape \(2, scans of the phase 4\)"):
         TrackingResult.from_far("x", np.zeros((2, 4), int), {"start": (0, 4)}, 1.0,
                                 twins={"twins": {"start": np.ones((2, 3))}})     # a 3-scan bound
+
+
+def test_lag_behind_tie_keeper_stays_in_the_start_phase():
+    # One cell off all start phase (never localized), far off after the kidnapping: with n
+    # past the phase's 4 scans, the kidnap phase's scans made it "missed_far".
+    far = np.array([[1, 1, 1, 1, 5, 5, 5, 5]])
+    res = TrackingResult.from_far("x", far, tracking_phases(8, 4), 1.0, twins={"tie_keeper": {"start": np.zeros((1, 4))}})
+    lag = res.lag_behind_tie_keeper(n=6)
+    assert lag["tie_within"] == 1.0 and lag["own_within"] == 0.0
+    assert lag["missed_near"] == 1 and lag["missed_far"] == 0

@@ -256,9 +256,12 @@ class TrackingResult:
         both = np.isfinite(tie) & np.isfinite(own)
         lag = own[both] - tie[both]
         q = np.percentile(lag, [50, 90]) if lag.size else (np.nan, np.nan)
-        a, _ = self.phases["start"]
+        a, b = self.phases["start"]
         missed = np.flatnonzero((tie <= n) & (own > n))
-        near = sum(bool(np.all(self.far[e, a + int(tie[e]) - 1: a + n] <= 1)) for e in missed)
+        # up to scan n of the phase, not past its end: the scans after a kidnapping are another
+        # phase's (they made a filter within one cell all phase long "missed_far")
+        stop = min(a + n, b)
+        near = sum(bool(np.all(self.far[e, a + int(tie[e]) - 1: stop] <= 1)) for e in missed)
         return {"tie_within": float(np.mean(tie <= n)), "own_within": float(np.mean(own <= n)),
                 "both_within": float(np.mean((tie <= n) & (own <= n))),
                 "own_only_within": float(np.mean((tie > n) & (own <= n))),
