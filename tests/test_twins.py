@@ -240,3 +240,22 @@ def test_a_twin_starts_in_a_cell_of_the_same_clear_area():
 
     assert clear_share(5, 5) == pytest.approx(1 - math.pi * 0.2 ** 2 / 4, abs=1e-4)
     assert clear_share(3, 3) == 1.0 and clear_share(2, 8) == pytest.approx(clear_share(5, 5), abs=1e-9)
+
+
+def test_a_trajectory_must_start_in_a_free_cell():
+    # From an occupied or outside cell no twin was left, not even the identity: twin_ratio
+    # raised ZeroDivisionError and find_twins returned an empty (0, 3) array.
+    m = pillar_map()
+    for start, where in (([-1.5, 5.5], "occupied"), ([1.5, 8.5], "occupied"), ([-5.0, 5.5], "outside the 14x14")):
+        poses = np.array([[*start, 0.0], *POSES[1:]])
+        for fn in (twin_ratio, find_twins):
+            with pytest.raises(ValueError, match=f"first pose.*{where}.*free cell"):
+                fn(m, poses, SPEC, WALK)
+    # Later poses are not the twins' anchor: the identity always remains.
+    assert find_twins(m, POSES, SPEC, WALK).shape[0] >= 1
+
+
+@pytest.mark.parametrize("walk", [(0.5,), "ab", None, (0.5, np.nan), (0.5, -0.1)])
+def test_walk_must_be_two_non_negative_lengths(walk):
+    with pytest.raises(ValueError, match=r"walk must be \(step_length, robot_radius\) in metres, >= 0"):
+        twin_ratio(pillar_map(), POSES, SPEC, walk)

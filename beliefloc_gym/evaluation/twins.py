@@ -64,6 +64,7 @@ import math
 import numba as nb
 import numpy as np
 
+from ..checks import real_vector
 from ..envs.passive import ESCAPE_DIRECTIONS, walk_escape, walk_max_step, walk_reach
 from ..lidar import GridRaycaster, LidarSensor, LidarSpec
 from ..maps import OccupancyMap
@@ -334,10 +335,18 @@ def _start(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk
         raise ValueError("poses contain NaN or inf")
     if not isinstance(spec, LidarSpec):
         raise TypeError(f"spec must be a LidarSpec, got {type(spec).__name__}")
-    step, radius = (float(v) for v in walk)
-    if not (math.isfinite(step) and step >= 0 and math.isfinite(radius) and radius >= 0):
-        raise ValueError(f"walk must be (step_length, robot_radius) in metres, >= 0, got {walk!r}")
+    expected = "walk must be (step_length, robot_radius) in metres, >= 0"
+    step, radius = real_vector(walk, 2, expected)      # (0.5,) was "not enough values to unpack"
+    if step < 0 or radius < 0:
+        raise ValueError(f"{expected}, got {walk!r}")
     cell = occupancy_map.cell_of(poses[0, 0], poses[0, 1])
+    # The twins move the first cell onto free cells: from an occupied or outside one none was
+    # left, not even the identity (twin_ratio divided by 0, find_twins returned no twin).
+    h, w = occupancy_map.shape
+    if not (0 <= cell[0] < h and 0 <= cell[1] < w) or occupancy_map.grid[cell] != 0:
+        where = "an occupied cell" if 0 <= cell[0] < h and 0 <= cell[1] < w else f"outside the {h}x{w} map"
+        raise ValueError(f"the first pose ({poses[0, 0]:g}, {poses[0, 1]:g}) lies in cell {cell}, {where}: "
+                         "a trajectory must start in a free cell")
     return poses, _Twins(occupancy_map, cell, spec, (step, radius), steering)
 
 
