@@ -32,8 +32,8 @@ from beliefloc_gym.evaluation import oneshot_episode
 from localizers.markov import MarkovLocalizer
 from localizers.markov.beam import BeamModel, auto_sigma
 from beliefloc_gym.atomic import atomic_write_text
-from beliefloc_gym.evaluation.studies import (BOUNDS, TRACKING_SEED0, TrackingResult, oneshot_study, plot_tracking,
-                                        tracking_phases, tracking_study)
+from beliefloc_gym.evaluation.studies import (BOUNDS, TRACKING_SEED0, TrackingResult, bounds_result, oneshot_study,
+                                        plot_tracking, tracking_phases, tracking_study)
 
 SEED = 2024
 COLUMNS = ("mean_cell_error", "median_cell_error", "top1", "top5", "mean_log_likelihood", "ms_per_update",
@@ -288,7 +288,7 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
                           f"{summ[f'{phase}_converged_within_10']:.3f} | {summ[f'{phase}_converged_within_20']:.3f} | "
                           f"{summ[f'{phase}_strict_within_10']:.3f} | {summ[f'{phase}_strict_within_20']:.3f} | "
                           f"{summ[f'{phase}_argmax_accuracy_last5']:.3f} | {res.ms_per_step:.1f} |")
-        ref = results[0]
+        ref = bounds_result(results)     # not results[0]: a paper run stored first has 1/4 of the episodes
         for phase in ref.phases:
             lines = {legend: ref.bound(phase, kind) for kind, legend in BOUNDS.items()}
             lines.update(ref.references(phase))
@@ -298,7 +298,7 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
                     md.append(f"| {name} | *{legend}* | {ref.far.shape[0]} | {phase} | | {cells} | | | | |")
         plot_tracking(results, str(out / f"tracking_{_slug(name)}.png"), title=name)
     md += ["", *_lag_table(by_map)]
-    episodes = " / ".join(str(n) for n in sorted({rs[0].far.shape[0] for rs in by_map.values()}))  # the bounds' runs
+    episodes = " / ".join(str(n) for n in sorted({bounds_result(rs).far.shape[0] for rs in by_map.values()}))
     md += ["", "The bounds (`beliefloc_gym.evaluation.twins`; "
            f"means over the {episodes} episodes, standard error 0.031 at most; they bound the expected share of "
            "episodes, not the share in one sample): \"for local models\" — poses that a quarter turn plus a "

@@ -46,3 +46,27 @@ def test_tracking_resumes_and_refuses_other_episode_counts(tmp_path, calls):
     assert calls[2:] == [(paper, True)]
     runs = {k for k, v in json.loads((tmp_path / "tracking.json").read_text()).items() if "far" in v}
     assert runs == {f"paper-10x10/{paper}"}
+
+
+def test_tracking_tables_take_the_bounds_from_the_most_episodes(tmp_path):
+    # `--only paper` first (a quarter of the episodes), the default later: the default's
+    # twins (all episodes) replace the stored ones, but the table and figure took the bounds
+    # from the first stored run, over its first episode only ("1.000", "means over the 1").
+    import numpy as np
+
+    from beliefloc_gym.evaluation.studies import BOUNDS
+
+    steps, kidnap = eval_markov.TRACKING["paper-10x10"][2:]
+    share = np.array([1.0, 0.0, 0.0, 0.0])                  # per episode; mean 0.25
+    per_phase = lambda col: {"start": np.repeat(col[:, None], kidnap, 1).tolist(),   # noqa: E731
+                             "kidnap": np.repeat(col[:, None], steps - kidnap, 1).tolist()}
+    run = lambda e: {"summary": {"ms_per_step": 1.0}, "far": np.zeros((e, steps), int).tolist()}   # noqa: E731
+    data = {"paper-10x10/paper": run(1), "paper-10x10/beam K=48 (default)": run(4),
+            "paper-10x10/ceiling": {"start": [1.0] * 4, "kidnap": [1.0] * 4},
+            "paper-10x10/twins": {"twins": per_phase(share), "twins_walk": per_phase(share),
+                                  "tie_keeper": per_phase(np.zeros(4))}}
+    eval_markov.render_tracking(tmp_path, data)
+    md = (tmp_path / "tracking.md").read_text()
+    row = next(line for line in md.splitlines() if BOUNDS["twins"] in line and "| start |" in line)
+    assert row.split("|")[3].strip() == "4" and "0.250 | 0.250 | 0.250" in row
+    assert "means over the 4 episodes" in md

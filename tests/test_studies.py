@@ -244,3 +244,36 @@ def test_lag_behind_tie_keeper_stays_in_the_start_phase():
     lag = res.lag_behind_tie_keeper(n=6)
     assert lag["tie_within"] == 1.0 and lag["own_within"] == 0.0
     assert lag["missed_near"] == 1 and lag["missed_far"] == 0
+
+
+def _with_bounds(episodes, share):
+    """A 4-scan start phase over ``episodes`` episodes whose twin shares are ``share`` (E,)."""
+    ratios = np.repeat(np.asarray(share, dtype=float)[:, None], 4, axis=1)
+    return TrackingResult.from_far(f"{episodes} episodes", np.zeros((episodes, 4), int), tracking_phases(4, None),
+                                   1.0, twins={"twins": {"start": ratios}, "twins_walk": {"start": ratios},
+                                               "tie_keeper": {"start": np.zeros((episodes, 4))}},
+                                   first_return={"start": np.ones(episodes)})
+
+
+def test_plot_tracking_draws_the_bounds_of_the_most_episodes(monkeypatch, tmp_path):
+    # A run over the first episode only, listed first (eval_markov's paper rows run a quarter
+    # of them), drew its one-episode bound (1.0) beside the 4-episode curves; the 4-episode
+    # bound is 0.25.
+    from beliefloc_gym.evaluation import figures
+    from beliefloc_gym.evaluation.studies import BOUNDS
+
+    drawn = {}
+    real = figures.save_figure
+
+    def keep(fig, path, dpi=130):
+        drawn.update({line.get_label(): line.get_ydata() for line in fig.axes[0].lines})
+        return real(fig, path, dpi)
+
+    monkeypatch.setattr(figures, "save_figure", keep)
+    small, big = _with_bounds(1, [1.0]), _with_bounds(4, [1.0, 0.0, 0.0, 0.0])
+    plot_tracking([small, big], str(tmp_path / "t.png"))
+    np.testing.assert_allclose(drawn[BOUNDS["twins"]], big.bound("start"))
+    np.testing.assert_allclose(drawn[BOUNDS["twins"]], 0.25)
+    np.testing.assert_allclose(drawn[RETURN_SEEN], 1.0)
+    with pytest.raises(ValueError, match="at least one"):
+        plot_tracking([], str(tmp_path / "none.png"))

@@ -45,7 +45,7 @@ from .twins import block_share, tie_keeper_distance, twin_cells, twin_ratio
 
 __all__ = ["oneshot_study", "tracking_study", "TrackingResult", "plot_tracking", "localization_steps",
            "argmax_distance", "nonempty_ms", "tracking_phases", "first_returns", "twin_ratios",
-           "BOUNDS", "TIE_KEEPER", "RETURN_SEEN", "TRACKING_SEED0"]
+           "bounds_result", "BOUNDS", "TIE_KEEPER", "RETURN_SEEN", "TRACKING_SEED0"]
 
 #: Seed of a tracking study's first episode (episode i uses ``TRACKING_SEED0 + i``).
 TRACKING_SEED0 = 10_000
@@ -382,14 +382,25 @@ def tracking_study(make: Callable[[], Any], map: Any = "paper-10x10", episodes: 
                                                                   for kind, per in twins.items()})
 
 
+def bounds_result(results: Sequence[TrackingResult]) -> TrackingResult:
+    """The result whose bounds and reference lines stand for ``results`` (runs of the same
+    episodes): the one over the most episodes, the first such."""
+    return max(results, key=lambda r: r.far.shape[0])
+
+
 def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "") -> str:
     """Fraction of episodes localized vs scans, per phase (solid: localized, i.e.
     converged, within that many scans; dashed: argmax exactly the true cell at that scan),
-    one colour per result, and the twin bounds (black) from the first
-    result (all results are meant to share their episodes); saved as a PNG at ``path``
-    (atomically)."""
+    one colour per result, and the twin bounds (black) and reference lines (grey) from the
+    result over the most episodes, the first such (all results are meant to share their
+    episodes, a shorter run the first of them); saved as a PNG at ``path`` (atomically)."""
     from .figures import pyplot, save_figure
 
+    if not results:
+        raise ValueError("plot_tracking needs at least one TrackingResult, got none")
+    # Not results[0]: a run over fewer episodes stored first (eval_markov's paper mode, a
+    # quarter of them) drew the bounds of its episodes only.
+    ref = bounds_result(results)
     plt = pyplot()
     phases = list(results[0].phases)
     fig, axes = plt.subplots(1, len(phases), figsize=(5.2 * len(phases), 4.6), squeeze=False)
@@ -402,10 +413,10 @@ def plot_tracking(results: Sequence[TrackingResult], path: str, title: str = "")
             a, b = res.phases[phase]
             ax.plot(x, np.mean(res.far[:, a:b] == 0, axis=0), color=c, ls="--", lw=0.9)
         for kind, ls in zip(BOUNDS, ("-.", ":")):
-            bound = results[0].bound(phase, kind)
+            bound = ref.bound(phase, kind)
             if bound is not None:
                 ax.plot(np.arange(1, bound.size + 1), bound, color="k", ls=ls, lw=1.1, label=BOUNDS[kind])
-        for legend, line in results[0].references(phase).items():
+        for legend, line in ref.references(phase).items():
             ax.plot(np.arange(1, line.size + 1), line, color="0.55", lw=1.0,
                     ls="-." if legend == TIE_KEEPER else ":", label=legend)
         ax.set_xlabel("scans since " + ("start" if phase == "start" else "kidnapping"))
