@@ -142,37 +142,56 @@ TRACKING = {
 }
 
 
+def tracking_configs(name: str, episodes: int) -> list[tuple[str, Any, int]]:
+    """(label, localizer factory, episodes) of the tracking runs on map ``name`` (of
+    :data:`TRACKING`)."""
+    src, spec, _, _ = TRACKING[name]
+    # paper mode is slow to converge and not the point here
+    configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
+    if spec is None:
+        configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
+                    # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
+                    ("beam K=48, 5 heading samples per state", lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
+                    # a lattice twice as fine per axis (4x the points; 12 per 10 m cell, 4 per 2 m cell)
+                    ("beam K=48, twice the points per cell axis",
+                     lambda: MarkovLocalizer("beam", subcell=2 * default_beam_model(src).lattice.n), episodes),
+                    ("paper", lambda: MarkovLocalizer("paper"), max(1, episodes // 4))]
+    return configs
+
+
 def run_tracking(out: Path, episodes: int, maps: list[str], only: list[str] | None = None,
                  fresh: bool = False) -> None:
     """Tracking tables and curves (``tracking.json``/``.md`` and figures in ``out``), saved
     after every localizer's run. Runs already stored in ``out`` are kept and not run again,
     so an interrupted run resumes (``fresh``: start over); a stored run over another number
-    of episodes is refused rather than overwritten. ``only``: localizer labels to run
+    of episodes or scans is refused rather than overwritten. ``only``: localizer labels to run
     (default: all). The twin bounds come from the first run's episodes (the
     default's, all ``episodes`` of them, unless ``only`` leaves it out)."""
+    unknown = sorted(set(maps) - set(TRACKING))
+    if unknown:
+        raise SystemExit(f"unknown tracking map(s) {', '.join(map(repr, unknown))}; expected some of "
+                         f"{', '.join(map(repr, TRACKING))}")
+    labels = {label for name in maps for label, _, _ in tracking_configs(name, 1)}
+    missing = sorted(set(only or ()) - labels)
+    if missing:        # a mistyped label ran nothing, silently
+        raise SystemExit(f"--only: no tracking run labelled {', '.join(map(repr, missing))} on "
+                         f"{', '.join(map(repr, maps))}; expected some of {', '.join(map(repr, sorted(labels)))}")
     path = out / "tracking.json"
     data: dict[str, Any] = {} if fresh or not path.exists() else json.loads(path.read_text())
     for name in maps:
         src, spec, steps, kidnap = TRACKING[name]
-        # (label, localizer, episodes): paper mode is slow to converge and not the point here
-        configs = [("beam K=48 (default)", lambda: MarkovLocalizer("beam"), episodes)]
-        if spec is None:
-            fine = 2 * default_beam_model(src).lattice.n
-            configs += [("beam K=72", lambda: MarkovLocalizer("beam", headings=72), episodes),
-                        # integrates each 7.5 deg heading state over 5 samples (1.5 deg apart)
-                        ("beam K=48, 5 heading samples per state", lambda: MarkovLocalizer("beam", heading_samples=5), episodes),
-                        # a lattice twice as fine per axis (4x the points; 12 per 10 m cell, 4 per 2 m cell)
-                        ("beam K=48, twice the points per cell axis",
-                         lambda: MarkovLocalizer("beam", subcell=fine), episodes),
-                        ("paper", lambda: MarkovLocalizer("paper"), max(1, episodes // 4))]
+        configs = tracking_configs(name, episodes)
         for label, make, eps_ in configs:
             key = f"{name}/{label}"
             if only and label not in only:
                 continue
             if key in data:
-                if len(data[key]["far"]) != eps_:
-                    raise SystemExit(f"{path} holds {len(data[key]['far'])} episodes of {key!r}, this run asks "
-                                     f"for {eps_}: pass another --out, or --fresh to replace the stored runs")
+                far = data[key]["far"]
+                # scans too: a run of another TRACKING length was kept and scored on this one's phases
+                if (len(far), len(far[0])) != (eps_, steps):
+                    raise SystemExit(f"{path} holds {len(far)} episodes of {len(far[0])} scans of {key!r}, this run "
+                                     f"asks for {eps_} of {steps}: pass another --out, or --fresh to replace the "
+                                     "stored runs")
                 print(f"{key}: stored in {path}, kept", flush=True)
                 continue
             # The bounds depend only on the episodes: the first run's serve them all (a

@@ -70,3 +70,20 @@ def test_tracking_tables_take_the_bounds_from_the_most_episodes(tmp_path):
     row = next(line for line in md.splitlines() if BOUNDS["twins"] in line and "| start |" in line)
     assert row.split("|")[3].strip() == "4" and "0.250 | 0.250 | 0.250" in row
     assert "means over the 4 episodes" in md
+
+
+def test_tracking_refuses_unknown_labels_and_runs_of_other_lengths(tmp_path, calls):
+    # A mistyped --only label ran nothing and said nothing.
+    with pytest.raises(SystemExit, match="no tracking run labelled 'beam K=48'.*'beam K=48 \\(default\\)'"):
+        eval_markov.run_tracking(tmp_path, 1, ["paper-10x10"], only=["beam K=48"])
+    with pytest.raises(SystemExit, match="unknown tracking map"):
+        eval_markov.run_tracking(tmp_path, 1, ["paper-10x10x"])
+    assert calls == []
+    # A stored run of other length (TRACKING's steps changed since) was kept and scored on
+    # this run's phases.
+    default = "paper-10x10/beam K=48 (default)"
+    (tmp_path / "tracking.json").write_text(json.dumps({default: {"summary": {"ms_per_step": 1.0},
+                                                                  "far": [[0] * 60]}}))
+    with pytest.raises(SystemExit, match="holds 1 episodes of 60 scans.*asks for 1 of 80"):
+        eval_markov.run_tracking(tmp_path, 1, ["paper-10x10"], only=["beam K=48 (default)"])
+    assert calls == []
