@@ -428,6 +428,17 @@ def main(argv: list[str] | None = None) -> None:
                     help="tracking: replace the runs stored in --out instead of resuming")
     ap.add_argument("--scale", type=float, default=1.0, help="variants: fraction of the episodes to run")
     args = ap.parse_args(argv)
+    # Checked before any study starts: `all` ran the one-shot and dense studies (~50 min)
+    # before a bad value stopped it with a KeyError or ZeroDivisionError.
+    if args.episodes < 1:
+        ap.error(f"--episodes must be an integer >= 1, got {args.episodes}")
+    if not (math.isfinite(args.scale) and args.scale > 0):
+        ap.error(f"--scale must be a fraction > 0, got {args.scale}")
+    for study, what, known in (("one-shot", ("oneshot", "all"), MAPS), ("tracking", ("tracking", "all"), TRACKING)):
+        unknown = [m for m in args.maps or () if m not in known]
+        if args.what in what and unknown:
+            ap.error(f"--maps: no {study} map {', '.join(map(repr, unknown))}; expected some of "
+                     f"{', '.join(map(repr, known))}")
     out = Path(args.out)
     if args.what == "replot":
         replot(out)

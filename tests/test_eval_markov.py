@@ -72,6 +72,20 @@ def test_tracking_tables_take_the_bounds_from_the_most_episodes(tmp_path):
     assert "means over the 4 episodes" in md
 
 
+@pytest.mark.parametrize("argv, match", [
+    (["all", "--maps", "lse-arena@0.25"], "no tracking map 'lse-arena@0.25'"),   # was a KeyError after ~50 min
+    (["oneshot", "--maps", "paper-50x50, 30 m LiDAR"], "no one-shot map"),
+    (["tracking", "--episodes", "0"], "--episodes must be an integer >= 1, got 0"),  # was ZeroDivisionError
+    (["variants", "--scale", "0"], "--scale must be a fraction > 0"),                # ran 1 episode per map
+])
+def test_options_are_checked_before_any_study(argv, match, capsys, monkeypatch):
+    for study in ("run_oneshot", "run_dense", "run_tracking", "run_variants"):
+        monkeypatch.setattr(eval_markov, study, lambda *a, **k: pytest.fail("a study started"))
+    with pytest.raises(SystemExit):
+        eval_markov.main(argv + ["--out", "/nonexistent"])
+    assert match in capsys.readouterr().err
+
+
 def test_tracking_refuses_unknown_labels_and_runs_of_other_lengths(tmp_path, calls):
     # A mistyped --only label ran nothing and said nothing.
     with pytest.raises(SystemExit, match="no tracking run labelled 'beam K=48'.*'beam K=48 \\(default\\)'"):
