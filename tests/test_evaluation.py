@@ -394,6 +394,8 @@ def test_studies_and_evaluate_refuse_two_localizers_of_one_label(tmp_path, capsy
                  "--out", str(out)]) == 2
     assert "more than one localizer labelled 'uniform'" in capsys.readouterr().err
     assert not out.exists()
+    # one spec string is one localizer (it was iterated: "unknown localizer 'u'")
+    assert list(oneshot_study("uniform", episode=ep, progress=False)[1]) == ["uniform"]
 
 
 def test_markdown_table_keeps_a_label_with_backticks_in_its_code_span():

@@ -232,8 +232,9 @@ def build_localizers(specs: Iterable[Any], make: Callable[..., Any] | None = Non
     """``label -> localizer`` for spec strings or built localizers (:func:`build_localizer`),
     or a ValueError when two share a label: results are keyed by it, so the second one's
     replaced the first one's (two "uniform" specs; two markov of other headings, both named
-    "markov-beam")."""
-    items = [build_localizer(s, make) for s in specs]
+    "markov-beam"). One spec string is one localizer (it was read as its letters: "unknown
+    localizer 'u'")."""
+    items = [build_localizer(s, make) for s in ([specs] if isinstance(specs, str) else specs)]
     labels = [label for label, _ in items]
     twice = sorted({label for label in labels if labels.count(label) > 1})
     if twice:
