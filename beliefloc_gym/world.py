@@ -171,9 +171,12 @@ def _clear_box(grid: np.ndarray, r: int, c: int, radius_cells: float) -> tuple[t
 
 # sample_pose gives up after _MAX_POSE_ROUNDS x _TRIES_PER_CELL positions (128,000 draws,
 # 0.3 s measured): the robot then fits only in slivers of its cells. The "cell" density tries
-# _TRIES_PER_CELL positions in the whole cell before it narrows them to the cell's _clear_box.
+# _TRIES_PER_CELL positions in the whole cell before it narrows them to the cell's _clear_box,
+# and after each further _TRIES_PER_CELL misses to the quarters of its boxes that can hold a
+# clear point (World._narrowed), while they are at most _MAX_POSE_BOXES.
 _MAX_POSE_ROUNDS = 2_000
 _TRIES_PER_CELL = 64
+_MAX_POSE_BOXES = 4096
 
 #: Most physics substeps one drive or move may take (each a tenth of the robot radius):
 #: 100,000 radii of travel, a few seconds of physics.
@@ -349,19 +352,54 @@ class World:
             raise self._barely_fits(f"{_TRIES_PER_CELL * _MAX_POSE_ROUNDS} random draws")
         # "cell": the cell is kept until a clear point in it is found, so each feasible cell
         # is equally likely. Points uniform in the cell, then (in a cell with little room)
-        # uniform in a box holding all of its clear points: either way, the first clear
-        # one is uniform over the cell's clear area.
+        # uniform in a box holding all of its clear points, then in ever smaller boxes of
+        # one size that together hold them all: each way, the first clear one is uniform
+        # over the cell's clear area. (The box alone: a disc that corner cells bound
+        # diagonally can have ~1e-6 of its box clear, and the cell gave up.)
         r, c = divmod(int(self._feasible_flat[rng.integers(self._feasible_flat.shape[0])]), w)
-        (u0, u1), (v0, v1) = (0.0, 1.0), (0.0, 1.0)
+        # a box's lower corner (u, v) and sides (du, dv), fractions of the cell; past the
+        # first _TRIES_PER_CELL, the corners of all the boxes
+        u, v, du, dv = 0.0, 0.0, 1.0, 1.0
+        boxes: list[tuple[float, float]] = []
         for k in range(_MAX_POSE_ROUNDS * _TRIES_PER_CELL):
-            if k == _TRIES_PER_CELL:
-                (u0, u1), (v0, v1) = _clear_box(self._grid, r, c, self.robot_radius / s)
-            x = x0 + (c + u0 + (u1 - u0) * rng.random()) * s
-            y = y0 + (r + v0 + (v1 - v0) * rng.random()) * s
+            if k >= _TRIES_PER_CELL and k % _TRIES_PER_CELL == 0:
+                if k == _TRIES_PER_CELL:
+                    (u0, u1), (v0, v1) = _clear_box(self._grid, r, c, self.robot_radius / s)
+                    boxes, du, dv = [(u0, v0)], u1 - u0, v1 - v0
+                else:
+                    boxes, du, dv = self._narrowed(r, c, boxes, du, dv)
+                u, v = boxes[0]
+            if len(boxes) > 1:
+                u, v = boxes[int(rng.integers(len(boxes)))]
+            x = x0 + (c + u + du * rng.random()) * s
+            y = y0 + (r + v + dv * rng.random()) * s
             if not self.collides(x, y):
                 return (x, y, math.pi - 2.0 * math.pi * rng.random())
         raise self._barely_fits(f"{_TRIES_PER_CELL * _MAX_POSE_ROUNDS} random draws in its "
                                 f"feasible cell (row {r}, column {c})")
+
+    def _narrowed(self, r: int, c: int, boxes: list[tuple[float, float]], du: float,
+                  dv: float) -> tuple[list[tuple[float, float]], float, float]:
+        """``boxes`` of cell (r, c) (lower corners, fractions of the cell, sides ``du`` x
+        ``dv``) that hold all its clear points, split in four, less the quarters that hold
+        none: a clear centre p is within a quarter's half-diagonal h of the quarter's centre
+        q, so q is clear of walls by ``robot_radius - h``. The boxes as they were once
+        quarters would be more than :data:`_MAX_POSE_BOXES` or below 1e-12 cell."""
+        s, x0, y0 = self._s, self._x0, self._y0
+        if 4 * len(boxes) > _MAX_POSE_BOXES or min(du, dv) < 1e-12:
+            return boxes, du, dv
+        du, dv = 0.5 * du, 0.5 * dv
+        quarters = np.array([[0.0, 0.0], [du, 0.0], [0.0, dv], [du, dv]])
+        corners = (np.asarray(boxes)[:, None, :] + quarters).reshape(-1, 2)
+        # less a hair (1e-9 cell): the distances to the walls are rounded
+        reach = self.robot_radius - (0.5 * math.hypot(du, dv) + 1e-9) * s
+        if reach > 0.0:
+            xs = x0 + (c + corners[:, 0] + 0.5 * du) * s
+            ys = y0 + (r + corners[:, 1] + 0.5 * dv) * s
+            keep = clear_points(self._grid, x0, y0, s, xs, ys, reach, np.empty(xs.shape[0], dtype=np.bool_))
+            if keep.any():          # none only by rounding: keep them all rather than none
+                corners = corners[keep]
+        return [(float(u), float(v)) for u, v in corners.tolist()], du, dv
 
     def _barely_fits(self, where: str) -> ValueError:
         return ValueError(

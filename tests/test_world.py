@@ -160,6 +160,51 @@ def test_cell_density_draws_cells_with_little_room_as_often_as_the_others():
     assert abs(np.mean(pocket[:, 0]) - 5.255) < 0.015 and abs(np.mean(pocket[:, 1]) - 2.5) < 0.0006
 
 
+def test_cell_density_finds_the_room_that_corners_leave_beside_a_roomy_map():
+    # A 4 x 4 pocket with its corner cells occupied holds a robot of radius sqrt(2) - 1e-3
+    # cells only within ~1e-3 of its centre, the corner its four middle cells share: corner
+    # cells bound the disc diagonally, so _clear_box narrows each middle cell only to
+    # 0.59 x 0.59 cell, of which ~1e-6 is clear (a hit or none in 128,000 draws). Beside a
+    # room where the robot fits widely, "cell" raised "barely fits" for most draws of the
+    # pocket (the code before b67addd gave up on the cell: 0 of these 2,720 poses in it).
+    g = np.ones((12, 18), np.uint8)
+    g[1:11, 1:11] = 0
+    g[2:6, 12:16] = 0
+    g[2, 12] = g[2, 15] = g[5, 12] = g[5, 15] = 1
+    m = OccupancyMap(g, 1.0)
+    w = World(m, np.sqrt(2) - 1e-3)
+    pocket = w.feasible.copy()
+    pocket[:, :12] = False
+    assert np.argwhere(pocket).tolist() == [[3, 13], [3, 14], [4, 13], [4, 14]]
+    n_cells = int(w.feasible.sum())
+    rng = np.random.default_rng(0)
+    poses = np.array([w.sample_pose(rng) for _ in range(40 * n_cells)])     # 40 per cell
+    assert not any(w.collides(x, y) for x, y, _ in poses)
+    in_pocket = poses[poses[:, 0] > 12.0]
+    assert abs(len(in_pocket) - 160) < 4 * np.sqrt(160)
+    assert np.abs(in_pocket[:, :2] - (14.0, 4.0)).max() < 1.5e-3
+    # uniform over the pocket's clear speck, which is symmetric about (14, 4)
+    assert np.abs(in_pocket[:, :2].mean(axis=0) - (14.0, 4.0)).max() < 3e-4
+    # the narrowed boxes hold every clear point of the cell, at each size
+    rng = np.random.default_rng(1)
+    for r, c, corner in [(3, 13, (14.0, 4.0)), (4, 14, (14.0, 4.0))]:
+        (u0, u1), (v0, v1) = _clear_box(m.grid, r, c, w.robot_radius)
+        boxes, du, dv = [(u0, v0)], u1 - u0, v1 - v0
+        # clear points of the speck, by rejection in the square of side 1.5e-3 at the corner
+        pts = np.array(corner) + (rng.random((200_000, 2)) - 0.5) * 3e-3
+        pts = pts[(np.floor(pts[:, 0]) == c) & (np.floor(pts[:, 1]) == r)]
+        pts = pts[[not w.collides(x, y) for x, y in pts]]
+        assert len(pts) > 20
+        for _ in range(12):
+            boxes, du, dv = w._narrowed(r, c, boxes, du, dv)
+            b = np.array(boxes)
+            fu, fv = pts[:, 0] - c, pts[:, 1] - r
+            inside = ((fu[:, None] >= b[:, 0]) & (fu[:, None] <= b[:, 0] + du)
+                      & (fv[:, None] >= b[:, 1]) & (fv[:, None] <= b[:, 1] + dv)).any(axis=1)
+            assert inside.all(), (r, c, du)
+        assert du < 1e-3 and len(boxes) < 100     # and they narrow to the speck
+
+
 @pytest.mark.parametrize("radius", [0.2, 0.45, 0.7, 1.4])
 def test_clear_box_holds_every_clear_point_of_its_cell(radius):
     m = generate_map("clutter", seed=3, shape=(12, 12), density=0.3)
