@@ -50,7 +50,9 @@ def scored_belief(belief: object, shape: tuple[int, int], true_cell: tuple[int, 
     """:func:`as_belief` and then :func:`score` (``cell_error``, ``top1``,
     ``log_likelihood``) against ``true_cell``, a cell known to be in the map, in one
     compiled pass (:func:`_score_in_place`): the env's step. The same normalized belief and
-    the same numbers to the bit, for a quarter of the time (56 x 56: ~110 -> ~30 us)."""
+    the same numbers to the bit, for a quarter of the time (56 x 56: ~110 -> ~30 us); a
+    belief in another memory layout (Fortran order, a transposed view) is scored as its
+    C-order copy, where ``as_belief`` sums it in memory order (the last bits can differ)."""
     arr = real_array(belief, f"{name} must be a numeric array of shape {tuple(shape)}")
     if arr.shape != tuple(shape):
         raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")

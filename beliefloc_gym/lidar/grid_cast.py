@@ -29,9 +29,10 @@ def _blocked(grid, r, c):
 
 @nb.njit(cache=True, nogil=True)
 def _hit(t):
-    """A hit at distance ``t`` (m), at least 0: a start within an ulp of a wall's face can
-    lie past the boundary ``x0 + c*s`` of the free cell that ``(px - x0) / s`` rounded it
-    into, and the first step's distance then comes out negative: the start touches the wall."""
+    """A hit at distance ``t`` (m), at least 0. Before :func:`_start` placed the start by the
+    walk's own boundaries, ``(px - x0) / s`` could round a start within an ulp of a wall's
+    face into the free cell beside it, past whose boundary ``x0 + c*s`` it lay, and the
+    first step's distance came out negative; since then a guard that no ray was seen to need."""
     return t if t >= 0.0 else 0.0
 
 
