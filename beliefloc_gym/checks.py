@@ -81,7 +81,10 @@ def check_real(name: str, value: object, low: float | None = None, high: float |
     value = _scalar(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be {what}, got {type(value).__name__} {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:   # an int (or Fraction) beyond float64: out of range, not a crash
+        v = math.inf
     ok = math.isfinite(v)
     if ok and low is not None:
         ok = v > low if low_open else v >= low
@@ -103,7 +106,7 @@ def yaml_number(value: object) -> float | None:
         return None
     try:
         v = float(value)
-    except ValueError:
+    except (ValueError, OverflowError):     # OverflowError: an int literal beyond float64
         return None
     return v if math.isfinite(v) else None
 

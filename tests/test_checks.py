@@ -83,3 +83,17 @@ def test_masked_scans_and_beliefs_are_refused_by_the_public_api():
     belief.mask[0, 0] = True
     with pytest.raises(TypeError, match="masked array with 1 masked"):
         metrics.score(belief, (1, 1))
+
+
+def test_ints_beyond_the_float_range_are_out_of_range_not_an_overflow():
+    # float(10**400) raises OverflowError: check_real let it escape, and a ROS YAML with
+    # "resolution: 1000...0" escaped load_ros_map's "malformed field" ValueError with it.
+    from fractions import Fraction
+
+    from beliefloc_gym.checks import check_real, yaml_number
+
+    for huge in (10**400, -(10**400), Fraction(10**400, 3)):
+        with pytest.raises(ValueError, match=r"cell_size must be a finite number of metres > 0\.0, got"):
+            check_real("cell_size", huge, 0.0, low_open=True, unit="metres")
+        assert yaml_number(huge) is None
+    assert check_real("x", 10**300) == 1e300 and yaml_number(10**300) == 1e300

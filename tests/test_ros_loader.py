@@ -334,6 +334,8 @@ class TestBadInput:
         ("negate", "maybe", "malformed"),
         ("occupied_thresh", "0.1", "free_thresh"),
         ("free_thresh", "1.5", "free_thresh"),
+        ("resolution", "1" + "0" * 400, "resolution"),   # an int beyond float64: was OverflowError
+        ("occupied_thresh", "1" + "0" * 400, "occupied_thresh"),
     ])
     def test_malformed_fields(self, tmp_path, field, value, match):
         path = _write_map(tmp_path, PIXELS, **{field: value})
