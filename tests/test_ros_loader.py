@@ -318,6 +318,15 @@ class TestBadInput:
         with pytest.raises(ValueError, match="8-bit"):
             load_ros_map(path)
 
+    def test_16_bit_image_with_transparency_rejected(self, tmp_path):
+        # a tRNS chunk sent it down the RGBA path, which clips 16-bit levels to 255: a
+        # 16-bit map read as walls at level 0 and free space everywhere else, silently
+        path = _write_map(tmp_path, PIXELS, fmt="png")
+        levels = (np.arange(12).reshape(3, 4) * 5000).astype(np.uint16)
+        Image.fromarray(levels).save(tmp_path / "m.png", transparency=0)
+        with pytest.raises(ValueError, match="8-bit"):
+            load_ros_map(path)
+
     @pytest.mark.parametrize("yaw", ["0.5", "-3.14"])
     def test_nonzero_yaw(self, tmp_path, yaw):
         path = _write_map(tmp_path, PIXELS, origin=f"[0.0, 0.0, {yaw}]")

@@ -164,12 +164,14 @@ def _read_image(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError,
             Image.DecompressionBombError) as exc:
         raise ValueError(f"cannot read map image {path}: {exc}") from exc
+    # Checked first: convert() clips levels above 255, and a 16-bit PNG with a tRNS chunk
+    # (transparency) would otherwise be converted to RGBA without a word.
+    if img.mode in ("I", "F") or img.mode.startswith("I;16"):
+        raise ValueError(f"{path}: {img.mode} images are not supported; use 8-bit")
     if img.mode in ("RGBA", "LA", "PA") or "transparency" in img.info:
         rgba = np.asarray(img.convert("RGBA"), dtype=np.float64)
         grey = rgba[..., :3].mean(axis=-1)
         alpha = rgba[..., 3]
-    elif img.mode in ("I;16", "I;16B", "I", "F"):
-        raise ValueError(f"{path}: {img.mode} images are not supported; use 8-bit")
     else:
         grey = np.asarray(img.convert("RGB"), dtype=np.float64).mean(axis=-1)
         alpha = None
