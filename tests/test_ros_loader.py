@@ -125,6 +125,28 @@ class TestTrinary:
         np.testing.assert_array_equal(m.grid, [[0, 0, 1]])
 
 
+    def test_trinary_averages_alpha_in_as_ros_does(self, tmp_path):
+        # ROS 1 map_server (avg_channels = n_channels in trinary) and nav2 (alpha pushed onto
+        # R, G, B "to preserve existing behavior") classify the mean of R, G, B and alpha: a
+        # transparent white pixel is p = 0.25, unknown, and opaque grey 50 is p = 0.603,
+        # unknown; the loader read both from R, G, B alone (free; p .804 occupied).
+        rgba = np.zeros((1, 4, 4), dtype=np.uint8)
+        rgba[0, 0] = (255, 255, 255, 0)     # mean 191.25 -> p .25 -> unknown
+        rgba[0, 1] = (0, 0, 0, 255)         # mean 63.75 -> p .75 -> occupied
+        rgba[0, 2] = (255, 255, 255, 255)   # free
+        rgba[0, 3] = (50, 50, 50, 255)      # mean 101.25 -> p .603 -> unknown
+        path = _write_map(tmp_path, rgba, fmt="png")
+        np.testing.assert_array_equal(load_ros_map(path, unknown="free").grid, [[0, 1, 0, 0]])
+        np.testing.assert_array_equal(load_ros_map(path).grid, [[1, 1, 0, 1]])
+        # negate inverts the same mean: 63.75 -> p .25 unknown, 191.25 -> p .75 occupied
+        path = _write_map(tmp_path, rgba, fmt="png", negate=1)
+        np.testing.assert_array_equal(load_ros_map(path, unknown="free").grid, [[1, 0, 1, 0]])
+        la = np.array([[[0, 255], [255, 0], [255, 255]]], dtype=np.uint8)   # grey + alpha: (L, L, L, A)
+        path = _write_map(tmp_path, la, fmt="png")
+        np.testing.assert_array_equal(load_ros_map(path, unknown="free").grid, [[1, 0, 0]])
+        np.testing.assert_array_equal(load_ros_map(path).grid, [[1, 1, 0]])
+
+
 class TestModes:
     def test_scale(self, tmp_path):
         # In-between pixels get occupancy 1 + 98 r, r = (p - free) / (occ - free), and count

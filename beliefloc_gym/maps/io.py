@@ -203,7 +203,9 @@ def ros_occupancy(
     """Classify image pixels the way ROS ``map_server`` does, then flip to row 0 = bottom.
 
     ``p = (255 - v) / 255`` (``v`` the grey level, inverted first when ``negate``);
-    ``p > occupied_thresh`` is occupied, ``p < free_thresh`` free, the rest unknown.
+    ``p > occupied_thresh`` is occupied, ``p < free_thresh`` free, the rest unknown. In mode
+    ``trinary`` an image with alpha has ``v = (3 grey + alpha) / 4``, the mean of R, G, B
+    and alpha, as in ROS 1 and nav2 (a transparent white pixel is ``p = 0.25``).
     Mode ``scale``: in-between pixels are kept as occupancy ``1 + 98 r`` (ROS 1),
     ``r = (p - free)/(occ - free)``, and count as occupied from 50 up, i.e. from ``r >= 1/2``
     (nav2's ``round(100 r)`` reaches 50 from ``r = 0.495``); only (semi-)transparent ones
@@ -227,6 +229,10 @@ def ros_occupancy(
         occupied = known & (p > occupied_thresh)
         free = known & (p < free_thresh)
     else:
+        if mode == "trinary" and alpha is not None:
+            # ROS 1 map_server and nav2 average alpha in with R, G, B in trinary mode (both
+            # keep it "to preserve existing behavior"); scale mode averages R, G, B only
+            v = (3.0 * v + alpha) / 4.0
         if negate:
             v = 255.0 - v
         p = (255.0 - v) / 255.0
