@@ -510,6 +510,18 @@ class TestFileLoaders:
             load_map(source, unknown="fre")
         assert load_map(source, unknown="free").n_free > 0          # a good value still loads
 
+    @pytest.mark.parametrize("cell_size", [None, 10.0])
+    def test_a_bad_threshold_is_refused_when_no_resampling_is_needed(self, cell_size):
+        # resample checked it, and a map already at cell_size (or none given) skips resample:
+        # evaluate --map paper-10x10 --cell-size 10 --threshold 1.5 ran, --cell-size 20 refused it
+        with pytest.raises(ValueError, match=r"threshold must be a finite number in \[0\.0, 1\.0\), got 1\.5"):
+            load_map("paper-10x10", cell_size, threshold=1.5)
+        with pytest.raises(ValueError, match="threshold"):
+            load_map("paper-10x10", cell_size, threshold=float("nan"))
+        with pytest.raises(TypeError, match="threshold must be a number"):
+            load_map("paper-10x10", cell_size, threshold="0.5")
+        assert load_map("paper-10x10", cell_size, threshold=0.5) == builtin_map("paper-10x10")
+
 
     def test_unreadable_ascii_files_are_value_errors_naming_the_file(self, tmp_path):
         (tmp_path / "folder.txt").mkdir()

@@ -66,7 +66,8 @@ def load_map(
     a ``.npy`` 0/1 array, or an ASCII ``.txt`` (``#`` occupied, ``.`` or space free, rows of
     equal width, top row = highest y; see :func:`parse_ascii`). Files without their own
     resolution use ``source_cell_size`` and ``origin``.
-    ``cell_size`` coarsens the map with :meth:`OccupancyMap.resample` and ``threshold``.
+    ``cell_size`` coarsens the map with :meth:`OccupancyMap.resample` and ``threshold``
+    (in [0, 1), checked for every source like ``unknown``).
     ``unknown`` (how ROS's unknown pixels count) applies to ``.yaml`` and image files; a
     built-in map or an :class:`OccupancyMap` has no unknown cells, but a bad value is an
     error for every source, so that a typo does not wait for the first image to show up.
@@ -75,6 +76,8 @@ def load_map(
         raise ValueError(f"unknown must be 'occupied' or 'free', got {unknown!r}")
     if cell_size is not None:
         cell_size = check_real("cell_size", cell_size, 0.0, low_open=True, unit="metres")
+    # as resample checks it: a map already at cell_size (or none given) skips resample
+    threshold = check_real("threshold", threshold, 0.0, 1.0, high_open=True)
     if isinstance(source, OccupancyMap):
         m = source
     elif isinstance(source, str) and source in _BUILTINS:
