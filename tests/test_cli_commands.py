@@ -190,6 +190,10 @@ def test_evaluate_resume_reruns_a_localizer_whose_checkpoint_changed(tmp_path, c
     (("--workers", "-2"), "workers (processes) must be an integer >= 1"),
     (("--family", "rooms", "--map-cell-size", "4"), "--map-cell-size"),
     (("--seed", "-1"), "--seed must be an integer >= 0, got -1"),     # was numpy's "expected non-negative integer"
+    # options of generated maps, given for one map: were silently ignored
+    (("--cell-size", "1"), "--cell-size applies to generated maps (--family)"),
+    (("--map", "paper-50x50", "--family-size", "20:30"), "--family-size applies to generated maps (--family)"),
+    (("--samples-per-map", "5", "--cell-size", "4"), "--cell-size, --samples-per-map apply to generated maps"),
 ])
 def test_collect_refuses_options_it_would_replace_or_ignore(tmp_path, capsys, extra, says):
     assert main(["collect", "-n", "10", "--out", str(tmp_path / "c.npz"), "--no-progress", *extra]) == 2
