@@ -73,3 +73,13 @@ def test_demo_runs_the_steps_asked_for_beyond_the_env_limit(tmp_path, capsys):
     # the registered 100-step truncation ended a --steps 500 demo at 100 without a word
     assert main(["demo", "--out", str(tmp_path), "--steps", "102"]) == 0
     assert len(list(tmp_path.glob("frame_*.png"))) == 103
+
+
+def test_demo_takes_a_localizer_spec_as_evaluate_does(tmp_path, capsys):
+    # was "unknown localizer 'markov[mode=beam,headings=8]': ... brackets is the command line's
+    # syntax", and the neural error's advice for paper-50x50 (neural[checkpoint=general]) too
+    for spec in ("markov[mode=beam,headings=8]", "neural[checkpoint=general]"):
+        out = tmp_path / spec
+        assert main(["demo", "--out", str(out), "--steps", "1", "--map", "paper-50x50", "--localizer", spec]) == 0
+        assert len(list(out.glob("frame_*.png"))) == 2
+    assert "error" not in capsys.readouterr().err

@@ -23,7 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=8, help="number of env steps (default: 8)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default: 0)")
     p.add_argument("--motion", default="teleport", choices=["teleport", "random_walk"])
-    p.add_argument("--localizer", default="uniform", help="registry name of the localizer (default: uniform)")
+    p.add_argument("--localizer", default="uniform", metavar="SPEC",
+                   help="localizer spec as for evaluate -l: NAME, NAME[key=value,...] or module:Class[...] "
+                        "(default: uniform)")
     p.add_argument("--out", default="beliefloc_demo", help="output folder (default: ./beliefloc_demo)")
 
 
@@ -32,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     import beliefloc_gym  # noqa: F401  (registers the env ids)
-    import localizers
+    from ..evaluation import build_localizer
 
     if args.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {args.steps}")
@@ -42,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     # The registered 100-step limit would cut a longer demo short without a word.
     env = gym.make("GridLidarLoc-v0", map=args.map, motion=args.motion, render_mode="rgb_array",
                    max_episode_steps=max(args.steps, 100))
-    loc = localizers.make(args.localizer)
+    # a spec, as evaluate's -l: the errors of neural and of a bracketed name advise that syntax
+    _, loc = build_localizer(args.localizer)
     obs, info = env.reset(seed=args.seed)
     base = env.unwrapped
     loc.reset(base.occupancy_map, base.lidar)
