@@ -83,3 +83,13 @@ def test_demo_takes_a_localizer_spec_as_evaluate_does(tmp_path, capsys):
         assert main(["demo", "--out", str(out), "--steps", "1", "--map", "paper-50x50", "--localizer", spec]) == 0
         assert len(list(out.glob("frame_*.png"))) == 2
     assert "error" not in capsys.readouterr().err
+
+
+def test_demo_rerun_leaves_only_its_own_frames(tmp_path, capsys):
+    # a shorter demo into the same folder left the longer one's later frames beside its own
+    (tmp_path / "notes.png").write_bytes(b"mine")
+    assert main(["demo", "--out", str(tmp_path), "--steps", "4"]) == 0
+    assert main(["demo", "--out", str(tmp_path), "--steps", "1", "--seed", "3"]) == 0
+    assert sorted(p.name for p in tmp_path.glob("frame_*.png")) == ["frame_000.png", "frame_001.png"]
+    assert (tmp_path / "notes.png").read_bytes() == b"mine"
+    assert "2 frames written" in capsys.readouterr().out

@@ -9,6 +9,7 @@ for the previous scan.
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
 from ..atomic import atomic_write
@@ -26,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--localizer", default="uniform", metavar="SPEC",
                    help="localizer spec as for evaluate -l: NAME, NAME[key=value,...] or module:Class[...] "
                         "(default: uniform)")
-    p.add_argument("--out", default="beliefloc_demo", help="output folder (default: ./beliefloc_demo)")
+    p.add_argument("--out", default="beliefloc_demo", help="output folder (default: ./beliefloc_demo); its frames of an earlier demo are removed")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
     obs, info = env.reset(seed=args.seed)
     base = env.unwrapped
     loc.reset(base.occupancy_map, base.lidar)
+    # An earlier, longer demo's later frames would pass for this episode's (frame_*.png as one movie).
+    for old in out.glob("frame_*.png"):
+        if re.fullmatch(r"frame_\d{3,}\.png", old.name):
+            old.unlink()
     odom = None
     errors = []
     for t in progress_bar(range(args.steps), desc="demo", unit="step"):
