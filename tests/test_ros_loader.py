@@ -271,6 +271,20 @@ class TestLseArena:
         assert 0 < m.n_free < m.grid.size
 
 
+def _png16_with_transparency(levels: np.ndarray, transparent: int) -> bytes:
+    """A 16-bit greyscale PNG of ``levels`` with a tRNS chunk marking ``transparent``."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    h, w = levels.shape
+    rows = b"".join(b"\x00" + levels[r].astype(">u2").tobytes() for r in range(h))   # filter 0 per row
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0))
+            + chunk(b"tRNS", struct.pack(">H", transparent)) + chunk(b"IDAT", zlib.compress(rows))
+            + chunk(b"IEND", b""))
+
+
 class TestBadInput:
     def test_invalid_yaml_syntax(self, tmp_path):
         p = tmp_path / "bad.yaml"
@@ -345,7 +359,10 @@ class TestBadInput:
         # 16-bit map read as walls at level 0 and free space everywhere else, silently
         path = _write_map(tmp_path, PIXELS, fmt="png")
         levels = (np.arange(12).reshape(3, 4) * 5000).astype(np.uint16)
-        Image.fromarray(levels).save(tmp_path / "m.png", transparency=0)
+        # written chunk by chunk: Pillow 10.0 (the oldest supported) cannot save one
+        (tmp_path / "m.png").write_bytes(_png16_with_transparency(levels, transparent=0))
+        with Image.open(tmp_path / "m.png") as img:
+            assert (img.mode == "I" or img.mode.startswith("I;16")) and "transparency" in img.info   # "I" in Pillow 10
         with pytest.raises(ValueError, match="8-bit"):
             load_ros_map(path)
 
