@@ -335,8 +335,9 @@ def test_a_start_on_a_far_grid_line_touches_the_cells_on_both_sides():
 
 @pytest.mark.parametrize("origin, cell", [((1000.1, -28.33), 0.1), ((0.0, 0.0), 0.05), ((3.3, -1e3), 1.7)])
 def test_backends_agree_from_starts_on_grid_lines_and_corners(origin, cell):
-    # 38,000 of 250,000 such rays disagreed with pymunk (whose boxes have the same float
-    # corners x0 + c*s) before the start cell was made consistent with the walk's boundaries
+    # In a sweep of such starts on 7 maps, 38,727 of the 283,396 rays from the starts the fix
+    # changed disagreed with pymunk (whose boxes have the same float corners x0 + c*s) before
+    # the start cell was made consistent with the walk's boundaries, 18 after (grazing)
     m = OccupancyMap(generate_map("clutter", seed=1, shape=(20, 24), density=0.3).grid, cell, origin=origin)
     world = World(m, robot_radius=0.2 * cell)
     grid, pm = GridRaycaster(m), PymunkRaycaster(world.space, world.lidar_filter)
