@@ -1092,3 +1092,13 @@ def test_resuming_a_run_from_before_the_full_fingerprint_says_so(tmp_path, p10_d
     with pytest.raises(ValueError, match="started by an earlier version.*start the run again"):
         train_paper(p10_data, tmp_path / "o.pt", opts=TrainOptions(epochs=2, batch_size=64, progress=False, seed=2),
                     resume=True)
+
+
+def test_paper_beliefs_do_not_depend_on_the_scans_memory_layout(p10, p10_data):
+    # A Fortran-ordered batch (e.g. the transpose of a (bins, N) array) went to torch as a
+    # strided tensor, whose products round differently: the same scans moved beliefs by 5e-8.
+    loc = NeuralLocalizer("paper-10x10", device="cpu", batch_threads=2)
+    loc.reset(p10, SPEC)
+    scans = p10_data.scans[:6]
+    assert np.array_equal(loc.update_batch(np.asfortranarray(scans)), loc.update_batch(scans))
+

@@ -53,7 +53,9 @@ def check_scan_norm(norm: Any) -> None:
 def normalize_scans(scans: np.ndarray, norm: Mapping[str, Any]) -> np.ndarray:
     """``(N, bins)`` scans (m, -1 = none) -> float32 network input (see module doc)."""
     check_scan_norm(norm)
-    s = np.asarray(scans, dtype=np.float32)
+    # C order: a Fortran-ordered batch reached torch as a strided tensor, whose products
+    # round differently (the same scans gave beliefs 5e-8 apart)
+    s = np.ascontiguousarray(scans, dtype=np.float32)
     return np.where(s >= 0, s * np.float32(norm["scale"]), np.float32(norm["no_return"])).astype(np.float32)
 
 
