@@ -1102,3 +1102,11 @@ def test_paper_beliefs_do_not_depend_on_the_scans_memory_layout(p10, p10_data):
     scans = p10_data.scans[:6]
     assert np.array_equal(loc.update_batch(np.asfortranarray(scans)), loc.update_batch(scans))
 
+
+def test_map_mismatch_warning_points_at_the_callers_reset(p10):
+    loc = NeuralLocalizer("paper-10x10", device="cpu")
+    g = p10.grid.copy()
+    g[1:5, 3:7] = 1
+    with pytest.warns(UserWarning, match="differs from the map") as rec:
+        loc.reset(OccupancyMap(g, cell_size=p10.cell_size), SPEC)
+    assert rec[0].filename == __file__

@@ -220,7 +220,7 @@ class NeuralLocalizer(Localizer):
             if trained is not None and not np.array_equal(np.asarray(trained, dtype=np.uint8), m.grid):
                 warnings.warn(f"map {m.name!r} differs from the map this paper network was trained on "
                               f"({self.config['map'].get('name')}); its beliefs will not be meaningful",
-                              stacklevel=3)
+                              stacklevel=4)     # _prepare_map < _reset < Localizer.reset < the caller
             # The true map, row 0 = lowest y (DESIGN §3): exactly the grid, no shuffling.
             self.map_input = torch.from_numpy(np.array(m.grid, dtype=np.float32)).to(self.device)
             with torch.inference_mode():
