@@ -28,15 +28,6 @@ def _blocked(grid, r, c):
 
 
 @nb.njit(cache=True, nogil=True)
-def _hit(t):
-    """A hit at distance ``t`` (m), at least 0. Before :func:`_start` placed the start by the
-    walk's own boundaries, ``(px - x0) / s`` could round a start within an ulp of a wall's
-    face into the free cell beside it, past whose boundary ``x0 + c*s`` it lay, and the
-    first step's distance came out negative; since then a guard that no ray was seen to need."""
-    return t if t >= 0.0 else 0.0
-
-
-@nb.njit(cache=True, nogil=True)
 def _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row):
     """:func:`cast_ray` for a ray that runs exactly along a grid line (``on_row``: the
     horizontal line at the bottom of row ``r``, else the vertical one left of column
@@ -55,11 +46,11 @@ def _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row):
         if on_row:
             c += step
             if _blocked(grid, r, c) or _blocked(grid, r - 1, c):
-                return _hit(t)
+                return t
         else:
             r += step
             if _blocked(grid, r, c) or _blocked(grid, r, c - 1):
-                return _hit(t)
+                return t
         t += d
 
 
@@ -99,6 +90,7 @@ def _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row, dx, dy, max_range):
     if (on_row and dy == 0.0) or (on_col and dx == 0.0):
         return _cast_along_line(grid, x0, y0, s, px, py, dx, dy, max_range, r, c, on_row and dy == 0.0)
     # t* = distance to the next vertical / horizontal boundary; d* = distance between them.
+    # Never negative: _start placed (px, py) within its cell's float boundaries.
     if dx > 0.0:
         sc, tx, ddx = 1, (x0 + (c + 1) * s - px) / dx, s / dx
     elif dx < 0.0:
@@ -117,7 +109,7 @@ def _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row, dx, dy, max_range):
             if tx == ty:
                 # Exactly through a corner: the ray touches both side cells there.
                 if t <= max_range and (_blocked(grid, r, c + sc) or _blocked(grid, r + sr, c)):
-                    return _hit(t)
+                    return t
                 r += sr
                 ty += ddy
             c += sc
@@ -129,7 +121,7 @@ def _walk(grid, x0, y0, s, px, py, r, c, on_col, on_row, dx, dy, max_range):
         if t > max_range:
             return math.inf
         if _blocked(grid, r, c):      # 1-2 % slower than written out (scratch ab_blocked.py)
-            return _hit(t)
+            return t
 
 
 @nb.njit(cache=True, nogil=True)
