@@ -33,9 +33,7 @@ TIE_RTOL = 1e-6
 def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -> np.ndarray:
     """Validate and normalize a belief: a finite, non-negative ``shape`` array with positive
     mass. Returns a float64 copy that sums to 1. Raises TypeError/ValueError otherwise."""
-    arr = real_array(belief, f"{name} must be a numeric array of shape {tuple(shape)}")
-    if arr.shape != tuple(shape):
-        raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
+    arr = _belief_array(belief, shape, name)
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf; expected finite probabilities")
     if arr.min() < 0.0:
@@ -45,22 +43,32 @@ def as_belief(belief: object, shape: tuple[int, int], *, name: str = "belief") -
     return divided_by_sum(arr)
 
 
+def _belief_array(belief: object, shape: tuple[int, int], name: str) -> np.ndarray:
+    """``belief`` as float64 numbers of ``shape``, or the TypeError/ValueError that says so."""
+    arr = real_array(belief, f"{name} must be a numeric array of shape {tuple(shape)}")
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
+    return arr
+
+
 def scored_belief(belief: object, shape: tuple[int, int], true_cell: tuple[int, int], *,
                   name: str = "belief") -> tuple[np.ndarray, dict[str, float]]:
     """:func:`as_belief` and then :func:`score` (``cell_error``, ``top1``,
     ``log_likelihood``) against ``true_cell``, a cell known to be in the map, in one
     compiled pass (:func:`_score_in_place`): the env's step. The same normalized belief and
-    the same numbers to the bit, for a quarter of the time (56 x 56: ~110 -> ~30 us); a
-    belief in another memory layout (Fortran order, a transposed view) is scored as its
-    C-order copy, where ``as_belief`` sums it in memory order (the last bits can differ)."""
-    arr = real_array(belief, f"{name} must be a numeric array of shape {tuple(shape)}")
-    if arr.shape != tuple(shape):
-        raise ValueError(f"{name} must have the map's shape {tuple(shape)} (rows, cols), got {arr.shape}")
+    the same numbers to the bit, for a quarter of the time (56 x 56, timeit on the AMD
+    machine: 119 -> 28 us); a belief in another memory layout (Fortran order, a transposed
+    view) is scored as its C-order copy, where ``as_belief`` sums it in memory order (the
+    last bits can differ)."""
+    arr = _belief_array(belief, shape, name)
     # a C-order copy, as divided_by_sum would have made, in the batch layout the kernel takes
     buf = np.array(arr, dtype=np.float64, order="C").reshape((1,) + arr.shape)
-    if _bad_beliefs(buf.reshape(1, -1))[0]:
-        as_belief(arr, shape, name=name)                 # raises the error that names the fault
-    scores = _score_in_place(buf, np.array([true_cell], dtype=np.int64))
+    try:
+        scores = _score_in_place(buf, np.array([true_cell], dtype=np.int64))
+    except ValueError:
+        # the kernel's check refused it (before touching buf): as_belief's error names the fault
+        as_belief(arr, shape, name=name)
+        raise
     return buf[0], {k: float(v[0]) for k, v in scores.items()}
 
 
