@@ -439,6 +439,8 @@ class World:
             raise ValueError(f"a motion of {abs(v) * duration:.6g} m needs {need:.3g} physics substeps of a tenth "
                              f"of the robot radius ({0.1 * self.robot_radius:.3g} m), more than {MAX_SUBSTEPS:,}; "
                              "move in shorter steps")
+        if substeps > MAX_SUBSTEPS:     # asked for outright: the same hang
+            raise ValueError(f"substeps must be at most {MAX_SUBSTEPS:,}, got {substeps:,}")
         return max(substeps, math.ceil(need))
 
     def _integrate(self, v: float, omega: float, duration: float, substeps: int) -> None:

@@ -269,7 +269,9 @@ def test_world_argument_errors():
                         (lambda: w.drive(1.0, 0.0, 1.0, rng, substeps=2.5), "substeps must be an integer"),
                         # 5e9 physics substeps: an hours-long hang (after turning the robot)
                         (lambda: w.move(1.0, 1e9, rng), r"needs 5e\+09 physics substeps .* move in shorter steps"),
-                        (lambda: w.drive(1e6, 0.0, 1e3, rng), r"a motion of 1e\+09 m needs")):
+                        (lambda: w.drive(1e6, 0.0, 1e3, rng), r"a motion of 1e\+09 m needs"),
+                        # the cap held only for the substeps a distance needs, not for ones asked for
+                        (lambda: w.move(0.0, 1.0, rng, substeps=10**9), "substeps must be at most 1,000,000")):
         with pytest.raises((ValueError, TypeError), match=match):
             call()
     assert w.pose == before                          # a refused command moves nothing
