@@ -88,5 +88,9 @@ class PymunkRaycaster:
         rel = check_angles(rel_angles)
         if poses.shape[0] == 0:     # np.stack needs one scan at least
             return np.empty((0, rel.shape[0]))
-        return np.stack([self._cast_dirs(px, py, np.cos(th + rel), np.sin(th + rel), max_range)
+        # the fixed fan rotated per pose, as cast_fan and the grid backend do (cos(th + rel)
+        # per pose gave other last bits than the grid's cast_poses)
+        ca, sa = np.cos(rel), np.sin(rel)
+        return np.stack([self._cast_dirs(px, py, math.cos(th) * ca - math.sin(th) * sa,
+                                         math.sin(th) * ca + math.cos(th) * sa, max_range)
                          for px, py, th in poses.tolist()])
