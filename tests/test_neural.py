@@ -832,6 +832,9 @@ def test_heldout_cli_rejects_counts_below_one(capsys, flag):
     assert f"argument {flag}: expected an integer >= 1, got '0'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="n_maps must be an integer >= 1"):
         evaluate_heldout(["uniform"], n_maps=0, progress=False)
+    # scores are kept per label: two of one label were pooled into one row
+    with pytest.raises(ValueError, match="more than one localizer labelled 'uniform'"):
+        evaluate_heldout(["uniform", "uniform"], n_maps=1, poses=1, progress=False)
 
 
 @pytest.mark.parametrize("seed", [-1, 1.5, True, "3"])

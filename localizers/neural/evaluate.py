@@ -30,7 +30,7 @@ def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, se
     """Summaries of the localizers ``specs`` on ``n_maps`` maps of ``family`` with ``poses``
     one-shot poses each; ``exclude`` counts the maps that also occur in that dataset."""
     from beliefloc_gym.data import MapFamily, load_dataset
-    from beliefloc_gym.evaluation import build_localizer, oneshot_episode, run_localizer
+    from beliefloc_gym.evaluation import build_localizers, oneshot_episode, run_localizer
 
     for name, v in (("n_maps", n_maps), ("poses", poses)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -38,7 +38,7 @@ def evaluate_heldout(specs: list[str], *, n_maps: int = 120, poses: int = 20, se
     seed = _check_seed(seed)
     fam = MapFamily.from_dict(family) if family else MapFamily(size=(16, 44), cell_size=2.0)
     # Build every localizer before reading a (large) training dataset: a typo fails at once.
-    locs = [build_localizer(s) for s in specs]
+    locs = list(build_localizers(specs).items())      # per-label scores: two of one label were pooled
     seen: set[bytes] = set()
     if exclude:
         ds = load_dataset(exclude)
