@@ -342,9 +342,9 @@ def _start(occupancy_map: OccupancyMap, poses: np.ndarray, spec: LidarSpec, walk
     cell = occupancy_map.cell_of(poses[0, 0], poses[0, 1])
     # The twins move the first cell onto free cells: from an occupied or outside one none was
     # left, not even the identity (twin_ratio divided by 0, find_twins returned no twin).
-    h, w = occupancy_map.shape
-    if not (0 <= cell[0] < h and 0 <= cell[1] < w) or occupancy_map.grid[cell] != 0:
-        where = "an occupied cell" if 0 <= cell[0] < h and 0 <= cell[1] < w else f"outside the {h}x{w} map"
+    if not occupancy_map.is_free(*cell):
+        h, w = occupancy_map.shape
+        where = "an occupied cell" if occupancy_map.in_bounds(*cell) else f"outside the {h}x{w} map"
         raise ValueError(f"the first pose ({poses[0, 0]:g}, {poses[0, 1]:g}) lies in cell {cell}, {where}: "
                          "a trajectory must start in a free cell")
     return poses, _Twins(occupancy_map, cell, spec, (step, radius), steering)
