@@ -56,7 +56,7 @@ def normalize_scans(scans: np.ndarray, norm: Mapping[str, Any]) -> np.ndarray:
     # C order: a Fortran-ordered batch reached torch as a strided tensor, whose products
     # round differently (the same scans gave beliefs 5e-8 apart)
     s = np.ascontiguousarray(scans, dtype=np.float32)
-    return np.where(s >= 0, s * np.float32(norm["scale"]), np.float32(norm["no_return"])).astype(np.float32)
+    return np.where(s >= 0, s * np.float32(norm["scale"]), np.float32(norm["no_return"]))   # float32, C order
 
 
 def scan_sector_features(scans: np.ndarray, max_range: float, sectors: int) -> np.ndarray:
