@@ -336,6 +336,7 @@ def render_tracking(out: Path, data: dict[str, Any]) -> None:
 
 
 @functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=None)     # tracking builds its localizers once per episode
 def default_beam_model(name: str) -> BeamModel:
     """The default beam model on built-in map ``name`` with the default LiDAR: the variants
     and the tracking rows derive their settings (lattice, sigma) from it."""
