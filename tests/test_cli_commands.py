@@ -192,6 +192,8 @@ def test_evaluate_resume_reruns_a_localizer_whose_checkpoint_changed(tmp_path, c
     (("--seed", "-1"), "--seed must be an integer >= 0, got -1"),     # was numpy's "expected non-negative integer"
     # options of generated maps, given for one map: were silently ignored
     (("--cell-size", "1"), "--cell-size applies to generated maps (--family)"),
+    # the default's own value, given: compared with the default it passed, and was ignored
+    (("--map", "paper-50x50", "--cell-size", "2"), "--cell-size applies to generated maps (--family)"),
     (("--map", "paper-50x50", "--family-size", "20:30"), "--family-size applies to generated maps (--family)"),
     (("--samples-per-map", "5", "--cell-size", "4"), "--cell-size, --samples-per-map apply to generated maps"),
 ])

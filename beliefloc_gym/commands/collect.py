@@ -25,8 +25,8 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected LO:HI cells, e.g. 16:44; got {text!r}") from None
 
 
-# Options of generated maps and their defaults: given with another value for one map, an
-# option is refused (it would be ignored).
+# Options of generated maps and their defaults. They parse to None, so that one given with
+# --map (where it would be ignored) is refused whatever its value.
 _FAMILY_ONLY = {"family_size": (16, 44), "cell_size": 2.0, "samples_per_map": 64}
 
 
@@ -36,10 +36,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--map-cell-size", type=float, default=None, help="resample the map to this cell size (m)")
     src.add_argument("--family", default=None, metavar="KINDS",
                      help="collect over generated maps instead: comma list of rooms,clutter,maze")
-    src.add_argument("--family-size", type=_size, default=_FAMILY_ONLY["family_size"], metavar="LO:HI",
+    src.add_argument("--family-size", type=_size, default=None, metavar="LO:HI",
                      help="side of the generated maps in cells (default 16:44)")
-    src.add_argument("--cell-size", type=float, default=_FAMILY_ONLY["cell_size"], help="cell size (m) of generated maps (default 2)")
-    src.add_argument("--samples-per-map", type=int, default=_FAMILY_ONLY["samples_per_map"], help="samples per generated map (default 64)")
+    src.add_argument("--cell-size", type=float, default=None, help="cell size (m) of generated maps (default 2)")
+    src.add_argument("--samples-per-map", type=int, default=None, help="samples per generated map (default 64)")
     p.add_argument("-n", "--samples", type=int, default=15300, help="number of samples (default 15300, as the paper)")
     p.add_argument("--out", required=True, help="output: FILE.npz (one file) or a folder of shards")
     lid = p.add_argument_group("LiDAR (LidarSpec)")
@@ -80,11 +80,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("give either --map or --family, not both")
     if args.family is not None and args.map_cell_size is not None:
         raise ValueError("--map-cell-size resamples --map; generated maps take --cell-size")
-    if args.family is None:
-        given = ["--" + k.replace("_", "-") for k, default in _FAMILY_ONLY.items() if getattr(args, k) != default]
-        if given:
-            raise ValueError(f"{', '.join(given)} {'apply' if len(given) > 1 else 'applies'} to generated maps "
-                             "(--family); --map takes --map-cell-size to resample it")
+    given = ["--" + k.replace("_", "-") for k in _FAMILY_ONLY if getattr(args, k) is not None]
+    if args.family is None and given:
+        raise ValueError(f"{', '.join(given)} {'apply' if len(given) > 1 else 'applies'} to generated maps "
+                         "(--family); --map takes --map-cell-size to resample it")
+    for k, default in _FAMILY_ONLY.items():
+        if getattr(args, k) is None:
+            setattr(args, k, default)
     check_int("--seed", args.seed, 0)   # numpy's own error does not say which number
     if args.chunk_size is not None and args.chunk_size < 1:   # `or` below took 0 for the default
         raise ValueError(f"--chunk-size must be >= 1 (or left out for the default), got {args.chunk_size}")
